@@ -1,0 +1,110 @@
+"""Per-pixel, per-light geometric terms of the Phong model.
+
+Geometry is known and fixed, so a fit computes these once per scene and every solver step
+reuses them: the model is then a few multiply-adds and one `exp` per pixel and light.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
+from ._scene import DistantCamera, PointLight, Scene
+
+
+class ShadingGeometry(eqx.Module):
+    """The geometric factors of the model for a list of pixels.
+
+    For pixel p and light k, with vis the visibility:
+
+    - `diffuse[p, k]` = vis * max(L.N, 0);
+    - `spec_weight[p, k]` = vis where L.N > 0 and R.V > 0, else 0;
+    - `log_base[p, k]` = log(R.V) where `spec_weight` > 0, else 0,
+
+    so that the specular factor is `spec_weight * exp(h * log_base)`: finite, with finite
+    derivatives in h, everywhere (the double-`where` is applied here, once).
+    `index` holds each pixel's flat index into the image; `valid` is False on padding.
+    """
+
+    diffuse: PixelLights
+    spec_weight: PixelLights
+    log_base: PixelLights
+    index: PixelIndex
+    valid: PixelMask
+
+    @property
+    def num_pixels(self) -> int:
+        return self.diffuse.shape[0]
+
+    def specular(self, h) -> PixelLights:
+        return self.spec_weight * jnp.exp(h * self.log_base)
+
+
+def _normalize(v):
+    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def pixel_terms(scene: Scene, position: Points, normal: Points, visibility) -> tuple:
+    """(diffuse, spec_weight, log_base) for pixels given by `position` and `normal`."""
+    camera = scene.camera
+    if isinstance(camera, DistantCamera):
+        view = jnp.broadcast_to(camera.view_dir, position.shape)
+    else:
+        view = _normalize(camera.eye - position)
+    to_light = [
+        _normalize(light.position - position) if isinstance(light, PointLight)
+        else jnp.broadcast_to(light.direction, position.shape)
+        for light in scene.lights
+    ]
+    light_dir = jnp.stack(to_light, axis=1)  # pixels, lights, 3
+    n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
+    reflect = 2 * n_dot_l[..., None] * normal[:, None, :] - light_dir
+    r_dot_v = jnp.einsum("pkc,pc->pk", reflect, view)
+    lit = n_dot_l > 0
+    highlight = lit & (r_dot_v > 0)
+    vis = jnp.ones_like(n_dot_l) if visibility is None else visibility
+    diffuse = vis * jnp.where(lit, n_dot_l, 0)
+    spec_weight = jnp.where(highlight, vis, 0)
+    log_base = jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0)
+    return diffuse, spec_weight, log_base
+
+
+def padded_size(count: int) -> int:
+    """Round a pixel count up to 2^k or 1.5 * 2^k, so that masks of similar size share one
+    compiled fit (at most a third of the work is padding)."""
+    size = 64
+    while size < count:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+def geometry_at(scene: Scene, index, valid) -> ShadingGeometry:
+    """The terms at flat pixel `index` (zeroed where `valid` is False)."""
+    gbuffer = scene.gbuffer
+    flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
+    vis = None if gbuffer.visibility is None else flat(gbuffer.visibility)
+    diffuse, spec_weight, log_base = pixel_terms(
+        scene, flat(gbuffer.position), flat(gbuffer.normal), vis
+    )
+    keep = valid[:, None]
+    return ShadingGeometry(
+        jnp.where(keep, diffuse, 0), jnp.where(keep, spec_weight, 0),
+        jnp.where(keep, log_base, 0), index, valid,
+    )
+
+
+def shading_geometry(scene: Scene, pixels: np.ndarray | None = None) -> ShadingGeometry:
+    """The geometric terms for the masked pixels (or the boolean `(H, W)` `pixels` given),
+    padded to a bucketed size."""
+    mask = np.asarray(scene.gbuffer.mask if pixels is None else pixels)
+    index = np.flatnonzero(mask)
+    size = padded_size(index.size)
+    padded = np.zeros(size, dtype=np.int32)
+    padded[: index.size] = index
+    valid = np.arange(size) < index.size
+    return _geometry_jit(scene, jnp.asarray(padded), jnp.asarray(valid))
+
+
+_geometry_jit = eqx.filter_jit(geometry_at)

@@ -1,0 +1,168 @@
+"""What the data can tell: null directions of the Jacobian at the solution, and gauges.
+
+The singular values of J D (D: each parameter's scale) say which combinations of parameters
+the images do not constrain. Two such directions are structural and have a documented gauge:
+
+- `Ia * ra`: only the product of ambient intensity and coefficient shows, per channel.
+  Gauge: Ia = 1 (ra then reports Ia * ra).
+- `IL * (rd, rs)`: with no light intensity known, scaling every IL by beta per channel and
+  rd, rs by 1 / beta changes nothing. Gauge: IL of the first light that is on = 1 (rd, rs
+  and the other IL then report values relative to it).
+
+Any other null direction (a highlight that no pixel sees leaves rs and h free; a light that
+is on in no image leaves its IL free) has no gauge: its parameters are reported undetermined,
+with what to make known.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ._params import CHANNELS, param_names
+
+_SCALE_FLOOR = 1e-3
+_COMPONENT = 0.2
+
+
+@dataclasses.dataclass(frozen=True)
+class Identifiability:
+    """The identifiability report of a fit.
+
+    - `singular_values`: of the scaled Jacobian at the solution, largest first.
+    - `gauges`: the gauges applied, each a sentence saying what was fixed and why.
+    - `undetermined`: names of parameters the data does not determine (not gauged).
+    - `messages`: what to make known, or what data to add, for each undetermined group.
+    """
+
+    singular_values: tuple[float, ...]
+    gauges: tuple[str, ...]
+    undetermined: tuple[str, ...]
+    messages: tuple[str, ...]
+
+    @property
+    def determined(self) -> bool:
+        return not self.undetermined
+
+    def to_dict(self) -> dict:
+        return {"determined": self.determined, "gauges": list(self.gauges),
+                "undetermined": list(self.undetermined), "messages": list(self.messages),
+                "singular_values": list(self.singular_values)}
+
+
+def _null_space(jtj: np.ndarray, phi: np.ndarray, free: np.ndarray, tol: float):
+    scale = np.maximum(np.abs(phi[free]), _SCALE_FLOOR)
+    scaled = jtj[np.ix_(free, free)] * scale[:, None] * scale[None, :]
+    values, vectors = np.linalg.eigh(scaled)
+    singular = np.sqrt(np.clip(values, 0, None))[::-1]
+    vectors = vectors[:, ::-1]
+    null = singular <= tol * max(singular[0], np.finfo(float).tiny)
+    return singular, vectors[:, null], scaled
+
+
+def _gauge_candidates(free: np.ndarray, lights_used: np.ndarray):
+    """Structural null directions (in log-parameter coordinates) with their gauges."""
+    num_lights = lights_used.size
+    candidates = []
+    for c, channel in enumerate(CHANNELS):
+        ia, ra = 10 + c, c
+        if free[ia] and free[ra]:
+            direction = np.zeros(free.size)
+            direction[ia], direction[ra] = 1, -1
+            candidates.append(("ambient", c, direction,
+                               f"Ia.{channel} = 1: only Ia*ra is determined in channel "
+                               f"{channel}; ra.{channel} reports Ia*ra (make Ia or ra known "
+                               f"to separate them)"))
+        lights = [13 + 3 * k + c for k in range(num_lights) if lights_used[k]]
+        if lights and all(free[i] for i in lights) and (free[3 + c] or free[6 + c]):
+            direction = np.zeros(free.size)
+            direction[lights] = 1
+            direction[[i for i in (3 + c, 6 + c) if free[i]]] = -1
+            first = int(np.argmax(lights_used))
+            candidates.append(("lights", c, direction,
+                               f"IL[{first}].{channel} = 1: no light intensity is known, so "
+                               f"only IL*rd and IL*rs are determined in channel {channel}; "
+                               f"rd, rs and IL report values relative to IL[{first}] "
+                               f"(make one IL known to fix the scale)"))
+    return candidates
+
+
+def analyse(jtj, phi, free, lights_used, *, tol: float, gauge: bool):
+    """`(identifiability, gauges)`: the report, and the gauges to apply as
+    `(kind, channel)` pairs."""
+    jtj, phi, free = np.asarray(jtj, float), np.asarray(phi, float), np.asarray(free)
+    lights_used = np.asarray(lights_used, bool)
+    names = np.asarray(param_names(lights_used.size))
+    singular, null, scaled = _null_space(jtj, phi, free, tol)
+    free_index = np.flatnonzero(free)
+    threshold = tol * max(singular[0], np.finfo(float).tiny)
+    applied, sentences, gauge_vectors = [], [], []
+    for kind, channel, direction, sentence in _gauge_candidates(free, lights_used):
+        vector = direction[free_index]
+        vector /= np.linalg.norm(vector)
+        if np.sqrt(max(vector @ scaled @ vector, 0)) <= threshold:
+            gauge_vectors.append(vector)
+            if gauge:
+                applied.append((kind, channel))
+                sentences.append(sentence)
+    remaining = null
+    if gauge and gauge_vectors:
+        basis, _ = np.linalg.qr(np.stack(gauge_vectors, axis=1))
+        remaining = null - basis @ (basis.T @ null)
+    undetermined, messages = _describe(remaining, names[free_index], lights_used)
+    if not gauge:
+        for vector in gauge_vectors:
+            involved = [str(n) for n, v in zip(names[free_index], vector) if abs(v) > 1e-9]
+            messages.append("not determined, only their product/ratio is: "
+                            + ", ".join(involved) + "; make one of them known")
+            undetermined.extend(n for n in involved if n not in undetermined)
+    report = Identifiability(tuple(float(s) for s in singular), tuple(sentences),
+                             tuple(undetermined), tuple(messages))
+    return report, applied
+
+
+def _describe(null: np.ndarray, names: np.ndarray, lights_used):
+    if null.size == 0:
+        return [], []
+    u, s, _ = np.linalg.svd(null, full_matrices=False)
+    basis = u[:, s > 1e-6]
+    weight = np.sqrt(np.sum(basis**2, axis=1))
+    involved = [str(n) for n, w in zip(names, weight) if w > _COMPONENT]
+    if not involved:
+        return [], []
+    messages = []
+    unused = [k for k, used in enumerate(lights_used) if not used]
+    if unused:
+        messages.append(f"light(s) {unused} are on in no image: their IL cannot be "
+                        "determined (make them known, or add an image with them on)")
+    if any(n.startswith(("rs", "h")) for n in involved):
+        messages.append("rs and h are not determined: no pixel shows a highlight (make rs "
+                        "and h known, or add a view or light that shows one)")
+    if not messages:
+        messages.append("not determined by the data: " + ", ".join(involved)
+                        + "; make one of them known")
+    return involved, messages
+
+
+def apply_gauges(phi: np.ndarray, applied, lights_used) -> np.ndarray:
+    """The same rendered images, in the gauge: see the module docstring."""
+    phi = np.array(phi, dtype=float)
+    first = int(np.argmax(lights_used))
+    for kind, c in applied:
+        if kind == "ambient":
+            phi[c] *= phi[10 + c]
+            phi[10 + c] = 1.0
+        else:
+            beta = phi[13 + 3 * first + c]
+            phi[13 + c :: 3] /= beta
+            phi[3 + c] *= beta
+            phi[6 + c] *= beta
+    return phi
+
+
+def gauge_fixed(applied, lights_used) -> list[int]:
+    """Indices of the parameters that the gauges fix."""
+    first = int(np.argmax(lights_used))
+    return [10 + c if kind == "ambient" else 13 + 3 * first + c for kind, c in applied]
+

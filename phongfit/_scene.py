@@ -1,0 +1,200 @@
+"""Known geometry: the camera, the lights and the per-pixel G-buffer.
+
+Everything here is validated once, on the host, when it is built; the renderer and the fit
+then take it as given.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._custom_types import Vector3
+from ._errors import InputError
+
+# Normals further than this from unit length are refused; closer ones are renormalised.
+NORMAL_TOLERANCE = 0.1
+
+
+def _float_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"expected numbers, got {value!r}", field=name) from None
+    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+        want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+        raise InputError(f"expected an array of shape {want}, got shape {array.shape}", field=name)
+    return array
+
+
+def _unit_vector(value, name: str) -> np.ndarray:
+    vector = _float_array(value, name, (3,))
+    norm = np.linalg.norm(vector)
+    if not np.all(np.isfinite(vector)) or norm == 0:
+        raise InputError(f"expected a finite, non-zero 3-vector, got {vector.tolist()}", field=name)
+    return vector / norm
+
+
+def _point(value, name: str) -> np.ndarray:
+    point = _float_array(value, name, (3,))
+    if not np.all(np.isfinite(point)):
+        raise InputError(f"expected a finite 3-vector, got {point.tolist()}", field=name)
+    return point
+
+
+def _default_float(array: np.ndarray) -> Array:
+    return jnp.asarray(array, dtype=jnp.result_type(float))
+
+
+class EyeCamera(eqx.Module):
+    """A viewer at the point `eye`: V = normalize(eye - position) per pixel."""
+
+    eye: Vector3
+
+    def __init__(self, eye):
+        self.eye = _default_float(_point(eye, "camera.eye"))
+
+
+class DistantCamera(eqx.Module):
+    """A distant viewer: V is the unit vector `view_dir` (surface towards viewer) everywhere."""
+
+    view_dir: Vector3
+
+    def __init__(self, view_dir):
+        self.view_dir = _default_float(_unit_vector(view_dir, "camera.view_dir"))
+
+
+class PointLight(eqx.Module):
+    """A light at `position`: L = normalize(position - surface point)."""
+
+    position: Vector3
+
+    def __init__(self, position):
+        self.position = _default_float(_point(position, "light.position"))
+
+
+class DirectionalLight(eqx.Module):
+    """A distant light; `direction` points from the surface towards the light."""
+
+    direction: Vector3
+
+    def __init__(self, direction):
+        self.direction = _default_float(_unit_vector(direction, "light.direction"))
+
+
+Camera = EyeCamera | DistantCamera
+Light = PointLight | DirectionalLight
+
+
+class GBuffer(eqx.Module):
+    """Per-pixel geometry of the object seen by each pixel.
+
+    **Arguments:**
+
+    - `position`: `(H, W, 3)` world-space surface points.
+    - `normal`: `(H, W, 3)` unit normals; renormalised (with a warning) when within
+      `NORMAL_TOLERANCE` of unit length, refused past it.
+    - `mask`: `(H, W)` bool, the pixels that see the object. Only these are shaded and fitted;
+      outside it `position` and `normal` may hold anything (they are replaced by zeros).
+    - `visibility`: optional `(H, W, M)`, 1 where light m reaches the point, 0 in its shadow.
+    """
+
+    position: Float[Array, "height width 3"]
+    normal: Float[Array, "height width 3"]
+    mask: Bool[Array, "height width"]
+    visibility: Float[Array, "height width lights"] | None
+
+    def __init__(self, position, normal, mask, visibility=None):
+        mask = np.asarray(mask)
+        if mask.ndim != 2:
+            raise InputError(f"expected shape (H, W), got {mask.shape}", field="mask")
+        if mask.dtype != bool:
+            if not np.all(np.isin(mask, (0, 1))):
+                raise InputError("expected booleans (or 0/1)", field="mask")
+            mask = mask.astype(bool)
+        if not mask.any():
+            raise InputError("the mask is empty: no pixel sees the object", field="mask")
+        shape = mask.shape
+        position = _float_array(position, "position", (*shape, 3))
+        normal = _float_array(normal, "normal", (*shape, 3))
+        position = np.where(mask[..., None], position, 0.0)
+        normal = np.where(mask[..., None], normal, 0.0)
+        for name, array in (("position", position), ("normal", normal)):
+            bad = ~np.all(np.isfinite(array), axis=-1) & mask
+            if bad.any():
+                row, col = np.argwhere(bad)[0]
+                raise InputError(
+                    f"{int(bad.sum())} masked pixels are not finite (first at row {row}, "
+                    f"column {col})",
+                    field=name,
+                )
+        self.position = _default_float(position)
+        self.normal = _default_float(_unit_normals(normal, mask))
+        self.mask = jnp.asarray(mask)
+        self.visibility = None if visibility is None else _default_float(
+            _visibility(visibility, shape)
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.mask.shape)
+
+
+def _unit_normals(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(normal, axis=-1)
+    off = np.abs(length - 1.0) * mask
+    if off.max() > NORMAL_TOLERANCE:
+        row, col = np.unravel_index(np.argmax(off), off.shape)
+        raise InputError(
+            f"normals must be unit length; {int((off > NORMAL_TOLERANCE).sum())} masked "
+            f"pixels are off by more than {NORMAL_TOLERANCE} (worst at row {row}, column {col}: "
+            f"length {length[row, col]:.3g})",
+            field="normal",
+        )
+    if off.max() > 1e-3:
+        warnings.warn(
+            f"normals renormalised: up to {off.max():.2g} from unit length", stacklevel=3
+        )
+    safe = np.where(mask, length, 1.0)
+    return normal / safe[..., None]
+
+
+def _visibility(visibility, shape: tuple[int, int]) -> np.ndarray:
+    vis = np.asarray(visibility, dtype=np.float64)
+    if vis.ndim != 3 or vis.shape[:2] != shape:
+        raise InputError(
+            f"expected shape ({shape[0]}, {shape[1]}, M), got {vis.shape}", field="visibility"
+        )
+    if not np.all(np.isfinite(vis)) or vis.min() < 0 or vis.max() > 1:
+        raise InputError("expected values in [0, 1]", field="visibility")
+    return vis
+
+
+class Scene(eqx.Module):
+    """Camera, lights and G-buffer: everything about a capture that is known and fixed."""
+
+    camera: Camera
+    lights: tuple[Light, ...]
+    gbuffer: GBuffer
+
+    def __init__(self, camera: Camera, lights, gbuffer: GBuffer):
+        lights = tuple(lights)
+        if not lights:
+            raise InputError("a scene needs at least one light", field="lights")
+        vis = gbuffer.visibility
+        if vis is not None and vis.shape[-1] != len(lights):
+            raise InputError(
+                f"visibility has {vis.shape[-1]} lights, the scene has {len(lights)}",
+                field="visibility",
+            )
+        self.camera = camera
+        self.lights = lights
+        self.gbuffer = gbuffer
+
+    @property
+    def num_lights(self) -> int:
+        return len(self.lights)

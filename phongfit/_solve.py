@@ -1,0 +1,168 @@
+"""The least-squares solve, through optimistix, on the compressed residual.
+
+The full residual has one entry per pixel, channel and image; the parameters are a handful.
+Gauss-Newton-type solvers use the residual r and Jacobian J only through J^T J, J^T r and
+|r|^2, all of which `normal_equations` gets in one pass. So optimistix is handed an
+equivalent residual of length p + 1,
+
+    r~ = [ S^(-1/2) V^T J^T r ,  sqrt(|r|^2 - |S^(-1/2) V^T J^T r|^2) ],   J~ = S^(1/2) V^T,
+
+with `J^T J = V S V^T`, for which J~^T J~ = J^T J, J~^T r~ = J^T r and |r~|^2 = |r|^2: every
+Levenberg-Marquardt, Gauss-Newton or dogleg step, and every gradient a minimiser takes, is
+the one it would take on the full residual, without ever forming the pixels x params Jacobian.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from ._errors import InputError
+from ._params import H_INDEX
+from ._start import start
+from ._stats import FitData, normal_equations
+
+SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
+
+
+def lower_bounds(free: np.ndarray) -> np.ndarray:
+    bounds = np.zeros(free.size)
+    bounds[H_INDEX] = 1.0
+    return bounds[free]
+
+
+def to_physical(theta, data: FitData):
+    """The physical parameter vector from the free unconstrained one: softplus onto
+    [0, inf) for coefficients and intensities, [1, inf) for h."""
+    free = np.asarray(data.free)
+    values = jnp.asarray(lower_bounds(free), theta.dtype) + jax.nn.softplus(theta)
+    return data.known.at[np.flatnonzero(free)].set(values)
+
+
+def to_unconstrained(phi, data: FitData):
+    """The inverse of `to_physical` on the free entries."""
+    free = np.asarray(data.free)
+    x = phi[free] - jnp.asarray(lower_bounds(free), phi.dtype)
+    return x + jnp.log(-jnp.expm1(-x))
+
+
+def _compress(theta, data: FitData):
+    phi = to_physical(theta, data)
+    jtj, jtr, ssr = normal_equations(phi, data)
+    free = np.flatnonzero(np.asarray(data.free))
+    slope = jax.nn.sigmoid(theta)  # d phi / d theta
+    jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
+    jtr = jtr[free] * slope
+    values, vectors = jnp.linalg.eigh(jtj)
+    keep = values > values[-1] * 10 * jnp.finfo(values.dtype).eps
+    root = jnp.sqrt(jnp.where(keep, values, 1))
+    reduced = jnp.where(keep, (vectors.T @ jtr) / root, 0)
+    rest = ssr - jnp.sum(reduced**2)
+    positive = rest > 0
+    rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
+    jac = jnp.where(keep, root, 0)[:, None] * vectors.T
+    return jnp.concatenate([reduced, rest[None]]), jac, ssr
+
+
+@jax.custom_jvp
+def compressed_residual(theta, data: FitData):
+    """The length p + 1 residual equivalent to the full one (see the module docstring)."""
+    return _compress(theta, data)[0]
+
+
+@compressed_residual.defjvp
+def _compressed_jvp(primals, tangents):
+    # Only the parameters are differentiated; the data's tangents are ignored.
+    theta, data = primals
+    theta_dot, _ = tangents
+    out, jac, _ = _compress(theta, data)
+    return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
+
+
+def make_solver(name: str, rtol: float, atol: float):
+    """An optimistix solver by name: `lm` (Levenberg-Marquardt), `gauss-newton`, `dogleg`
+    or `bfgs`."""
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+    if name == "gauss-newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    raise InputError(f"unknown solver {name!r}; choose one of {', '.join(SOLVERS)}",
+                     field="solver")
+
+
+def default_tolerances(dtype) -> tuple[float, float]:
+    if jnp.dtype(dtype) == jnp.float64:
+        return 1e-10, 1e-12
+    return 1e-5, 1e-6
+
+
+class Solved(eqx.Module):
+    """What the jitted solve returns; interpreted on the host by `fit`."""
+
+    start: jax.Array
+    phi: jax.Array
+    result: optx.RESULTS
+    steps: jax.Array
+    jtj: jax.Array
+    ssr: jax.Array
+
+
+class Scaling(eqx.Module):
+    """Solver coordinates `xi = column * theta` and residual factor `residual`: the residual
+    is relative to the norm of the data, and each column of its Jacobian has norm 100 at the
+    start, so that optimistix's damping `lambda * I` acts like Marquardt's scale-invariant
+    `lambda * diag(J^T J)`, and its tolerances are relative."""
+
+    column: jax.Array
+    residual: jax.Array
+
+
+def _scaling(theta0, data: FitData) -> Scaling:
+    phi0 = to_physical(theta0, data)
+    jtj, _, _ = normal_equations(phi0, data)
+    free = np.flatnonzero(np.asarray(data.free))
+    norm2 = jnp.sum(data.weight * data.observed**2)
+    residual = 1 / jnp.sqrt(jnp.where(norm2 > 0, norm2, 1))
+    diag = jnp.diag(jtj)[free] * jax.nn.sigmoid(theta0) ** 2 * residual**2
+    diag = jnp.maximum(diag, 1e-12 * jnp.max(diag) + jnp.finfo(diag.dtype).tiny)
+    return Scaling(jnp.sqrt(diag) / 100, residual)
+
+
+def _scaled_residual(xi, args):
+    data, scaling, callback = args
+    out = scaling.residual * compressed_residual(xi / scaling.column, data)
+    if callback is not None:
+        jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
+    return out
+
+
+@eqx.filter_jit
+def solve(data: FitData, solver, *, max_steps: int, callback=None) -> Solved:
+    """Start from the data, solve, and return the normal equations at the solution.
+
+    `callback(ssr)`, if given, is called from inside the solve at each evaluation.
+    """
+    phi0 = start(data)
+    theta0 = to_unconstrained(phi0, data)
+    scaling = _scaling(theta0, data)
+    solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
+                                  args=(data, scaling, callback), max_steps=max_steps,
+                                  throw=False)
+    phi = to_physical(solution.value / scaling.column, data)
+    jtj, _, ssr = normal_equations(phi, data)
+    return Solved(phi0, phi, solution.result, solution.stats["num_steps"], jtj, ssr)
+
+
+@eqx.filter_jit
+def normal_matrix(phi, data: FitData):
+    """`(J^T J, r^T W r)` at `phi` (physical parameters)."""
+    jtj, _, ssr = normal_equations(phi, data)
+    return jtj, ssr

@@ -1,0 +1,153 @@
+"""The default start, from the data alone.
+
+For a fixed h the model is linear in `x_c = [Ia ra, IL_k rd, IL_k rs]` per channel, so a
+linear least-squares solve per trial h gives the best fit at that h. A coarse grid in log h
+brackets the best h, golden-section steps narrow it, and the linear solution is factored
+into the physical parameters (using whatever is known; where nothing fixes a scale, the
+start takes Ia = 1 or IL = 1 for one light, which the fit is free to leave).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._params import H_INDEX
+from ._stats import FitData, channel_grams
+
+GRID = tuple(float(h) for h in np.geomspace(1.0, 1024.0, 11))
+GOLDEN_STEPS = 8
+_INV_PHI = (np.sqrt(5.0) - 1) / 2
+
+
+class _FixedParts(eqx.Module):
+    """The h-independent blocks of the linear problem: Gram and right-hand side of the
+    ambient and diffuse columns `[1, d]`, and the weighted sum of squares of the data."""
+
+    gram: jax.Array
+    rhs: jax.Array
+    sum_squares: jax.Array
+
+
+def _fixed_parts(data: FitData) -> _FixedParts:
+    base = jnp.concatenate([jnp.ones_like(data.geometry.diffuse[:, :1]),
+                            data.geometry.diffuse], axis=1)
+    weighted = data.weight * data.observed
+    return _FixedParts(channel_grams(data.weight, base),
+                       jnp.einsum("ipc,pa->ica", weighted, base),
+                       jnp.sum(weighted * data.observed, axis=1))
+
+
+def _linear_solve(data: FitData, fixed: _FixedParts, h):
+    """`(x, ssr)`: the per-channel linear least-squares solution at `h` and its residual.
+
+    x[c] = [Ia ra, IL_k rd, IL_k rs] for channel c; the residual comes from the normal
+    equations, which is accurate enough to compare trial values of h."""
+    geometry = data.geometry
+    specular = geometry.specular(h)
+    base = jnp.concatenate([jnp.ones_like(specular[:, :1]), geometry.diffuse], axis=1)
+    cross = jnp.einsum("ipc,pa,pb->icab", data.weight, specular, base)
+    cross = jnp.broadcast_to(cross, fixed.gram.shape[:2] + cross.shape[2:])
+    spec_gram = channel_grams(data.weight, specular)
+    top = jnp.concatenate([fixed.gram, jnp.swapaxes(cross, 2, 3)], axis=3)
+    bottom = jnp.concatenate([cross, spec_gram], axis=3)
+    per_image = jnp.concatenate([top, bottom], axis=2)
+    spec_rhs = jnp.einsum("ipc,pa->ica", data.weight * data.observed, specular)
+    per_image_rhs = jnp.concatenate([fixed.rhs, spec_rhs], axis=2)
+    on = data.lights_on
+    select = jnp.concatenate([jnp.ones_like(on[:, :1]), on, on], axis=1)  # images, 1 + 2M
+    gram = jnp.einsum("ia,icab,ib->cab", select, per_image, select)
+    rhs = jnp.einsum("ia,ica->ca", select, per_image_rhs)
+    x = jnp.einsum("cab,cb->ca", _pinv(gram), rhs)
+    ssr = jnp.sum(fixed.sum_squares) - jnp.sum(x * rhs)
+    return x, ssr
+
+
+def _pinv(gram):
+    values, vectors = jnp.linalg.eigh(gram)
+    keep = values > values[..., -1:] * 1e3 * jnp.finfo(gram.dtype).eps
+    inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
+    return jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)
+
+
+def best_h(data: FitData):
+    """The h of least linear-fit residual: grid, then golden section in log h."""
+    fixed = _fixed_parts(data)
+    grid = jnp.asarray(GRID, dtype=data.observed.dtype)
+    ssr = jax.lax.map(lambda h: _linear_solve(data, fixed, h)[1], grid)
+    best = jnp.argmin(ssr)
+    low = jnp.log(grid[jnp.maximum(best - 1, 0)])
+    high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
+    cost = lambda t: _linear_solve(data, fixed, jnp.exp(t))[1]  # noqa: E731
+
+    def golden(_, bracket):
+        low, high = bracket
+        left = high - _INV_PHI * (high - low)
+        right = low + _INV_PHI * (high - low)
+        keep_left = cost(left) < cost(right)
+        return jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
+
+    low, high = jax.lax.fori_loop(0, GOLDEN_STEPS, golden, (low, high))
+    return jnp.exp((low + high) / 2)
+
+
+def start(data: FitData) -> jax.Array:
+    """The default starting parameter vector (physical values, known entries as given)."""
+    free = np.asarray(data.free)
+    known = data.known
+    h = best_h(data) if free[H_INDEX] else known[H_INDEX]
+    x, _ = _linear_solve(data, _fixed_parts(data), h)
+    phi = _factor(x, data, h)
+    phi = jnp.where(jnp.asarray(free), phi, known)
+    return phi
+
+
+def _factor(x, data: FitData, h):
+    """Physical parameters from the per-channel linear solution `x` (3, 1 + 2M)."""
+    free = np.asarray(data.free)
+    num_lights = data.num_lights
+    known = data.known
+    tiny = 1e-6
+    positive = lambda v: jnp.maximum(v, tiny)  # noqa: E731
+    ambient = x[:, 0]
+    diffuse = x[:, 1 : 1 + num_lights].T
+    specular = x[:, 1 + num_lights :].T
+    ra_free, rd_free, rs_free, ia_free = free[0], free[3], free[6], free[10]
+    light_free = free[13::3]
+    if not ia_free:
+        ia = known[10:13]
+        ra = ambient / ia if ra_free else known[0:3]
+    elif not ra_free:
+        ra = known[0:3]
+        ia = ambient / positive(ra)
+    else:
+        ia, ra = jnp.ones(3, x.dtype), ambient
+    ra, ia = positive(ra), positive(ia)
+
+    used = jnp.any(data.lights_on > 0, axis=0)
+    known_il = jnp.where(jnp.asarray(light_free)[:, None], 0.0, known[13:].reshape(-1, 3))
+    fixed = jnp.asarray(~light_free) & used
+    if not rd_free:
+        fallback = used, diffuse / positive(known[3:6])
+    elif not rs_free:
+        fallback = used, specular / positive(known[6:9])
+    else:
+        first_used = jnp.arange(num_lights) == jnp.argmax(used)
+        fallback = first_used, jnp.ones_like(diffuse)
+    has_known = jnp.any(fixed)
+    reference = jnp.where(has_known, fixed, fallback[0])
+    guess = jnp.where(has_known, known_il, fallback[1])
+    mask = reference.astype(x.dtype)[:, None]
+
+    def scale(values):
+        return jnp.sum(mask * values * guess, 0) / positive(jnp.sum(mask * guess**2, 0))
+
+    rd = scale(diffuse) if rd_free else known[3:6]
+    rs = scale(specular) if rs_free else known[6:9]
+    rd, rs = positive(rd), positive(rs)
+    il = (diffuse * rd + specular * rs) / (rd**2 + rs**2)
+    il = jnp.where(jnp.asarray(light_free)[:, None], positive(il), known[13:].reshape(-1, 3))
+    h = jnp.maximum(h, 1 + tiny)
+    return jnp.concatenate([ra, rd, rs, h[None], ia, il.reshape(-1)])
