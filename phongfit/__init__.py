@@ -2,20 +2,30 @@
 
 import importlib.metadata
 
+from ._dataset import Dataset as Dataset
+from ._dataset import ImageEntry as ImageEntry
+from ._dataset import load_dataset as load_dataset
+from ._dataset import save_dataset as save_dataset
 from ._errors import InputError as InputError
-from ._fit import FitResult as FitResult, fit as fit
-from ._geometry import ShadingGeometry as ShadingGeometry, shading_geometry as shading_geometry
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._geometry import ShadingGeometry as ShadingGeometry
+from ._geometry import shading_geometry as shading_geometry
 from ._identify import Identifiability as Identifiability
-from ._params import PhongParams as PhongParams, param_names as param_names
-from ._render import render as render, shade as shade
-from ._scene import (
-    DirectionalLight as DirectionalLight,
-    DistantCamera as DistantCamera,
-    EyeCamera as EyeCamera,
-    GBuffer as GBuffer,
-    PointLight as PointLight,
-    Scene as Scene,
-)
+from ._imageio import read_image as read_image
+from ._imageio import write_image as write_image
+from ._params import PhongParams as PhongParams
+from ._params import param_names as param_names
+from ._render import render as render
+from ._render import shade as shade
+from ._scene import DirectionalLight as DirectionalLight
+from ._scene import DistantCamera as DistantCamera
+from ._scene import EyeCamera as EyeCamera
+from ._scene import GBuffer as GBuffer
+from ._scene import PointLight as PointLight
+from ._scene import Scene as Scene
+from ._srgb import srgb_decode as srgb_decode
+from ._srgb import srgb_encode as srgb_encode
 
 try:
     __version__ = importlib.metadata.version("phongfit")

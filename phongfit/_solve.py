@@ -166,3 +166,11 @@ def normal_matrix(phi, data: FitData):
     """`(J^T J, r^T W r)` at `phi` (physical parameters)."""
     jtj, _, ssr = normal_equations(phi, data)
     return jtj, ssr
+
+
+@eqx.filter_jit
+def start_normal_matrix(data: FitData):
+    """`(phi0, J^T J)` at the data-driven start: what `phongfit check` analyses."""
+    phi0 = start(data)
+    jtj, _, _ = normal_equations(phi0, data)
+    return phi0, jtj

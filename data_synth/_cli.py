@@ -1,0 +1,74 @@
+"""The `phongfit synth` and `phongfit demo` commands (registered through the
+`phongfit.commands` entry point group)."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from ._synth import MATERIALS, SHAPES
+
+
+def register_synth(commands) -> None:
+    synth = commands.add_parser("synth", help="write a synthetic dataset with truth.json")
+    synth.add_argument("shape", choices=SHAPES)
+    synth.add_argument("--lights", type=int, default=3)
+    synth.add_argument("--size", type=int, default=256)
+    synth.add_argument("--noise", type=float, default=0.0)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--material", choices=sorted(MATERIALS))
+    synth.add_argument("--capture", choices=["single", "stereo"], default="single")
+    synth.add_argument("--format", choices=["png", "tif", "exr", "npy"], default="png")
+    synth.add_argument("--bits", type=int, choices=[8, 16], default=16)
+    synth.add_argument("--shadows", action="store_true")
+    synth.add_argument("--overwrite", action="store_true")
+    synth.add_argument("--out", required=True)
+    synth.set_defaults(run=run_synth)
+
+
+def _check_ranges(args) -> None:
+    from phongfit import InputError
+
+    if not 1 <= args.lights <= 16:
+        raise InputError("expected 1 to 16 lights", field="--lights")
+    if not 8 <= args.size <= 4096:
+        raise InputError("expected a size from 8 to 4096", field="--size")
+    if args.noise < 0:
+        raise InputError("the noise must be >= 0", field="--noise")
+
+
+def run_synth(args) -> int:
+    from ._write import write_dataset
+
+    _check_ranges(args)
+    path = write_dataset(args.out, args.shape, size=args.size, num_lights=args.lights,
+                         noise=args.noise, seed=args.seed, material=args.material,
+                         capture=args.capture, bits=args.bits, file_format=args.format,
+                         shadows=args.shadows, overwrite=args.overwrite)
+    print(f"wrote {path}")
+    return 0
+
+
+def register_demo(commands) -> None:
+    demo = commands.add_parser("demo", help="synthesise a dataset, fit it, show truth beside "
+                                            "the estimate (needs nothing on disk)")
+    demo.add_argument("--size", type=int, default=128)
+    demo.add_argument("--noise", type=float, default=0.002)
+    demo.set_defaults(run=run_demo)
+
+
+def run_demo(args) -> int:
+    import phongfit
+    from phongfit._cli import _summary
+
+    from ._write import write_dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_dataset(Path(tmp) / "demo", "sphere", size=args.size, num_lights=3,
+                             noise=args.noise, seed=0, material="glossy-plastic")
+        dataset = phongfit.load_dataset(path)
+        print(f"demo: a {args.size}x{args.size} glossy sphere, 3 point lights, noise "
+              f"{args.noise}, 16-bit sRGB PNG; Ia and IL[0] known")
+        result = phongfit.fit(dataset)
+        print(_summary(result, dataset.truth))
+    return 0 if result.ok else 1

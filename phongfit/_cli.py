@@ -1,0 +1,261 @@
+"""The `phongfit` command line: fit, render, check (and commands that other packages add
+through the `phongfit.commands` entry point group, such as data_synth's `synth` and `demo`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from importlib.metadata import entry_points
+from pathlib import Path
+
+EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _setup_jax(float32: bool) -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", not float32)
+    cache = os.environ.get("PHONGFIT_CACHE", str(Path.home() / ".cache" / "phongfit" / "jax"))
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
+def _parse_known(pairs: list[str]) -> dict:
+    from ._errors import InputError
+
+    known: dict = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise InputError(f"expected KEY=VALUE, got {pair!r}", field="--known")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            raise InputError(f"the value of {key} is not JSON: {value!r}",
+                             field="--known") from None
+        if key.startswith("IL[") and key.endswith("]"):
+            known.setdefault("IL", {})[int(key[3:-1])] = parsed
+        else:
+            known[key] = parsed
+    return known
+
+
+class _Progress:
+    """Prints the solver's progress on stderr once a fit has taken more than a second."""
+
+    def __init__(self, quiet: bool):
+        self.quiet, self.begin, self.losses = quiet, time.perf_counter(), []
+
+    def __call__(self, ssr) -> None:
+        self.losses.append(float(ssr))
+        if not self.quiet and time.perf_counter() - self.begin > 1.0:
+            print(f"  evaluation {len(self.losses):3d}  loss {float(ssr):.6e}", file=sys.stderr)
+
+
+def _summary(result, truth=None) -> str:
+    from ._params import param_names
+
+    names = param_names(result.params.num_lights)
+    from ._params import to_vector
+
+    values = to_vector(result.params)
+    errors = _flatten(result.stderr)
+    true = None if truth is None else to_vector(truth)
+    lines = [f"{'parameter':<10} {'estimate':>12} {'± stderr':>12}"
+             + (f" {'truth':>12}" if true is not None else "")]
+    for i, name in enumerate(names):
+        err = errors[i]
+        err_text = "undetermined" if err is None or err == float("inf") else f"{err:.3g}"
+        line = f"{name:<10} {float(values[i]):>12.6g} {err_text:>12}"
+        if true is not None:
+            line += f" {float(true[i]):>12.6g}"
+        lines.append(line)
+    status = "converged" if result.converged else f"NOT converged ({result.result})"
+    lines.append(f"rmse {result.rmse:.4g}, {result.steps} steps, {status}; "
+                 f"{result.pixels['used']} pixels used")
+    lines += [f"gauge: {g}" for g in result.identifiability.gauges]
+    lines += [f"warning: {w}" for w in result.warnings]
+    return "\n".join(lines)
+
+
+def _flatten(stderr: dict) -> list:
+    out = list(stderr["ra"]) + list(stderr["rd"]) + list(stderr["rs"]) + [stderr["h"]]
+    out += list(stderr["Ia"])
+    for row in stderr["IL"]:
+        out += list(row)
+    return out
+
+
+def run_fit(args) -> int:
+    import phongfit
+
+    from ._imageio import atomic_write_text
+
+    dataset = phongfit.load_dataset(args.dataset)
+    progress = _Progress(args.quiet)
+    result = phongfit.fit(dataset, known=_parse_known(args.known), solver=args.solver,
+                          gauge=not args.no_gauge, callback=progress)
+    doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
+           **result.to_dict(), "loss_history": progress.losses}
+    # The dataset is never written to: the default result goes to the working folder.
+    out = Path(args.out or "result.json")
+    atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
+    if not args.quiet:
+        print(_summary(result, dataset.truth))
+        print(f"result written to {out}")
+    if args.plot:
+        from ._plot import fit_figure
+
+        fit_figure(dataset, result, progress.losses, args.plot)
+    return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
+
+
+def run_render(args) -> int:
+    import phongfit
+
+    from ._imageio import write_image
+
+    dataset = phongfit.load_dataset(args.dataset)
+    params_path = Path(args.params)
+    if not params_path.is_file():
+        raise phongfit.InputError("the parameter file does not exist", file=str(params_path))
+    try:
+        doc = json.loads(params_path.read_text())
+    except json.JSONDecodeError as error:
+        raise phongfit.InputError(f"not valid JSON ({error})", file=str(params_path)) from None
+    params = phongfit.PhongParams.from_dict(doc.get("params", doc) if isinstance(doc, dict)
+                                            else doc, source=str(params_path))
+    out = Path(args.out)
+    for entry in dataset.images:
+        name = Path(entry.file)
+        if args.format:
+            name = name.with_suffix("." + args.format)
+        image = phongfit.render(params, dataset.scene, lights=entry.lights)
+        encoding = args.encoding or entry.encoding
+        integer = name.suffix.lower() == ".png"
+        bits = _source_bits(dataset.path / entry.file) if not args.format else None
+        write_image(out / name, image, encoding=encoding,
+                    bits=bits or (16 if integer else None))
+        if not args.quiet:
+            print(f"wrote {out / name}")
+    return EXIT_OK
+
+
+def _source_bits(path: Path):
+    from ._imageio import read_raw
+
+    _, full_range = read_raw(path)
+    return {255: 8, 65535: 16}.get(full_range)
+
+
+def run_check(args) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+
+    import phongfit
+
+    from ._fit import _fit_data, _lights_per_image
+    from ._identify import analyse
+    from ._known import parse_known
+    from ._solve import start_normal_matrix
+
+    dataset = phongfit.load_dataset(args.dataset)
+    scene = dataset.scene
+    known = {**dataset.known, **_parse_known(args.known)}
+    values, free = parse_known(known, scene.num_lights)
+    lights_on = _lights_per_image([e.lights for e in dataset.images], len(dataset.images),
+                                  scene.num_lights)
+    data, counts, _ = _fit_data(scene, [e.pixels for e in dataset.images], lights_on, values,
+                                free, None, 1.0)
+    phi0, jtj = start_normal_matrix(data)
+    tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
+    report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free, lights_on.any(0), tol=tol,
+                        gauge=True)
+    print(f"dataset {dataset.path}: {len(dataset.images)} image(s), {scene.num_lights} "
+          f"light(s), {int(np.asarray(scene.gbuffer.mask).sum())} masked pixels "
+          f"({counts['saturated']} saturated, {counts['nonfinite']} non-finite)")
+    fitted = [n for n, f in zip(phongfit.param_names(scene.num_lights), free) if f]
+    print(f"to fit: {len(fitted)} values; known: {sorted(known) or 'nothing'}")
+    for gauge in report.gauges:
+        print(f"gauge needed: {gauge}")
+    for message in report.messages:
+        print(f"not determined: {message}")
+    if report.determined and not report.gauges:
+        print("every parameter is determined by the data")
+    return EXIT_OK if report.determined else EXIT_NOT_DETERMINED
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="phongfit", description=__doc__.splitlines()[0])
+    parser.add_argument("--float32", action="store_true",
+                        help="compute in float32 (default: float64)")
+    parser.add_argument("--version", action="store_true", help="print the version")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    fit = commands.add_parser("fit", help="fit a dataset and write the result JSON")
+    fit.add_argument("dataset")
+    fit.add_argument("--out", help="result file (default: result.json)")
+    fit.add_argument("--known", action="append", metavar="KEY=VALUE",
+                     help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
+    fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
+                                                        "bfgs"])
+    fit.add_argument("--no-gauge", action="store_true",
+                     help="report undetermined directions instead of applying gauges")
+    fit.add_argument("--plot", metavar="FIG.png",
+                     help="figure: observed | fitted | residual, and loss per step")
+    fit.add_argument("--quiet", action="store_true")
+    fit.set_defaults(run=run_fit)
+    render = commands.add_parser("render", help="render a dataset's images with parameters")
+    render.add_argument("dataset")
+    render.add_argument("--params", required=True, help="parameter JSON (or a result JSON)")
+    render.add_argument("--out", required=True, help="output folder")
+    render.add_argument("--format", choices=["png", "tif", "exr", "npy"])
+    render.add_argument("--encoding", choices=["srgb", "linear"])
+    render.add_argument("--quiet", action="store_true")
+    render.set_defaults(run=run_render)
+    check = commands.add_parser("check", help="validate a dataset; say what it determines")
+    check.add_argument("dataset")
+    check.add_argument("--known", action="append", metavar="KEY=VALUE")
+    check.set_defaults(run=run_check)
+    for plugin in entry_points(group="phongfit.commands"):
+        plugin.load()(commands)
+    return parser
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        import phongfit
+
+        print(phongfit.__version__)
+        return EXIT_OK
+    if not getattr(args, "run", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    _setup_jax(args.float32)
+    from ._errors import InputError
+
+    # SIGTERM unwinds like Ctrl-C, so temporary files are removed and no result is half-written.
+    signal.signal(signal.SIGTERM, _interrupt)
+
+    try:
+        return args.run(args)
+    except InputError as error:
+        print(f"phongfit: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("phongfit: interrupted; no result was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

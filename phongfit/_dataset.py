@@ -1,0 +1,263 @@
+"""The on-disk dataset format, version 1 (docs/dataset-format.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ._errors import InputError
+from ._imageio import FORMATS, read_image, write_image
+from ._known import parse_known
+from ._params import PhongParams
+from ._render import lights_on_vector
+from ._scene import DirectionalLight, DistantCamera, EyeCamera, GBuffer, PointLight, Scene
+
+SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
+              "model"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageEntry:
+    """One observed image: its file, the lights that were on (None: all), its encoding and
+    its linear `(H, W, 3)` pixels."""
+
+    file: str
+    lights: tuple[int, ...] | None
+    encoding: str
+    pixels: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """A loaded dataset: the scene, the observed images, the known values, the truth."""
+
+    path: Path
+    scene: Scene
+    images: tuple[ImageEntry, ...]
+    known: dict
+    truth: PhongParams | None
+    encoding: str | None
+
+
+def _fail(message, field=None, file="scene.json"):
+    raise InputError(message, file=file, field=field)
+
+
+def _read_json(path: Path):
+    if not path.is_file():
+        _fail("the file does not exist", file=str(path))
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        _fail(f"not valid JSON ({error})", file=str(path))
+
+
+def _camera(data, file):
+    if not isinstance(data, dict) or len({"eye", "view_dir"} & set(data)) != 1:
+        _fail('expected {"eye": [x, y, z]} or {"view_dir": [x, y, z]}', "camera", file)
+    try:
+        return EyeCamera(data["eye"]) if "eye" in data else DistantCamera(data["view_dir"])
+    except InputError as error:
+        _fail(error.message, error.field, file)
+
+
+def _lights(data, file):
+    if not isinstance(data, list) or not data:
+        _fail("expected a non-empty list of lights", "lights", file)
+    lights = []
+    for k, light in enumerate(data):
+        field = f"lights[{k}]"
+        kind = light.get("type") if isinstance(light, dict) else None
+        need = {"point": "position", "directional": "direction"}.get(kind)
+        if need is None:
+            _fail('expected an object with "type": "point" or "directional"', field, file)
+        if need not in light:
+            _fail(f'a {kind} light needs "{need}": [x, y, z]', field, file)
+        try:
+            lights.append(PointLight(light[need]) if kind == "point"
+                          else DirectionalLight(light[need]))
+        except InputError as error:
+            _fail(error.message, f"{field}.{need}", file)
+    return lights
+
+
+def _gbuffer(path: Path, num_lights: int):
+    if not path.is_file():
+        _fail("the G-buffer file does not exist", file=str(path))
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        _fail(f"cannot read the G-buffer ({error})", file=str(path))
+    for name in ("position", "normal", "mask"):
+        if name not in arrays:
+            _fail(f"missing array '{name}' (has {sorted(arrays)})", file=str(path))
+    vis = arrays.get("visibility")
+    if vis is not None and (vis.ndim != 3 or vis.shape[-1] != num_lights):
+        _fail(f"expected shape (H, W, {num_lights}) (one layer per light), got {vis.shape}",
+              "visibility", str(path))
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gbuffer = GBuffer(arrays["position"], arrays["normal"], arrays["mask"], vis)
+        for warning in caught:
+            warnings.warn(f"{path}: {warning.message}", stacklevel=4)
+        return gbuffer
+    except InputError as error:
+        _fail(error.message, error.field, str(path))
+
+
+def _entries(data, file, num_lights):
+    if "images" in data and "image" in data:
+        _fail('give either "images" or the shorthand "image", not both', "images", file)
+    if "image" in data:
+        if not isinstance(data["image"], str):
+            _fail("expected a file name", "image", file)
+        return [{"file": data["image"]}]
+    entries = data.get("images")
+    if not isinstance(entries, list) or not entries:
+        _fail('expected a non-empty list "images" (or the shorthand "image")', "images", file)
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            _fail('expected an object with "file"', f"images[{i}]", file)
+        if "lights" in entry:
+            try:
+                lights_on_vector(entry["lights"], num_lights)
+            except (InputError, TypeError):
+                _fail(f"expected a list of light indices 0 to {num_lights - 1}, got "
+                      f"{entry['lights']!r}", f"images[{i}].lights", file)
+    return entries
+
+
+def _encoding(value, field, file):
+    if value not in (None, "srgb", "linear"):
+        _fail(f'expected "srgb" or "linear", got {value!r}', field, file)
+    return value
+
+
+def load_dataset(path) -> Dataset:
+    """Load and validate a dataset folder (format version 1).
+
+    Raises `InputError` naming the file, the field and what was expected."""
+    root = Path(path)
+    if not root.is_dir():
+        raise InputError("the dataset folder does not exist", file=str(root))
+    file = str(root / "scene.json")
+    data = _read_json(root / "scene.json")
+    if not isinstance(data, dict):
+        _fail("expected a JSON object", file=file)
+    extra = sorted(set(data) - SCENE_KEYS)
+    if extra:
+        warnings.warn(f"{file}: unknown keys {extra} are ignored", stacklevel=2)
+    if "camera" not in data or "lights" not in data:
+        _fail('needs "camera" and "lights"', file=file)
+    camera = _camera(data["camera"], file)
+    lights = _lights(data["lights"], file)
+    gbuffer_name = data.get("gbuffer", "gbuffer.npz")
+    if not isinstance(gbuffer_name, str):
+        _fail("expected a file name", "gbuffer", file)
+    gbuffer = _gbuffer(root / gbuffer_name, len(lights))
+    scene = Scene(camera, lights, gbuffer)
+    default_encoding = _encoding(data.get("encoding"), "encoding", file)
+    images = []
+    for i, entry in enumerate(_entries(data, file, len(lights))):
+        encoding = _encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
+                             file)
+        pixels = read_image(root / entry["file"], encoding)
+        if pixels.shape[:2] != gbuffer.shape:
+            _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, the G-buffer is "
+                  f"{gbuffer.shape[0]}x{gbuffer.shape[1]}", file=str(root / entry["file"]))
+        lights_on = entry.get("lights")
+        images.append(ImageEntry(entry["file"], None if lights_on is None else tuple(lights_on),
+                                 encoding or _default_encoding(entry["file"]), pixels))
+    known = data.get("known") or {}
+    parse_known(known, len(lights), source=file)
+    truth = None
+    if (root / "truth.json").is_file():
+        truth = PhongParams.from_dict(_read_json(root / "truth.json"),
+                                      source=str(root / "truth.json"))
+    return Dataset(root, scene, tuple(images), known, truth, default_encoding)
+
+
+def _default_encoding(file: str) -> str:
+    return "srgb" if Path(file).suffix.lower() == ".png" else "linear"
+
+
+def scene_json(scene: Scene) -> tuple[dict, list]:
+    """The spec's `camera` and `lights` JSON of a `Scene`."""
+    floats = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
+    camera = ({"eye": floats(scene.camera.eye)} if isinstance(scene.camera, EyeCamera)
+              else {"view_dir": floats(scene.camera.view_dir)})
+    lights = [{"type": "point", "position": floats(li.position)} if isinstance(li, PointLight)
+              else {"type": "directional", "direction": floats(li.direction)}
+              for li in scene.lights]
+    return camera, lights
+
+
+def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
+                 encoding: str = "srgb", bits: int | None = 16, known=None,
+                 truth: PhongParams | None = None, overwrite: bool = False) -> Path:
+    """Write a dataset folder: scene.json, gbuffer.npz, the images and truth.json.
+
+    **Arguments:**
+
+    - `images`: linear `(H, W, 3)` arrays; `lights`: per image, the lights on (None: all).
+    - `files`: file names (default `image_000.png`, ...); the suffix picks the format.
+    - `encoding`, `bits`: how integer files are stored (see `write_image`).
+    - `known`, `truth`: known values and the true parameters, if any.
+
+    The folder is written beside its destination and renamed into place, so a reader never
+    sees half a dataset."""
+    root = Path(path)
+    if root.exists() and any(root.iterdir()) and not overwrite:
+        raise InputError("the folder exists and is not empty (pass overwrite=True)",
+                         file=str(root))
+    images = list(images)
+    files = files or [f"image_{i:03d}.png" for i in range(len(images))]
+    lights = lights or [None] * len(images)
+    for name in files:
+        if Path(name).suffix.lower().lstrip(".") not in FORMATS:
+            raise InputError(f"unsupported image format for {name!r}", field="files")
+    camera, light_json = scene_json(scene)
+    entries = []
+    for name, on in zip(files, lights):
+        entry = {"file": name}
+        if on is not None:
+            entry["lights"] = [int(k) for k in on]
+        entries.append(entry)
+    doc = {"format": 1, "camera": camera, "lights": light_json, "gbuffer": "gbuffer.npz",
+           "images": entries, "encoding": encoding}
+    if known:
+        doc["known"] = known
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
+    try:
+        g = scene.gbuffer
+        arrays = {"position": np.asarray(g.position), "normal": np.asarray(g.normal),
+                  "mask": np.asarray(g.mask)}
+        if g.visibility is not None:
+            arrays["visibility"] = np.asarray(g.visibility)
+        np.savez_compressed(tmp / "gbuffer.npz", **arrays)
+        for name, image in zip(files, images):
+            is_int = Path(name).suffix.lower() == ".png"
+            write_image(tmp / name, image, encoding=encoding if is_int else "linear",
+                        bits=bits if is_int else None)
+        if not any(Path(n).suffix.lower() == ".png" for n in files):
+            doc.pop("encoding")
+        (tmp / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
+        if truth is not None:
+            (tmp / "truth.json").write_text(json.dumps(truth.to_dict(), indent=2) + "\n")
+        if root.exists():
+            shutil.rmtree(root)
+        tmp.rename(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return root

@@ -1,0 +1,156 @@
+"""Reading and writing observed images: PNG (8/16-bit, via pypng, at full depth), TIFF
+(8/16-bit and float, via tifffile), EXR (float, via OpenEXR) and NPY."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import png
+import tifffile
+
+from ._errors import InputError
+from ._srgb import srgb_decode, srgb_encode
+
+FORMATS = ("png", "tif", "tiff", "exr", "npy")
+
+
+def _read_png(path: Path):
+    width, height, rows, info = png.Reader(filename=str(path)).asDirect()
+    planes, depth = info["planes"], info["bitdepth"]
+    dtype = np.uint16 if depth > 8 else np.uint8
+    array = np.vstack([np.asarray(row, dtype) for row in rows]).reshape(height, width, planes)
+    return array, 2**depth - 1
+
+
+def _read_exr(path: Path):
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as exr:
+        channels = exr.channels()
+        for name in ("RGBA", "RGB"):
+            if name in channels:
+                return np.asarray(channels[name].pixels, np.float64), None
+        if all(c in channels for c in "RGB"):
+            return np.stack([np.asarray(channels[c].pixels, np.float64) for c in "RGB"],
+                            -1), None
+        if "Y" in channels:
+            return np.asarray(channels["Y"].pixels, np.float64)[..., None], None
+    raise InputError(f"no RGB or Y channels (found {sorted(channels)})", file=str(path))
+
+
+def read_raw(path) -> tuple[np.ndarray, int | None]:
+    """`(pixels, full_range)`: the stored values, and 255/65535 for integer files (None for
+    float files)."""
+    path = Path(path)
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in FORMATS:
+        raise InputError(f"unsupported image format '.{suffix}' (expected one of "
+                         f"{', '.join('.' + f for f in FORMATS)})", file=str(path))
+    if not path.is_file():
+        raise InputError("the image file does not exist", file=str(path))
+    try:
+        if suffix == "png":
+            return _read_png(path)
+        if suffix == "exr":
+            return _read_exr(path)
+        array = (np.load(path, allow_pickle=False) if suffix == "npy"
+                 else tifffile.imread(path))
+    except InputError:
+        raise
+    except Exception as error:  # every reader has its own errors for a broken file
+        raise InputError(f"cannot read the image ({type(error).__name__}: {error})",
+                         file=str(path)) from None
+    if array.dtype.kind in "ui":
+        if array.dtype.itemsize > 2:
+            raise InputError(f"integer images must be 8 or 16 bit, got {array.dtype}",
+                             file=str(path))
+        return array, int(np.iinfo(array.dtype).max)
+    if array.dtype.kind != "f":
+        raise InputError(f"unsupported pixel type {array.dtype}", file=str(path))
+    return array.astype(np.float64), None
+
+
+def read_image(path, encoding: str | None = None) -> np.ndarray:
+    """A linear `(H, W, 3)` float64 image. Integer files are scaled by their full range and,
+    unless `encoding` says `"linear"`, sRGB-decoded; float files are linear unless `encoding`
+    says `"srgb"`. Grey images are repeated to RGB; an alpha channel is ignored."""
+    raw, full_range = read_raw(path)
+    if raw.ndim == 2:
+        raw = raw[..., None]
+    if raw.ndim != 3 or raw.shape[2] not in (1, 2, 3, 4):
+        raise InputError(f"expected a grey, RGB or RGBA image, got shape {raw.shape}",
+                         file=str(path))
+    colour = raw[..., :1] if raw.shape[2] in (1, 2) else raw[..., :3]
+    values = colour.astype(np.float64) / (full_range or 1)
+    encoding = encoding or ("srgb" if full_range else "linear")
+    if encoding == "srgb":
+        values = srgb_decode(values)
+    return np.repeat(values, 3, axis=2) if values.shape[2] == 1 else values
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename over `path`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    _atomic_write(Path(path), lambda tmp: tmp.write_text(text))
+
+
+def write_image(path, linear: np.ndarray, *, encoding: str | None = None,
+                bits: int | None = None) -> None:
+    """Write a linear `(H, W, 3)` image. PNG/TIFF with `bits` 8 or 16 are quantised (sRGB
+    encoded unless `encoding="linear"`); TIFF without `bits`, EXR and NPY store float32/64
+    linear values (or sRGB-encoded floats if `encoding="srgb"`)."""
+    path = Path(path)
+    suffix = path.suffix.lower().lstrip(".")
+    linear = np.asarray(linear, np.float64)
+    if suffix == "png" and bits is None:
+        bits = 16
+    if bits is not None:
+        encoding = encoding or "srgb"
+        values = np.clip(linear, 0, 1)
+        values = srgb_encode(values) if encoding == "srgb" else values
+        dtype = {8: np.uint8, 16: np.uint16}[bits]
+        stored = np.round(values * (2**bits - 1)).astype(dtype)
+    else:
+        stored = srgb_encode(linear) if encoding == "srgb" else linear
+    if suffix == "png":
+        if bits is None:
+            raise InputError("PNG images are integer: give bits=8 or 16", file=str(path))
+        height, width, _ = stored.shape
+        writer = png.Writer(width, height, greyscale=False, bitdepth=bits)
+        _atomic_write(path, lambda tmp: _write_png(tmp, writer, stored))
+    elif suffix in ("tif", "tiff"):
+        data = stored if bits else stored.astype(np.float32)
+        _atomic_write(path, lambda tmp: tifffile.imwrite(tmp, data))
+    elif suffix == "exr":
+        _atomic_write(path, lambda tmp: _write_exr(tmp, stored.astype(np.float32)))
+    elif suffix == "npy":
+        _atomic_write(path, lambda tmp: np.save(tmp, stored))
+    else:
+        raise InputError(f"unsupported image format '.{suffix}'", file=str(path))
+
+
+def _write_png(tmp: Path, writer, stored: np.ndarray) -> None:
+    with open(tmp, "wb") as handle:
+        writer.write(handle, stored.reshape(stored.shape[0], -1))
+
+
+def _write_exr(tmp: Path, pixels: np.ndarray) -> None:
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": pixels}) as exr:
+        exr.write(str(tmp))
