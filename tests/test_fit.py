@@ -1,0 +1,189 @@
+"""Parameter recovery, error bars, identifiability and compile-once behaviour of `fit`."""
+
+import jax
+import numpy as np
+import pytest
+
+import data_synth as ds
+import phongfit as pf
+from helpers import known_for, relative_error, scene, truth
+
+
+def _fit_noise_free(sc, params, lights=None, known_lights=(0,)):
+    per_image = lights or [None]
+    images = [pf.render(params, sc, lights=on) for on in per_image]
+    return pf.fit(sc, images, lights=per_image, known=known_for(params, known_lights))
+
+
+CASES = {
+    "sphere, point lights": dict(),
+    "plane and sphere": dict(shape="plane-sphere"),
+    "distant viewer, directional lights": dict(camera=ds.Orthographic((0.2, 0.3, 1.0)),
+                                               light_kind="directional"),
+    "cylinder": dict(shape="cylinder"),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_noise_free_recovery(case):
+    sc = scene(**CASES[case])
+    params = truth()
+    result = _fit_noise_free(sc, params)
+    assert result.converged and result.ok
+    assert relative_error(result.params, params).max() < 1e-6
+
+
+def test_several_images_with_different_lights():
+    sc = scene()
+    params = truth()
+    result = _fit_noise_free(sc, params, lights=[[0], [1, 2], [0, 2]])
+    assert result.ok
+    assert relative_error(result.params, params).max() < 1e-6
+
+
+def test_every_solver_recovers():
+    sc = scene()
+    params = truth()
+    image = pf.render(params, sc)
+    for solver in ("gauss-newton", "dogleg"):
+        result = pf.fit(sc, image, known=known_for(params), solver=solver)
+        assert result.converged, solver
+        assert relative_error(result.params, params).max() < 1e-6, solver
+
+
+def test_second_fit_of_the_same_shapes_does_not_compile_again():
+    sc = scene()
+    params = truth()
+    known = known_for(params)
+    pf.fit(sc, pf.render(params, sc), known=known)
+    compiles = []
+    listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        other = truth(rd=[0.3, 0.5, 0.6], h=12.0)
+        result = pf.fit(sc, pf.render(other, sc), known=known_for(other))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert relative_error(result.params, other).max() < 1e-6
+    assert not [e for e in compiles if "compile" in e and "backend" in e], compiles
+
+
+def test_errors_are_within_four_standard_errors_and_calibrated():
+    sc = scene()
+    params = truth()
+    clean = np.asarray(pf.render(params, sc))
+    mask = np.asarray(sc.gbuffer.mask)[..., None]
+    rng = np.random.default_rng(1)
+    estimates, errors = [], []
+    for _ in range(60):
+        noisy = clean + mask * rng.normal(0, 0.01, clean.shape)
+        result = pf.fit(sc, noisy, known=known_for(params))
+        assert result.ok
+        estimates.append(np.asarray(pf._params.to_vector(result.params)))
+        errors.append(np.sqrt(np.diag(result.covariance)))
+    estimates, errors = np.array(estimates), np.array(errors)
+    fitted = errors[0] > 0
+    true = np.asarray(pf._params.to_vector(params))
+    assert np.all(np.abs(estimates - true)[:, fitted] <= 4 * errors[:, fitted])
+    spread = estimates[:, fitted].std(axis=0, ddof=1)
+    reported = errors[:, fitted].mean(axis=0)
+    assert np.all(np.abs(reported / spread - 1) < 0.3), reported / spread
+
+
+def test_nothing_known_names_the_products_and_applies_gauges():
+    sc = scene()
+    params = truth()
+    result = pf.fit(sc, pf.render(params, sc))
+    report = result.identifiability
+    assert result.converged and report.determined
+    text = " ".join(report.gauges)
+    assert "Ia*ra" in text and "IL*rd" in text and len(report.gauges) == 6
+    fitted = result.params
+    # The gauge is exact: the same images, Ia = 1 and IL[0] = 1.
+    np.testing.assert_allclose(np.asarray(fitted.Ia), 1.0)
+    np.testing.assert_allclose(np.asarray(fitted.IL[0]), 1.0)
+    np.testing.assert_allclose(np.asarray(fitted.ra), np.asarray(params.Ia * params.ra),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(fitted.rd), np.asarray(params.IL[0] * params.rd),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(pf.render(fitted, sc)),
+                               np.asarray(pf.render(params, sc)), atol=1e-10)
+
+
+def test_without_gauges_the_products_are_reported_undetermined():
+    sc = scene()
+    params = truth()
+    result = pf.fit(sc, pf.render(params, sc), gauge=False)
+    report = result.identifiability
+    assert not report.determined and not result.ok
+    assert {"Ia.r", "ra.r", "IL[0].r", "rd.r"} <= set(report.undetermined)
+    assert result.stderr["Ia"][0] is None
+
+
+def test_ia_and_one_intensity_known_determine_everything():
+    sc = scene()
+    params = truth()
+    result = _fit_noise_free(sc, params)
+    assert result.identifiability.determined and not result.identifiability.gauges
+    assert all(v is not None for v in np.ravel(result.stderr["IL"]))
+
+
+def test_unseen_highlight_leaves_rs_and_h_undetermined():
+    sc = scene()
+    params = truth(h=35.0)
+    # A mask that removes every pixel with a visible highlight.
+    geometry = pf.shading_geometry(sc)
+    spec = np.zeros(sc.gbuffer.shape[0] * sc.gbuffer.shape[1])
+    spec[np.asarray(geometry.index)[np.asarray(geometry.valid)]] = np.asarray(
+        geometry.specular(35.0)).max(1)[np.asarray(geometry.valid)]
+    usable = (spec == 0).reshape(sc.gbuffer.shape)
+    result = pf.fit(sc, pf.render(params, sc), known=known_for(params), mask=usable)
+    report = result.identifiability
+    assert not report.determined
+    assert {"rs.r", "h"} & set(report.undetermined)
+    assert any("highlight" in m for m in report.messages)
+
+
+def test_saturated_and_nonfinite_pixels_are_left_out_and_counted():
+    sc = scene()
+    params = truth()
+    image = np.array(pf.render(params, sc))
+    rows, cols = np.nonzero(np.asarray(sc.gbuffer.mask))
+    image[rows[0], cols[0]] = np.nan
+    image[rows[1], cols[1], 0] = 1.5
+    result = pf.fit(sc, image, known=known_for(params))
+    assert result.pixels["nonfinite"] == 1 and result.pixels["saturated"] == 1
+    assert relative_error(result.params, params).max() < 1e-6
+
+
+# Random problems are linear float (HDR) data in the issue's ranges, with values above 1 that
+# are not saturated, so the saturation rule is switched off for them.
+def test_random_problems_reach_the_global_optimum():
+    failures = []
+    for seed in range(12):
+        problem = ds.random_problem(seed, num_lights=3, shape="sphere")
+        result = pf.fit(problem.scene, problem.images, known=problem.known, saturation=None)
+        if not (result.converged and relative_error(result.params, problem.truth).max() < 1e-5):
+            failures.append(seed)
+    assert not failures
+
+
+@pytest.mark.slow
+def test_random_problems_reach_the_global_optimum_99_percent():
+    ok = 0
+    total = 200
+    for seed in range(total):
+        problem = ds.random_problem(1000 + seed)
+        result = pf.fit(problem.scene, problem.images, known=problem.known, saturation=None)
+        ok += result.converged and relative_error(result.params, problem.truth).max() < 1e-5
+    assert ok >= 0.99 * total, ok
+
+
+def test_result_json_round_trips():
+    sc = scene()
+    params = truth()
+    result = _fit_noise_free(sc, params)
+    doc = result.to_dict()
+    back = pf.PhongParams.from_dict(doc["params"])
+    np.testing.assert_array_equal(np.asarray(pf._params.to_vector(back)),
+                                  np.asarray(pf._params.to_vector(result.params)))
