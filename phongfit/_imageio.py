@@ -134,7 +134,7 @@ def write_image(path, linear: np.ndarray, *, encoding: str | None = None,
         _atomic_write(path, lambda tmp: _write_png(tmp, writer, stored))
     elif suffix in ("tif", "tiff"):
         data = stored if bits else stored.astype(np.float32)
-        _atomic_write(path, lambda tmp: tifffile.imwrite(tmp, data))
+        _atomic_write(path, lambda tmp: tifffile.imwrite(tmp, data, photometric="rgb"))
     elif suffix == "exr":
         _atomic_write(path, lambda tmp: _write_exr(tmp, stored.astype(np.float32)))
     elif suffix == "npy":

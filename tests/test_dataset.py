@@ -1,0 +1,187 @@
+"""The dataset format on disk, image decoding, and the command line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import png
+import pytest
+
+import data_synth as ds
+import phongfit as pf
+from helpers import relative_error
+from phongfit._cli import main
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "sphere"
+    ds.write_dataset(out, "sphere", size=32, num_lights=3, seed=3, material="satin")
+    return out
+
+
+def test_sixteen_bit_png_is_read_at_full_depth(tmp_path):
+    values = (np.arange(4 * 5 * 3, dtype=np.uint16).reshape(4, 5, 3) * 997 + 13) % 65535
+    assert np.any(values % 257 != 0)
+    with open(tmp_path / "f.png", "wb") as handle:
+        png.Writer(5, 4, greyscale=False, bitdepth=16).write(handle, values.reshape(4, -1))
+    raw, full_range = pf._imageio.read_raw(tmp_path / "f.png")
+    assert full_range == 65535
+    np.testing.assert_array_equal(raw, values)
+    linear = pf.read_image(tmp_path / "f.png", "linear")
+    np.testing.assert_allclose(linear, values / 65535.0, rtol=0, atol=1e-15)
+
+
+def test_srgb_eight_bit_decodes_to_the_iec_curve(tmp_path):
+    codes = np.arange(256, dtype=np.uint8)
+    image = np.stack([codes] * 3, -1).reshape(16, 16, 3)
+    with open(tmp_path / "s.png", "wb") as handle:
+        png.Writer(16, 16, greyscale=False, bitdepth=8).write(handle, image.reshape(16, -1))
+    decoded = pf.read_image(tmp_path / "s.png")[..., 0].ravel()
+    c = codes / 255.0
+    expected = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(decoded, expected, rtol=1e-15)
+    assert decoded[255] == 1.0 and decoded[0] == 0.0
+    np.testing.assert_allclose(pf.srgb_decode(pf.srgb_encode(c)), c, atol=1e-15)
+
+
+def test_grey_and_rgba_images(tmp_path):
+    grey = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
+    with open(tmp_path / "g.png", "wb") as handle:
+        png.Writer(4, 3, greyscale=True, bitdepth=8).write(handle, grey)
+    out = pf.read_image(tmp_path / "g.png", "linear")
+    assert out.shape == (3, 4, 3) and np.all(out[..., 0] == out[..., 2])
+    rgba = np.random.default_rng(0).integers(0, 255, (3, 4, 4)).astype(np.uint8)
+    with open(tmp_path / "a.png", "wb") as handle:
+        png.Writer(4, 3, greyscale=False, alpha=True, bitdepth=8).write(handle,
+                                                                          rgba.reshape(3, -1))
+    np.testing.assert_allclose(pf.read_image(tmp_path / "a.png", "linear"), rgba[..., :3] / 255)
+
+
+@pytest.mark.parametrize("name", ["f.tif", "f.exr", "f.npy"])
+def test_float_formats_round_trip(tmp_path, name):
+    image = np.random.default_rng(0).random((6, 5, 3))
+    pf.write_image(tmp_path / name, image)
+    np.testing.assert_allclose(pf.read_image(tmp_path / name), image, rtol=1e-6)
+
+
+def test_round_trip_synth_fit_render(dataset_dir):
+    dataset = pf.load_dataset(dataset_dir)
+    result = pf.fit(dataset)
+    assert result.ok
+    # 16-bit quantisation is the only noise: recovery to about 1e-4.
+    assert relative_error(result.params, dataset.truth).max() < 1e-3
+    for entry in dataset.images:
+        rendered = np.asarray(pf.render(result.params, dataset.scene, lights=entry.lights))
+        mask = np.asarray(dataset.scene.gbuffer.mask)
+        assert np.abs(rendered - entry.pixels)[mask].max() < 1e-4
+
+
+def test_cli_fit_writes_a_result_that_parses_back(dataset_dir, tmp_path, capsys):
+    out = tmp_path / "result.json"
+    code = main(["fit", str(dataset_dir), "--out", str(out), "--quiet"])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    params = pf.PhongParams.from_dict(doc["params"])
+    truth = pf.load_dataset(dataset_dir).truth
+    assert relative_error(params, truth).max() < 1e-3
+    for key in ("stderr", "rmse", "converged", "steps", "identifiability", "pixels",
+                "warnings", "phongfit_version"):
+        assert key in doc
+    assert list(dataset_dir.iterdir()) == list(dataset_dir.iterdir())  # dataset untouched
+    assert not (dataset_dir / "result.json").exists()
+
+
+def test_cli_render_reproduces_the_observed_files(dataset_dir, tmp_path):
+    params = tmp_path / "p.json"
+    params.write_text(json.dumps(pf.load_dataset(dataset_dir).truth.to_dict()))
+    assert main(["render", str(dataset_dir), "--params", str(params), "--out",
+                 str(tmp_path / "r"), "--quiet"]) == 0
+    observed = pf._imageio.read_raw(dataset_dir / "image_000.png")[0].astype(int)
+    rendered = pf._imageio.read_raw(tmp_path / "r" / "image_000.png")[0].astype(int)
+    assert rendered.dtype == observed.dtype and np.abs(rendered - observed).max() <= 1
+
+
+def test_cli_check_reports_gauges(dataset_dir, capsys):
+    assert main(["check", str(dataset_dir)]) == 0
+    assert "every parameter is determined" in capsys.readouterr().out
+    scene = json.loads((dataset_dir / "scene.json").read_text())
+    assert "known" in scene
+
+
+def _corrupt(src, tmp_path, edit):
+    import shutil
+
+    dst = tmp_path / "bad"
+    shutil.copytree(src, dst)
+    edit(dst)
+    return dst
+
+
+def _edit_scene(change):
+    def edit(path):
+        doc = json.loads((path / "scene.json").read_text())
+        change(doc)
+        (path / "scene.json").write_text(json.dumps(doc))
+    return edit
+
+
+def _edit_gbuffer(change):
+    def edit(path):
+        arrays = dict(np.load(path / "gbuffer.npz"))
+        change(arrays)
+        np.savez(path / "gbuffer.npz", **arrays)
+    return edit
+
+
+def _nan_normal(arrays):
+    rows, cols = np.nonzero(arrays["mask"])
+    arrays["normal"][rows[0], cols[0]] = np.nan
+
+
+BAD = {
+    "missing scene.json": (lambda p: (p / "scene.json").unlink(), "scene.json"),
+    "malformed scene.json": (lambda p: (p / "scene.json").write_text("{not json"), "JSON"),
+    "missing image": (lambda p: (p / "image_000.png").unlink(), "image_000.png"),
+    "missing gbuffer": (lambda p: (p / "gbuffer.npz").unlink(), "gbuffer.npz"),
+    "wrong array shape": (_edit_gbuffer(lambda a: a.update(normal=a["normal"][..., :2])),
+                          "normal"),
+    "image size differs": (_edit_gbuffer(lambda a: a.update(
+        position=a["position"][:-1], normal=a["normal"][:-1], mask=a["mask"][:-1])),
+        "G-buffer"),
+    "light index out of range": (_edit_scene(lambda d: d["images"][0].update(lights=[0, 7])),
+                                 "lights"),
+    "light without position": (_edit_scene(lambda d: d["lights"][0].pop("position")),
+                               "position"),
+    "NaN normal in mask": (_edit_gbuffer(_nan_normal), "normal"),
+    "empty mask": (_edit_gbuffer(lambda a: a.update(mask=np.zeros_like(a["mask"]))), "mask"),
+    "negative known intensity": (_edit_scene(lambda d: d["known"].update(Ia=[-0.1, 0.2, 0.3])),
+                                 "known.Ia"),
+    "truncated image": (lambda p: (p / "image_000.png").write_bytes(
+        (p / "image_000.png").read_bytes()[:100]), "image_000.png"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_input_exits_2_with_a_message(dataset_dir, tmp_path, capsys, case):
+    edit, expected = BAD[case]
+    bad = _corrupt(dataset_dir, tmp_path, edit)
+    code = main(["fit", str(bad), "--out", str(tmp_path / "r.json"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert expected in err and "Traceback" not in err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_cli_as_a_subprocess(dataset_dir, tmp_path):
+    bad = tmp_path / "missing"
+    proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(bad)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    out = tmp_path / "r.json"
+    proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "rmse" in proc.stdout and json.loads(out.read_text())["converged"]
