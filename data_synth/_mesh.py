@@ -38,10 +38,15 @@ def implicit_mesh(function, bounds: float = 1.5, resolution: int = 64) -> Mesh:
     axis = np.linspace(-bounds, bounds, resolution)
     x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
     step = axis[1] - axis[0]
-    verts, faces, normals, _ = measure.marching_cubes(
-        function(x, y, z), level=0.0, spacing=(step, step, step), gradient_direction="ascent"
-    )
-    return Mesh(verts - bounds, faces[:, ::-1].copy(), _unit(normals))
+    verts, faces, _, _ = measure.marching_cubes(function(x, y, z), level=0.0,
+                                                spacing=(step, step, step))
+    verts = verts - bounds
+    # Normals from the function's own gradient (central differences): outwards for a function
+    # that is negative inside, whatever convention the mesher uses.
+    h = 1e-5
+    gradient = np.stack([(function(*(verts + h * e).T) - function(*(verts - h * e).T)) / (2 * h)
+                         for e in np.eye(3)], axis=-1)
+    return Mesh(verts, faces, _unit(gradient))
 
 
 def torus_function(major: float = 0.8, minor: float = 0.35):

@@ -115,6 +115,23 @@ def random_light(rng, *, kind="point", distance=4.0):
     return {"type": "point", "position": [float(x) for x in distance * direction]}
 
 
+def _lit_fraction(light, position, normal, mask) -> float:
+    if light["type"] == "point":
+        to_light = _unit(np.asarray(light["position"]) - position)
+    else:
+        to_light = np.broadcast_to(_unit(light["direction"]), position.shape)
+    return float(((np.sum(to_light * normal, -1) > 0) & mask).sum() / mask.sum())
+
+
+def _lit_random_light(rng, position, normal, mask, kind, minimum=0.1):
+    """A random light that lights at least `minimum` of the visible pixels."""
+    for _ in range(100):
+        light = random_light(rng, kind=kind)
+        if _lit_fraction(light, position, normal, mask) >= minimum:
+            return light
+    return light
+
+
 def make_scene(shape="sphere", *, size=64, num_lights=3, camera=None, seed=0,
                light_kind="point", highlight=True, shadows=False, mesh_path=None) -> SynthScene:
     """A synthetic scene; with `highlight`, the first light makes a visible highlight."""
@@ -127,7 +144,7 @@ def make_scene(shape="sphere", *, size=64, num_lights=3, camera=None, seed=0,
         if k == 0 and highlight:
             lights.append(highlight_light(rng, camera, position, normal, mask, kind=light_kind))
         else:
-            lights.append(random_light(rng, kind=light_kind))
+            lights.append(_lit_random_light(rng, position, normal, mask, light_kind))
     vis = shadow_visibility(shapes, position, normal, mask, lights) if shadows else None
     return SynthScene(camera.to_json(), tuple(lights), position, normal, mask, vis)
 

@@ -77,9 +77,11 @@ def best_h(data: FitData):
     fixed = _fixed_parts(data)
     grid = jnp.asarray(GRID, dtype=data.observed.dtype)
     ssr = jax.lax.map(lambda h: _linear_solve(data, fixed, h)[1], grid)
-    best = jnp.argmin(ssr)
-    low = jnp.log(grid[jnp.maximum(best - 1, 0)])
-    high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
+    # Refine the two best local minima of the grid: with many lights a wrong basin can
+    # come close to the right one on a coarse grid.
+    interior = jnp.concatenate([jnp.array([True]), ssr[1:] <= ssr[:-1]]) & jnp.concatenate(
+        [ssr[:-1] <= ssr[1:], jnp.array([True])])
+    ranked = jnp.argsort(jnp.where(interior, ssr, jnp.inf))
     cost = lambda t: _linear_solve(data, fixed, jnp.exp(t))[1]  # noqa: E731
 
     def golden(_, bracket):
@@ -89,8 +91,15 @@ def best_h(data: FitData):
         keep_left = cost(left) < cost(right)
         return jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
 
-    low, high = jax.lax.fori_loop(0, GOLDEN_STEPS, golden, (low, high))
-    return jnp.exp((low + high) / 2)
+    def refine(best):
+        low = jnp.log(grid[jnp.maximum(best - 1, 0)])
+        high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
+        low, high = jax.lax.fori_loop(0, GOLDEN_STEPS, golden, (low, high))
+        t = (low + high) / 2
+        return t, cost(t)
+
+    candidates, costs = jax.lax.map(refine, ranked[:2])
+    return jnp.exp(candidates[jnp.argmin(costs)])
 
 
 def start(data: FitData) -> jax.Array:
@@ -109,7 +118,9 @@ def _factor(x, data: FitData, h):
     free = np.asarray(data.free)
     num_lights = data.num_lights
     known = data.known
-    tiny = 1e-6
+    # A start at (nearly) zero would sit where the softplus map is flat; a floor keeps every
+    # free value where the solver can move it.
+    tiny = 1e-3 * jnp.max(jnp.abs(x))
     positive = lambda v: jnp.maximum(v, tiny)  # noqa: E731
     ambient = x[:, 0]
     diffuse = x[:, 1 : 1 + num_lights].T
@@ -148,6 +159,7 @@ def _factor(x, data: FitData, h):
     rs = scale(specular) if rs_free else known[6:9]
     rd, rs = positive(rd), positive(rs)
     il = (diffuse * rd + specular * rs) / (rd**2 + rs**2)
-    il = jnp.where(jnp.asarray(light_free)[:, None], positive(il), known[13:].reshape(-1, 3))
-    h = jnp.maximum(h, 1 + tiny)
+    il = jnp.maximum(il, 0.05 * jnp.max(il, axis=0, keepdims=True))
+    il = jnp.where(jnp.asarray(light_free)[:, None], il, known[13:].reshape(-1, 3))
+    h = jnp.maximum(h, 1 + 1e-6)
     return jnp.concatenate([ra, rd, rs, h[None], ia, il.reshape(-1)])

@@ -158,24 +158,26 @@ def test_saturated_and_nonfinite_pixels_are_left_out_and_counted():
 
 # Random problems are linear float (HDR) data in the issue's ranges, with values above 1 that
 # are not saturated, so the saturation rule is switched off for them.
+def _reached_optimum(problem) -> bool:
+    """Noise-free, so the global optimum is a zero residual; and where the report says every
+    parameter is determined, they must be the truth."""
+    result = pf.fit(problem.scene, problem.images, known=problem.known, saturation=None)
+    if not (result.converged and result.rmse < 1e-9):
+        return False
+    return (not result.identifiability.determined
+            or relative_error(result.params, problem.truth).max() < 1e-5)
+
+
 def test_random_problems_reach_the_global_optimum():
-    failures = []
-    for seed in range(12):
-        problem = ds.random_problem(seed, num_lights=3, shape="sphere")
-        result = pf.fit(problem.scene, problem.images, known=problem.known, saturation=None)
-        if not (result.converged and relative_error(result.params, problem.truth).max() < 1e-5):
-            failures.append(seed)
+    failures = [seed for seed in range(12)
+                if not _reached_optimum(ds.random_problem(seed, num_lights=3, shape="sphere"))]
     assert not failures
 
 
 @pytest.mark.slow
 def test_random_problems_reach_the_global_optimum_99_percent():
-    ok = 0
     total = 200
-    for seed in range(total):
-        problem = ds.random_problem(1000 + seed)
-        result = pf.fit(problem.scene, problem.images, known=problem.known, saturation=None)
-        ok += result.converged and relative_error(result.params, problem.truth).max() < 1e-5
+    ok = sum(_reached_optimum(ds.random_problem(1000 + seed)) for seed in range(total))
     assert ok >= 0.99 * total, ok
 
 
