@@ -15,5 +15,6 @@ class InputError(ValueError):
         self.message = message
         self.file = file
         self.field = field
-        where = ", ".join(p for p in (f"{file}" if file else "", f"field '{field}'" if field else "") if p)
+        parts = (file or "", f"field '{field}'" if field else "")
+        where = ", ".join(p for p in parts if p)
         super().__init__(f"{where}: {message}" if where else message)

@@ -19,11 +19,13 @@ def _rgb(value, name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"expected a number or an RGB triple, got {value!r}", field=name) from None
+        raise InputError(f"expected a number or an RGB triple, got {value!r}",
+                         field=name) from None
     if array.ndim == 0:
         array = np.full(3, array)
     if array.shape != (3,):
-        raise InputError(f"expected a number or an RGB triple, got shape {array.shape}", field=name)
+        raise InputError(f"expected a number or an RGB triple, got shape {array.shape}",
+                         field=name)
     return array
 
 

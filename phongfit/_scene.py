@@ -25,7 +25,8 @@ def _float_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise InputError(f"expected numbers, got {value!r}", field=name) from None
-    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+    mismatch = any(s is not None and s != a for s, a in zip(shape, array.shape))
+    if array.ndim != len(shape) or mismatch:
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
         raise InputError(f"expected an array of shape {want}, got shape {array.shape}", field=name)
     return array
@@ -35,7 +36,8 @@ def _unit_vector(value, name: str) -> np.ndarray:
     vector = _float_array(value, name, (3,))
     norm = np.linalg.norm(vector)
     if not np.all(np.isfinite(vector)) or norm == 0:
-        raise InputError(f"expected a finite, non-zero 3-vector, got {vector.tolist()}", field=name)
+        raise InputError(f"expected a finite, non-zero 3-vector, got {vector.tolist()}",
+                         field=name)
     return vector / norm
 
 

@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import png
 import pytest
+from helpers import relative_error
 
 import data_synth as ds
 import phongfit as pf
-from helpers import relative_error
 from phongfit._cli import main
 
 

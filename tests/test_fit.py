@@ -3,10 +3,10 @@
 import jax
 import numpy as np
 import pytest
+from helpers import known_for, relative_error, scene, truth
 
 import data_synth as ds
 import phongfit as pf
-from helpers import known_for, relative_error, scene, truth
 
 
 def _fit_noise_free(sc, params, lights=None, known_lights=(0,)):

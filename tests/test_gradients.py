@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import scene, truth
 
 import phongfit as pf
-from helpers import scene, truth
 from phongfit._params import from_vector, param_names, to_vector
 
 

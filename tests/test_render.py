@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from helpers import single_pixel_scene
 
 import phongfit as pf
-from helpers import single_pixel_scene
 
 
 def params(num_lights=1, **changes):

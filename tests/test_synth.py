@@ -4,10 +4,10 @@ import hashlib
 
 import numpy as np
 import pytest
+from helpers import relative_error
 
 import data_synth as ds
 import phongfit as pf
-from helpers import relative_error
 
 
 def test_sphere_normals_are_the_analytic_ones():
