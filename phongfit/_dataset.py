@@ -7,7 +7,6 @@ import json
 import shutil
 import tempfile
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -94,8 +93,8 @@ def _gbuffer(path: Path, num_lights: int):
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        _fail(f"cannot read the G-buffer ({error})", file=str(path))
+    except Exception as error:  # numpy, zipfile and zlib each raise their own errors
+        _fail(f"cannot read the G-buffer ({type(error).__name__}: {error})", file=str(path))
     for name in ("position", "normal", "mask"):
         if name not in arrays:
             _fail(f"missing array '{name}' (has {sorted(arrays)})", file=str(path))
@@ -177,8 +176,9 @@ def load_dataset(path) -> Dataset:
         lights_on = entry.get("lights")
         images.append(ImageEntry(entry["file"], None if lights_on is None else tuple(lights_on),
                                  encoding or _default_encoding(entry["file"]), pixels))
-    known = data.get("known") or {}
+    known = data.get("known")
     parse_known(known, len(lights), source=file)
+    known = known or {}
     truth = None
     if (root / "truth.json").is_file():
         truth = PhongParams.from_dict(_read_json(root / "truth.json"),

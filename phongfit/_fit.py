@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -16,7 +17,8 @@ from ._known import parse_known
 from ._params import PhongParams, from_vector, param_names
 from ._render import lights_on_vector
 from ._scene import Scene
-from ._solve import default_tolerances, make_solver, normal_matrix, solve
+from ._robust import robust_scale, robust_weights
+from ._solve import default_tolerances, make_solver, normal_matrix, residuals, solve
 from ._stats import FitData
 
 
@@ -168,7 +170,8 @@ def _stderr_dict(variance: np.ndarray, num_lights: int) -> dict:
 
 
 def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str = "lm",
-        gauge: bool = True, saturation: float | None = 1.0, max_steps: int = 256,
+        gauge: bool = True, saturation: float | None = 1.0, loss: str = "linear",
+        loss_scale: float | None = None, max_steps: int = 256,
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None) -> FitResult:
     """Fit the Phong parameters that are not known to observed images of a known scene.
@@ -186,6 +189,9 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
     - `gauge`: apply the documented gauges (Ia = 1, IL of one light = 1) to directions the
       data cannot tell; if False, such parameters are reported undetermined instead.
     - `saturation`: values at or above this (linear) are left out; None keeps them.
+    - `loss`: `"linear"` (least squares), or `"huber"` / `"cauchy"` for data with outliers
+      (iteratively reweighted; see `phongfit._robust`). `loss_scale` fixes the residual scale
+      (default: from the data, 1.4826 * MAD).
     - `max_steps`, `rtol`, `atol`: solver limits and tolerances (defaults by precision).
     - `callback`: called with the sum of squared residuals at each solver evaluation.
 
@@ -213,16 +219,43 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
     default_rtol, default_atol = default_tolerances(dtype)
     optimiser = make_solver(solver, rtol or default_rtol, atol or default_atol)
     solved = solve(data, optimiser, max_steps=max_steps, callback=callback)
-    return _report(solved, data, counts, values_used, gauge=gauge)
+    notes = []
+    if loss != "linear":
+        solved, data, notes = _reweight(solved, data, optimiser, loss, loss_scale,
+                                        max_steps=max_steps, callback=callback)
+    return _report(solved, data, counts, values_used, gauge=gauge, notes=notes)
 
 
-def _report(solved, data: FitData, counts: dict, values_used: int, *, gauge: bool):
+ROBUST_ROUNDS = 20
+
+
+def _reweight(solved, data: FitData, optimiser, loss, loss_scale, *, max_steps, callback):
+    """Iteratively reweighted least squares from the plain least-squares solution."""
+    base = np.broadcast_to(np.asarray(data.weight), data.observed.shape) > 0
+    used = base
+    weights = base.astype(float)
+    for rounds in range(1, ROBUST_ROUNDS + 1):
+        residual = np.asarray(residuals(solved.phi, data))
+        scale = loss_scale or robust_scale(residual[used])
+        new = robust_weights(residual, loss, scale) * base
+        data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(new, data.observed.dtype))
+        solved = solve(data, optimiser, max_steps=max_steps, callback=callback)
+        change, weights = np.max(np.abs(new - weights)), new
+        if change < 1e-3:
+            break
+    down = int(((weights < 0.5) & base).sum())
+    return solved, data, [f"{loss} loss: residual scale {scale:.3g}, {rounds} reweighting "
+                          f"rounds, {down} values down-weighted below 1/2"]
+
+
+def _report(solved, data: FitData, counts: dict, values_used: int, *, gauge: bool,
+            notes=()):
     free = np.asarray(data.free)
     num_lights = data.num_lights
     lights_used = np.asarray(data.lights_on).any(axis=0)
     phi = np.asarray(solved.phi, dtype=float)
     tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
-    warnings = []
+    warnings = list(notes)
     if not np.all(np.isfinite(phi)):
         warnings.append("the solver produced non-finite parameters; the start is reported")
         phi = np.asarray(solved.start, dtype=float)

@@ -29,7 +29,12 @@ def parse_known(known: Mapping | None, num_lights: int, *, source: str | None = 
     and `IL` to a list with one entry per light (`None` where unknown) or a mapping
     `{k: value}`. Everything not given is fitted.
     """
-    known = dict(known or {})
+    if known is None:
+        known = {}
+    if not isinstance(known, Mapping):
+        raise InputError(f"expected an object of known values, got {known!r}", file=source,
+                         field="known")
+    known = dict(known)
     unknown = sorted(set(known) - set(GROUPS))
     if unknown:
         raise InputError(f"unknown keys {unknown}; known values may be {list(GROUPS)}",

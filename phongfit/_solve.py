@@ -24,7 +24,7 @@ import optimistix as optx
 from ._errors import InputError
 from ._params import H_INDEX
 from ._start import start
-from ._stats import FitData, normal_equations
+from ._stats import FitData, model, normal_equations
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
 
@@ -57,14 +57,19 @@ def _compress(theta, data: FitData):
     slope = jax.nn.sigmoid(theta)  # d phi / d theta
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
     jtr = jtr[free] * slope
-    values, vectors = jnp.linalg.eigh(jtj)
+    # Jacobi scaling D before the eigen-decomposition keeps directions that few pixels
+    # constrain (a small highlight) above the cut-off, in float32 too. With
+    # D^-1 J^T J D^-1 = V S V^T: J~ = S^(1/2) V^T D and r~ = S^(-1/2) V^T D^-1 J^T r.
+    diag = jnp.diagonal(jtj)
+    norm = jnp.sqrt(jnp.where(diag > 0, diag, 1))
+    values, vectors = jnp.linalg.eigh(jtj / norm[:, None] / norm[None, :])
     keep = values > values[-1] * 10 * jnp.finfo(values.dtype).eps
     root = jnp.sqrt(jnp.where(keep, values, 1))
-    reduced = jnp.where(keep, (vectors.T @ jtr) / root, 0)
+    reduced = jnp.where(keep, (vectors.T @ (jtr / norm)) / root, 0)
     rest = ssr - jnp.sum(reduced**2)
     positive = rest > 0
     rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
-    jac = jnp.where(keep, root, 0)[:, None] * vectors.T
+    jac = jnp.where(keep, root, 0)[:, None] * vectors.T * norm[None, :]
     return jnp.concatenate([reduced, rest[None]]), jac, ssr
 
 
@@ -174,3 +179,9 @@ def start_normal_matrix(data: FitData):
     phi0 = start(data)
     jtj, _, _ = normal_equations(phi0, data)
     return phi0, jtj
+
+
+@eqx.filter_jit
+def residuals(phi, data: FitData):
+    """`model - observed` at `phi`, `(images, pixels, 3)` (padding and left-out values too)."""
+    return model(phi, data) - data.observed

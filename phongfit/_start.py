@@ -66,10 +66,16 @@ def _linear_solve(data: FitData, fixed: _FixedParts, h):
 
 
 def _pinv(gram):
-    values, vectors = jnp.linalg.eigh(gram)
+    """Pseudo-inverse of symmetric PSD Gram matrices `(channels, K, K)`, Jacobi-scaled first
+    so that a feature seen by few pixels (a small highlight) is not cut off as noise."""
+    diag = jnp.diagonal(gram, axis1=-2, axis2=-1)
+    inv_root = jnp.where(diag > 0, 1 / jnp.sqrt(jnp.where(diag > 0, diag, 1)), 0)
+    scaled = gram * inv_root[:, :, None] * inv_root[:, None, :]
+    values, vectors = jnp.linalg.eigh(scaled)
     keep = values > values[..., -1:] * 1e3 * jnp.finfo(gram.dtype).eps
     inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
-    return jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)
+    pinv = jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)
+    return pinv * inv_root[:, :, None] * inv_root[:, None, :]
 
 
 def best_h(data: FitData):
@@ -120,7 +126,8 @@ def _factor(x, data: FitData, h):
     known = data.known
     # A start at (nearly) zero would sit where the softplus map is flat; a floor keeps every
     # free value where the solver can move it.
-    tiny = 1e-3 * jnp.max(jnp.abs(x))
+    weight = jnp.broadcast_to(data.weight, data.observed.shape)
+    tiny = 1e-3 * jnp.sum(weight * jnp.abs(data.observed)) / jnp.maximum(jnp.sum(weight), 1)
     positive = lambda v: jnp.maximum(v, tiny)  # noqa: E731
     ambient = x[:, 0]
     diffuse = x[:, 1 : 1 + num_lights].T
