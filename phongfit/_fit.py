@@ -16,8 +16,8 @@ from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
 from ._known import parse_known
 from ._params import PhongParams, from_vector, param_names
 from ._render import lights_on_vector
-from ._scene import Scene
 from ._robust import robust_scale, robust_weights
+from ._scene import Scene
 from ._solve import default_tolerances, make_solver, normal_matrix, residuals, solve
 from ._stats import FitData
 

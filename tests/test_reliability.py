@@ -11,12 +11,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import known_for, scene, truth
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import data_synth as ds
 import phongfit as pf
-from helpers import known_for, scene, truth
 from phongfit._cli import main
 from phongfit._params import from_vector, to_vector
 
