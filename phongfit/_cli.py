@@ -97,6 +97,9 @@ def run_fit(args) -> int:
     from ._imageio import atomic_write_text
 
     dataset = phongfit.load_dataset(args.dataset)
+    if not args.quiet:
+        print(f"fitting {args.dataset}: {len(dataset.images)} image(s), "
+              f"{dataset.scene.num_lights} light(s)", file=sys.stderr, flush=True)
     progress = _Progress(args.quiet)
     result = phongfit.fit(dataset, known=_parse_known(args.known), solver=args.solver,
                           gauge=not args.no_gauge, callback=progress)

@@ -61,11 +61,17 @@ def _compress(theta, data: FitData):
     # constrain (a small highlight) above the cut-off, in float32 too. With
     # D^-1 J^T J D^-1 = V S V^T: J~ = S^(1/2) V^T D and r~ = S^(-1/2) V^T D^-1 J^T r.
     diag = jnp.diagonal(jtj)
+    diag = jnp.maximum(diag, 1e-10 * jnp.max(diag))
     norm = jnp.sqrt(jnp.where(diag > 0, diag, 1))
     values, vectors = jnp.linalg.eigh(jtj / norm[:, None] / norm[None, :])
-    keep = values > values[-1] * 10 * jnp.finfo(values.dtype).eps
+    keep = values > values[-1] * 100 * jnp.finfo(values.dtype).eps
     root = jnp.sqrt(jnp.where(keep, values, 1))
     reduced = jnp.where(keep, (vectors.T @ (jtr / norm)) / root, 0)
+    # |r~|^2 must equal |r|^2, which the solver uses to accept steps. In exact arithmetic
+    # |reduced|^2 <= |r|^2; where rounding in a near-null direction breaks that, shrink it.
+    explained = jnp.sum(reduced**2)
+    over = explained > ssr
+    reduced = reduced * jnp.where(over, jnp.sqrt(ssr / jnp.where(over, explained, 1)), 1)
     rest = ssr - jnp.sum(reduced**2)
     positive = rest > 0
     rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)

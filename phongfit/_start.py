@@ -69,6 +69,9 @@ def _pinv(gram):
     """Pseudo-inverse of symmetric PSD Gram matrices `(channels, K, K)`, Jacobi-scaled first
     so that a feature seen by few pixels (a small highlight) is not cut off as noise."""
     diag = jnp.diagonal(gram, axis1=-2, axis2=-1)
+    # A feature with almost no energy (a highlight at grazing angles) is not amplified past
+    # 1e3: its direction is then cut off below rather than given a huge coefficient.
+    diag = jnp.maximum(diag, 1e-6 * jnp.max(diag, axis=-1, keepdims=True))
     inv_root = jnp.where(diag > 0, 1 / jnp.sqrt(jnp.where(diag > 0, diag, 1)), 0)
     scaled = gram * inv_root[:, :, None] * inv_root[:, None, :]
     values, vectors = jnp.linalg.eigh(scaled)

@@ -87,7 +87,9 @@ def test_interrupted_fit_leaves_no_partial_result(tmp_path):
         proc = subprocess.Popen([sys.executable, "-m", "phongfit", "fit", str(path), "--out",
                                  str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
-        time.sleep(3.0)
+        announced = proc.stderr.readline()  # the fit has started once this is printed
+        assert announced.startswith("fitting"), announced
+        time.sleep(0.5)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
         assert "Traceback" not in err
