@@ -173,9 +173,9 @@ def run_check(args) -> int:
     values, free = parse_known(known, scene.num_lights)
     lights_on = _lights_per_image([e.lights for e in dataset.images], len(dataset.images),
                                   scene.num_lights)
-    data, counts, _ = _fit_data(scene, [e.pixels for e in dataset.images], lights_on, values,
-                                free, None, 1.0)
-    phi0, jtj = start_normal_matrix(data)
+    data, start_data, counts, _ = _fit_data(scene, [e.pixels for e in dataset.images],
+                                            lights_on, values, free, None, 1.0)
+    phi0, jtj = start_normal_matrix(data, start_data)
     tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
     report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free, lights_on.any(0), tol=tol,
                         gauge=True)

@@ -11,7 +11,7 @@ import numpy as np
 import optimistix as optx
 
 from ._errors import InputError
-from ._geometry import shading_geometry
+from ._geometry import padded_size, shading_geometry, take_pixels
 from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
 from ._known import parse_known
 from ._params import PhongParams, from_vector, param_names
@@ -35,7 +35,8 @@ class FitResult:
     - `steps`, `converged`, `result`: solver steps, whether optimistix reported success, and
       its result message.
     - `identifiability`: what the data determines, the gauges applied, what to make known.
-    - `pixels`: counts of values used and left out (saturated, non-finite, masked out).
+    - `pixels`: counts of pixels (over all images) used and left out (saturated in any
+      channel, non-finite, masked out).
     - `warnings`: anything the user should know about this fit.
     - `start`: the data-driven starting parameters.
     """
@@ -111,36 +112,65 @@ def _lights_per_image(lights, count: int, num_lights: int) -> np.ndarray:
     return np.stack(rows)
 
 
+START_PIXELS = 8192
+START_HIGHLIGHT_PIXELS = 2048
+
+
 def _fit_data(scene, images, lights_on, known_values, free, usable, saturation):
+    """`(data, start_data, counts, values_used)`: the fit's data over every usable pixel, and
+    the subsample the start searches h on."""
     geometry = shading_geometry(scene)
     index = np.asarray(geometry.index)
     valid = np.asarray(geometry.valid)
     observed = np.stack([im.reshape(-1, 3)[index] for im in images])
-    inside = valid[None, :, None] & np.ones_like(observed, bool)
+    inside = valid[None, :] & np.ones(observed.shape[:2], bool)
     if usable is not None:
         inside &= np.asarray(usable).reshape(len(images) if np.ndim(usable) == 3 else 1,
-                                             -1)[:, index][..., None]
-    finite = np.isfinite(observed)
-    saturated = (finite & (observed >= saturation) if saturation is not None
-                 else np.zeros_like(finite))
+                                             -1)[:, index]
+    # A pixel with any channel saturated or non-finite is left out whole.
+    finite = np.all(np.isfinite(observed), axis=-1)
+    saturated = (np.any(np.where(np.isfinite(observed), observed, 0) >= saturation, axis=-1)
+                 if saturation is not None else np.zeros_like(finite))
     weight = inside & finite & ~saturated
-    counts = {"used": int(weight.all(-1).sum()),
-              "partly_used": int((weight.any(-1) & ~weight.all(-1)).sum()),
-              "saturated": int((saturated & inside).any(-1).sum()),
-              "nonfinite": int((~finite & inside).any(-1).sum()),
-              "masked_out": int((valid[None] & ~inside.any(-1)).sum())}
+    counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
+              "nonfinite": int((~finite & inside).sum()),
+              "masked_out": int((valid[None] & ~inside).sum())}
     if not weight.any():
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
-    if np.all(weight == weight[..., :1]):
-        weight = weight[..., :1]
     dtype = jnp.result_type(float)
-    data = FitData(geometry, jnp.asarray(np.where(finite, observed, 0), dtype),
-                   jnp.asarray(weight, dtype), jnp.asarray(lights_on, dtype),
+    observed = jnp.asarray(np.where(np.isfinite(observed), observed, 0), dtype)
+    data = FitData(geometry, observed, jnp.asarray(weight[..., None], dtype),
+                   jnp.asarray(lights_on, dtype),
                    jnp.asarray(np.nan_to_num(known_values), dtype),
                    tuple(bool(f) for f in free))
-    values_used = int(weight.sum()) * (3 if weight.shape[-1] == 1 else 1)
-    return data, counts, values_used
+    return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
+
+
+def _start_data(data: FitData, used: np.ndarray) -> FitData:
+    """The pixels the start searches h on: every pixel when there are few, else the
+    brightest-highlight pixels (largest R.V) and an even sample of the rest."""
+    rows = np.flatnonzero(used)
+    if rows.size <= START_PIXELS:
+        return data
+    geometry = data.geometry
+    spec_weight, log_base = np.asarray(geometry.spec_weight), np.asarray(geometry.log_base)
+    base = np.max(np.where(spec_weight > 0, log_base, -np.inf), axis=1)[rows]
+    top = np.argpartition(-base, START_HIGHLIGHT_PIXELS)[:START_HIGHLIGHT_PIXELS]
+    rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
+    stride = -(-rest.size // (START_PIXELS - START_HIGHLIGHT_PIXELS))
+    chosen = np.sort(rows[np.concatenate([top, rest[::stride]])])
+    size = padded_size(chosen.size)
+    take = np.zeros(size, dtype=np.int32)
+    take[: chosen.size] = chosen
+    return _take(data, jnp.asarray(take), jnp.asarray(np.arange(size) < chosen.size))
+
+
+@eqx.filter_jit
+def _take(data: FitData, take, valid) -> FitData:
+    keep = valid.astype(data.weight.dtype)[None, :, None]
+    return FitData(take_pixels(data.geometry, take, valid), data.observed[:, take],
+                   data.weight[:, take] * keep, data.lights_on, data.known, data.free)
 
 
 def _covariance(jtj, ssr, values_used, phi, fitted, tol):
@@ -213,15 +243,15 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
     if not free.any():
         raise InputError("every parameter is known: there is nothing to fit", field="known")
     usable = None if mask is None else np.asarray(mask, bool)
-    data, counts, values_used = _fit_data(scene, images, lights_on, known_values, free,
-                                          usable, saturation)
+    data, start_data, counts, values_used = _fit_data(scene, images, lights_on, known_values,
+                                                      free, usable, saturation)
     dtype = data.observed.dtype
     default_rtol, default_atol = default_tolerances(dtype)
     optimiser = make_solver(solver, rtol or default_rtol, atol or default_atol)
-    solved = solve(data, optimiser, max_steps=max_steps, callback=callback)
+    solved = solve(data, start_data, optimiser, max_steps=max_steps, callback=callback)
     notes = []
     if loss != "linear":
-        solved, data, notes = _reweight(solved, data, optimiser, loss, loss_scale,
+        solved, data, notes = _reweight(solved, data, start_data, optimiser, loss, loss_scale,
                                         max_steps=max_steps, callback=callback)
     return _report(solved, data, counts, values_used, gauge=gauge, notes=notes)
 
@@ -229,7 +259,8 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
 ROBUST_ROUNDS = 20
 
 
-def _reweight(solved, data: FitData, optimiser, loss, loss_scale, *, max_steps, callback):
+def _reweight(solved, data: FitData, start_data: FitData, optimiser, loss, loss_scale, *,
+              max_steps, callback):
     """Iteratively reweighted least squares from the plain least-squares solution."""
     base = np.broadcast_to(np.asarray(data.weight), data.observed.shape) > 0
     used = base
@@ -239,7 +270,7 @@ def _reweight(solved, data: FitData, optimiser, loss, loss_scale, *, max_steps, 
         scale = loss_scale or robust_scale(residual[used])
         new = robust_weights(residual, loss, scale) * base
         data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(new, data.observed.dtype))
-        solved = solve(data, optimiser, max_steps=max_steps, callback=callback)
+        solved = solve(data, start_data, optimiser, max_steps=max_steps, callback=callback)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:
             break
@@ -256,15 +287,19 @@ def _report(solved, data: FitData, counts: dict, values_used: int, *, gauge: boo
     phi = np.asarray(solved.phi, dtype=float)
     tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
     warnings = list(notes)
+    moved = False
     if not np.all(np.isfinite(phi)):
         warnings.append("the solver produced non-finite parameters; the start is reported")
-        phi = np.asarray(solved.start, dtype=float)
+        phi, moved = np.asarray(solved.start, dtype=float), True
     report, applied = analyse(np.asarray(solved.jtj), phi, free, lights_used, tol=tol,
                               gauge=gauge)
     phi = apply_gauges(phi, applied, lights_used)
     fitted = free.copy()
     fitted[gauge_fixed(applied, lights_used)] = False
-    jtj, ssr = normal_matrix(jnp.asarray(phi, data.observed.dtype), data)
+    if applied or moved:  # the normal matrix is needed where the parameters now are
+        jtj, ssr = normal_matrix(jnp.asarray(phi, data.observed.dtype), data)
+    else:
+        jtj, ssr = solved.jtj, solved.ssr
     jtj, ssr = np.asarray(jtj, dtype=float), float(ssr)
     cov_fitted, _ = _covariance(jtj, ssr, values_used, phi, fitted, tol)
     covariance = np.zeros((free.size, free.size))

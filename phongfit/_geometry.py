@@ -72,12 +72,12 @@ def pixel_terms(scene: Scene, position: Points, normal: Points, visibility) -> t
 
 
 def padded_size(count: int) -> int:
-    """Round a pixel count up to 2^k or 1.5 * 2^k, so that masks of similar size share one
-    compiled fit (at most a third of the work is padding)."""
-    size = 64
-    while size < count:
-        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
-    return size
+    """Round a pixel count up to a multiple of 2^(k-2) (so 2^k, 1.25 2^k, 1.5 2^k, ...), so
+    that masks of similar size share one compiled fit; at most a fifth is padding."""
+    if count <= 64:
+        return 64
+    step = 1 << max(int(count - 1).bit_length() - 3, 0)
+    return -(-count // step) * step
 
 
 def geometry_at(scene: Scene, index, valid) -> ShadingGeometry:
@@ -96,10 +96,10 @@ def geometry_at(scene: Scene, index, valid) -> ShadingGeometry:
 
 
 def shading_geometry(scene: Scene, pixels: np.ndarray | None = None) -> ShadingGeometry:
-    """The geometric terms for the masked pixels (or the boolean `(H, W)` `pixels` given),
+    """The geometric terms for the masked pixels (or the flat pixel indices `pixels`),
     padded to a bucketed size."""
-    mask = np.asarray(scene.gbuffer.mask if pixels is None else pixels)
-    index = np.flatnonzero(mask)
+    mask = np.asarray(scene.gbuffer.mask)
+    index = np.flatnonzero(mask) if pixels is None else np.asarray(pixels)
     size = padded_size(index.size)
     padded = np.zeros(size, dtype=np.int32)
     padded[: index.size] = index
@@ -108,3 +108,11 @@ def shading_geometry(scene: Scene, pixels: np.ndarray | None = None) -> ShadingG
 
 
 _geometry_jit = eqx.filter_jit(geometry_at)
+
+
+
+def take_pixels(geometry: ShadingGeometry, take, valid) -> ShadingGeometry:
+    """The geometry at rows `take` of its pixel list (`valid` False marks padding)."""
+    pick = lambda a: jnp.where(valid[:, None], a[take], 0)  # noqa: E731
+    return ShadingGeometry(pick(geometry.diffuse), pick(geometry.spec_weight),
+                           pick(geometry.log_base), geometry.index[take], valid)

@@ -156,12 +156,14 @@ def _scaled_residual(xi, args):
 
 
 @eqx.filter_jit
-def solve(data: FitData, solver, *, max_steps: int, callback=None) -> Solved:
-    """Start from the data, solve, and return the normal equations at the solution.
+def solve(data: FitData, start_data: FitData, solver, *, max_steps: int,
+          callback=None) -> Solved:
+    """Start from the data (`start_data`: the pixels the start searches h on), solve on
+    `data`, and return the normal equations at the solution.
 
     `callback(ssr)`, if given, is called from inside the solve at each evaluation.
     """
-    phi0 = start(data)
+    phi0 = start(start_data)
     theta0 = to_unconstrained(phi0, data)
     scaling = _scaling(theta0, data)
     solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
@@ -180,9 +182,9 @@ def normal_matrix(phi, data: FitData):
 
 
 @eqx.filter_jit
-def start_normal_matrix(data: FitData):
+def start_normal_matrix(data: FitData, start_data: FitData):
     """`(phi0, J^T J)` at the data-driven start: what `phongfit check` analyses."""
-    phi0 = start(data)
+    phi0 = start(start_data)
     jtj, _, _ = normal_equations(phi0, data)
     return phi0, jtj
 

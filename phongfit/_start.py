@@ -93,19 +93,27 @@ def best_h(data: FitData):
     ranked = jnp.argsort(jnp.where(interior, ssr, jnp.inf))
     cost = lambda t: _linear_solve(data, fixed, jnp.exp(t))[1]  # noqa: E731
 
-    def golden(_, bracket):
-        low, high = bracket
-        left = high - _INV_PHI * (high - low)
-        right = low + _INV_PHI * (high - low)
-        keep_left = cost(left) < cost(right)
-        return jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
+    def golden(_, state):
+        # One new evaluation per step: the surviving interior point keeps its value.
+        low, high, left, right, f_left, f_right = state
+        keep_left = f_left < f_right
+        low, high = jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
+        probe = jnp.where(keep_left, high - _INV_PHI * (high - low),
+                          low + _INV_PHI * (high - low))
+        f_probe = cost(probe)
+        return (low, high,
+                jnp.where(keep_left, probe, right), jnp.where(keep_left, left, probe),
+                jnp.where(keep_left, f_probe, f_right), jnp.where(keep_left, f_left, f_probe))
 
     def refine(best):
         low = jnp.log(grid[jnp.maximum(best - 1, 0)])
         high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
-        low, high = jax.lax.fori_loop(0, GOLDEN_STEPS, golden, (low, high))
-        t = (low + high) / 2
-        return t, cost(t)
+        left = high - _INV_PHI * (high - low)
+        right = low + _INV_PHI * (high - low)
+        state = (low, high, left, right, cost(left), cost(right))
+        low, high, left, right, f_left, f_right = jax.lax.fori_loop(0, GOLDEN_STEPS, golden,
+                                                                    state)
+        return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
 
     candidates, costs = jax.lax.map(refine, ranked[:2])
     return jnp.exp(candidates[jnp.argmin(costs)])
