@@ -101,8 +101,11 @@ def run_fit(args) -> int:
         print(f"fitting {args.dataset}: {len(dataset.images)} image(s), "
               f"{dataset.scene.num_lights} light(s)", file=sys.stderr, flush=True)
     progress = _Progress(args.quiet)
+    # A host callback keeps JAX from caching the compiled fit on disk, so progress and the
+    # loss history are only recorded when they are shown or plotted.
+    watch = not args.quiet or args.plot
     result = phongfit.fit(dataset, known=_parse_known(args.known), solver=args.solver,
-                          gauge=not args.no_gauge, callback=progress)
+                          gauge=not args.no_gauge, callback=progress if watch else None)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
            **result.to_dict(), "loss_history": progress.losses}
     # The dataset is never written to: the default result goes to the working folder.
