@@ -185,3 +185,22 @@ def test_cli_as_a_subprocess(dataset_dir, tmp_path):
                            "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "rmse" in proc.stdout and json.loads(out.read_text())["converged"]
+
+
+def test_cli_plot_writes_a_figure(dataset_dir, tmp_path):
+    figure = tmp_path / "fit.png"
+    assert main(["fit", str(dataset_dir), "--out", str(tmp_path / "r.json"), "--quiet",
+                 "--plot", str(figure)]) == 0
+    raw, _ = pf._imageio.read_raw(figure)
+    assert raw.shape[0] > 200 and raw.shape[1] > 200
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert len(doc["loss_history"]) >= doc["steps"]
+
+
+def test_cli_synth_writes_a_dataset_with_truth(tmp_path):
+    out = tmp_path / "s"
+    assert main(["synth", "cylinder", "--lights", "2", "--size", "24", "--seed", "3",
+                 "--material", "ceramic", "--out", str(out)]) == 0
+    dataset = pf.load_dataset(out)
+    assert dataset.truth is not None and dataset.scene.num_lights == 2
+    assert main(["synth", "cylinder", "--size", "24", "--out", str(out)]) == 2
