@@ -14,6 +14,7 @@ from ._geometry import shading_geometry as shading_geometry
 from ._identify import Identifiability as Identifiability
 from ._imageio import read_image as read_image
 from ._imageio import write_image as write_image
+from ._information import cramer_rao_bound as cramer_rao_bound
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
 from ._render import render as render
