@@ -70,7 +70,7 @@ class PhongParams(eqx.Module):
         if h_array.shape != ():
             raise InputError(f"expected one number, got shape {h_array.shape}", field="h")
         _check_range(h_array, "h", 1.0)
-        if np.ndim(IL) == 0 or len(IL) == 0:
+        if isinstance(IL, str) or not hasattr(IL, "__len__") or len(IL) == 0:
             raise InputError("expected a list with one intensity per light", field="IL")
         lights = np.stack([_rgb(v, f"IL[{k}]") for k, v in enumerate(IL)])
         for name, array in (*values.items(), ("IL", lights)):

@@ -101,3 +101,10 @@ def test_outside_the_mask_is_zero_and_ignored():
     scene = pf.Scene(pf.DistantCamera([0, 0, 1]), [pf.DirectionalLight([0, 0, 1])], gbuffer)
     out = np.asarray(pf.render(params(), scene))
     assert np.all(np.isfinite(out)) and np.all(out[0, 1] == 0) and np.all(out[0, 0] > 0)
+
+
+def test_light_intensities_may_mix_grey_numbers_and_rgb():
+    mixed = pf.PhongParams(0.1, 0.2, 0.3, 5.0, 0.4, [[0.5, 0.6, 0.7], 0.8])
+    np.testing.assert_array_equal(np.asarray(mixed.IL), [[0.5, 0.6, 0.7], [0.8, 0.8, 0.8]])
+    with pytest.raises(pf.InputError, match="IL"):
+        pf.PhongParams(0.1, 0.2, 0.3, 5.0, 0.4, 0.8)

@@ -1,0 +1,110 @@
+"""Baselines the experiments compare phongfit with: the same model in NumPy for
+`scipy.optimize.least_squares`, and an Adam loop on phongfit's JAX renderer (as
+differentiable-rendering tutorials fit materials)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.optimize
+
+import phongfit as pf
+from phongfit._params import from_vector, to_vector
+
+
+class NumpyProblem:
+    """Residuals and their exact Jacobian, in NumPy, for one all-lights-on image, with Ia and
+    IL[0] known (the experiments' setting). Unknowns: ra, rd, rs, h, IL[1:]."""
+
+    def __init__(self, scene, image, known):
+        geometry = pf.shading_geometry(scene)
+        valid = np.asarray(geometry.valid)
+        self.d, self.w, self.lb = (np.asarray(a, np.float64)[valid] for a in
+                                   (geometry.diffuse, geometry.spec_weight, geometry.log_base))
+        self.y = np.asarray(image, np.float64).reshape(-1, 3)[np.asarray(geometry.index)[valid]]
+        self.ia, self.il0 = np.asarray(known["Ia"], float), np.asarray(known["IL"][0], float)
+        self.num_lights = self.d.shape[1]
+
+    @property
+    def size(self) -> int:
+        return 10 + 3 * (self.num_lights - 1)
+
+    def unpack(self, x):
+        il = np.vstack([self.il0, x[10:].reshape(-1, 3)])
+        return x[0:3], x[3:6], x[6:9], x[9], il
+
+    def residual(self, x):
+        ra, rd, rs, h, il = self.unpack(x)
+        spec = self.w * np.exp(h * self.lb)
+        return (self.ia * ra + rd * (self.d @ il) + rs * (spec @ il) - self.y).ravel()
+
+    def jacobian(self, x):
+        ra, rd, rs, h, il = self.unpack(x)
+        spec = self.w * np.exp(h * self.lb)
+        n = self.y.shape[0]
+        jac = np.zeros((n, 3, x.size))
+        for c in range(3):
+            jac[:, c, c] = self.ia[c]
+            jac[:, c, 3 + c] = self.d @ il[:, c]
+            jac[:, c, 6 + c] = spec @ il[:, c]
+            jac[:, c, 9] = rs[c] * ((spec * self.lb) @ il[:, c])
+            for k in range(1, self.num_lights):
+                jac[:, c, 10 + 3 * (k - 1) + c] = rd[c] * self.d[:, k] + rs[c] * spec[:, k]
+        return jac.reshape(n * 3, x.size)
+
+    def generic_guess(self):
+        return np.array([0.5] * 9 + [10.0] + [1.0] * (3 * (self.num_lights - 1)))
+
+    def solve(self, x0=None, jac="2-point"):
+        lower = np.zeros(self.size)
+        lower[9] = 1.0
+        jac = self.jacobian if jac == "exact" else jac
+        return scipy.optimize.least_squares(self.residual, self.generic_guess() if x0 is None
+                                            else x0, jac=jac, method="trf",
+                                            bounds=(lower, np.inf), xtol=1e-12, ftol=1e-12)
+
+
+def adam_fit(scene, image, known, *, learning_rate=0.03, steps=3000):
+    """Adam on log-parameters (h = 1 + exp(u)), from the generic guess; returns the RMS
+    residual after every 100 steps and the final parameters."""
+    num_lights = scene.num_lights
+    mask = jnp.asarray(scene.gbuffer.mask)[..., None]
+    target = jnp.asarray(image)
+    fixed = to_vector(pf.PhongParams(0.5, 0.5, 0.5, 10.0, known["Ia"],
+                                     [known["IL"][0]] + [1.0] * (num_lights - 1)))
+    free = np.ones(fixed.size, bool)
+    free[10:16] = False
+    u0 = jnp.log(jnp.where(jnp.arange(fixed.size) == 9, fixed - 1, fixed))[free]
+    return _adam(scene, target, mask, fixed, u0, jnp.asarray(np.flatnonzero(free)),
+                 learning_rate, steps)
+
+
+@jax.jit
+def _loss(u, scene, target, mask, fixed, free):
+    values = jnp.exp(u)
+    values = jnp.where(free == 9, 1 + values, values)
+    vector = fixed.at[free].set(values)
+    residual = (pf._render._render.__wrapped__(from_vector(vector), scene,
+                                               jnp.ones(scene.num_lights)) - target) * mask
+    return jnp.sum(residual**2) / jnp.sum(mask * jnp.ones(3))
+
+
+def _adam(scene, target, mask, fixed, u0, free, learning_rate, steps):
+    grad = jax.jit(jax.value_and_grad(_loss))
+
+    @jax.jit
+    def run(u):
+        def step(state, i):
+            u, m, v = state
+            loss, g = grad(u, scene, target, mask, fixed, free)
+            m = 0.9 * m + 0.1 * g
+            v = 0.999 * v + 0.001 * g**2
+            mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
+            return (u - learning_rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), loss
+
+        (u, _, _), losses = jax.lax.scan(step, (u, jnp.zeros_like(u), jnp.zeros_like(u)),
+                                         jnp.arange(steps))
+        return u, losses
+
+    u, losses = run(u0)
+    return np.sqrt(np.asarray(losses)), float(np.sqrt(_loss(u, scene, target, mask, fixed,
+                                                            free)))
