@@ -15,6 +15,9 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
+from _baselines import NumpyProblem  # noqa: E402
+
 SIZE, REPEATS = 256, 7
 
 
@@ -23,7 +26,6 @@ def measure(precision: str) -> dict:
 
     jax.config.update("jax_enable_x64", precision == "float64")
     import numpy as np
-    import scipy.optimize
 
     import data_synth as ds
     import phongfit as pf
@@ -52,26 +54,10 @@ def measure(precision: str) -> dict:
     error = float(np.max(np.abs(np.asarray(to_vector(result.params)) / np.asarray(
         to_vector(truth)) - 1)))
 
-    # The same model in NumPy, for scipy: per-pixel geometric terms computed once too.
-    geometry = pf.shading_geometry(scene)
-    valid = np.asarray(geometry.valid)
-    d, w, lb = (np.asarray(a, np.float64)[valid] for a in
-                (geometry.diffuse, geometry.spec_weight, geometry.log_base))
-    observed = image.reshape(-1, 3)[np.asarray(geometry.index)[valid]]
-
-    def residual(x):
-        ra, rd, rs, h, il = x[0:3], x[3:6], x[6:9], x[9], np.vstack([[0.7] * 3,
-                                                                      x[10:16].reshape(2, 3)])
-        spec = w * np.exp(h * lb)
-        model = 0.3 * ra + rd * (d @ il) + rs * (spec @ il)
-        return (model - observed).ravel()
-
-    x0 = np.array([0.5] * 9 + [10.0] + [0.5] * 6)
-    lower = np.array([0.0] * 9 + [1.0] + [0.0] * 6)
-    scipy_time = median(lambda: scipy.optimize.least_squares(
-        residual, x0, method="trf", jac="2-point", bounds=(lower, np.inf), xtol=1e-12,
-        ftol=1e-12))
-    return {"precision": precision, "pixels": int(valid.sum()), "render_s": render_time,
+    numpy_problem = NumpyProblem(scene, image, known)
+    scipy_time = median(numpy_problem.solve)
+    pixels = int(np.asarray(pf.shading_geometry(scene).valid).sum())
+    return {"precision": precision, "pixels": pixels, "render_s": render_time,
             "fit_s": fit_time, "compile_s": compile_time, "steps": result.steps,
             "max_rel_error": error, "scipy_s": scipy_time}
 

@@ -26,10 +26,10 @@ jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, str(Path(__file__).parent))
 
 import numpy as np  # noqa: E402
+from _baselines import NumpyProblem, adam_fit  # noqa: E402
 
 import data_synth as ds  # noqa: E402
 import phongfit as pf  # noqa: E402
-from _baselines import NumpyProblem, adam_fit  # noqa: E402
 
 OPTIMUM, CLOSE = 1e-6, 1e-3
 RATES = (0.01, 0.03, 0.1, 0.3)

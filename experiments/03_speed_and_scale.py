@@ -1,0 +1,177 @@
+"""Experiment 3: speed and scale.
+
+Time to converge against image size (64^2 to 2048^2, 3 point lights) and number of lights
+(1-8 at 256^2), for phongfit in float64 and float32; scipy least_squares (trf) with a 2-point
+Jacobian and with the exact Jacobian on the NumPy model, and Adam (tuned rate 0.1) to the same
+accuracy (its loss within 1e-3 of phongfit's optimum), on the sizes where they finish in
+reasonable time; peak memory (resident set of a fresh process doing one fit, less that of a
+process that only renders). Each configuration runs in its own process; times are medians of
+3 runs after compilation and are given as ratios to one render.
+
+Writes experiments/results/03_speed_and_scale.md and .png.
+Run: `python experiments/03_speed_and_scale.py` (a few minutes).
+"""
+
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+SIZES = (64, 128, 256, 512, 1024, 2048)
+LIGHTS = (1, 2, 4, 8)
+BASELINE_MAX = 256
+NOISE = 0.01
+
+
+def worker(precision: str, size: int, num_lights: int, fit: bool) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import data_synth as ds
+    import phongfit as pf
+
+    scene = ds.make_scene("sphere", size=size, num_lights=num_lights, seed=1).phongfit_scene()
+    rng = np.random.default_rng(0)
+    truth = pf.PhongParams([0.2, 0.15, 0.1], [0.6, 0.35, 0.2], [0.4, 0.4, 0.45], 35.0,
+                           [0.3] * 3, rng.uniform(0.3, 0.8, (num_lights, 3)))
+    clean = np.asarray(pf.render(truth, scene))
+    image = clean + np.asarray(scene.gbuffer.mask)[..., None] * rng.normal(0, NOISE,
+                                                                            clean.shape)
+    known = {"Ia": [0.3] * 3, "IL": [np.asarray(truth.IL[0]).tolist()]
+             + [None] * (num_lights - 1)}
+
+    def median(f, n=3):
+        times = []
+        for _ in range(n):
+            start = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - start)
+        return float(np.median(times))
+
+    render = median(lambda: pf.render(truth, scene).block_until_ready(), 5)
+    out = {"render_s": render, "pixels": int(np.asarray(scene.gbuffer.mask).sum())}
+    if fit:
+        start = time.perf_counter()
+        result = pf.fit(scene, image, known=known, saturation=None)
+        out["first_fit_s"] = time.perf_counter() - start
+        out["fit_s"] = median(lambda: pf.fit(scene, image, known=known, saturation=None))
+        out["steps"] = result.steps
+        out["rmse"] = result.rmse
+        if size <= BASELINE_MAX and precision == "float64":
+            out.update(_baselines(scene, image, known, result, median))
+    out["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def _baselines(scene, image, known, result, median) -> dict:
+    import numpy as np
+    from _baselines import NumpyProblem, adam_fit
+
+    problem = NumpyProblem(scene, image, known)
+    two_point = median(problem.solve, 1)
+    exact = median(lambda: problem.solve(jac="exact"), 1)
+    target = result.rmse * np.sqrt(1 + 1e-3)
+    start = time.perf_counter()
+    curve, _ = adam_fit(scene, image, known, learning_rate=0.1, steps=20000)
+    adam_total = time.perf_counter() - start
+    reached = np.flatnonzero(curve <= target)
+    adam = adam_total * (reached[0] + 1) / curve.size if reached.size else float("inf")
+    return {"scipy_2point_s": two_point, "scipy_exact_s": exact, "adam_s": adam,
+            "adam_steps": int(reached[0] + 1) if reached.size else None}
+
+
+def run(precision, size, lights, fit=True) -> dict:
+    out = subprocess.run([sys.executable, __file__, precision, str(size), str(lights),
+                          str(int(fit))], capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main() -> None:
+    if len(sys.argv) > 1:
+        precision, size, lights, fit = sys.argv[1:5]
+        print(json.dumps(worker(precision, int(size), int(lights), fit == "1")))
+        return
+    rows = []
+    for precision in ("float64", "float32"):
+        for size in SIZES:
+            result = run(precision, size, 3)
+            result["render_only_rss_mb"] = run(precision, size, 3, fit=False)["max_rss_mb"]
+            rows.append({"precision": precision, "size": size, "lights": 3, **result})
+        for lights in LIGHTS:
+            if lights != 3:
+                rows.append({"precision": precision, "size": 256, "lights": lights,
+                             **run(precision, 256, lights)})
+    _write(rows)
+
+
+def _write(rows) -> None:
+    def ratio(row, key):
+        return f"{row[key] / row['render_s']:.1f}" if key in row else "-"
+
+    lines = ["# Experiment 3: speed and scale (2-core x86_64 CPU, no GPU; sphere, noise 0.01)",
+             "", "| precision | size | lights | pixels | render (ms) | fit (ms) | fit / render "
+             "| steps | scipy 2-point / fit | scipy exact / fit | Adam / fit | fit memory (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        memory = (f"{r['max_rss_mb'] - r['render_only_rss_mb']:.0f}"
+                  if "render_only_rss_mb" in r else "-")
+        rel = {k: (f"{r[k] / r['fit_s']:.0f}" if k in r else "-") for k in
+               ("scipy_2point_s", "scipy_exact_s", "adam_s")}
+        lines.append(f"| {r['precision']} | {r['size']}^2 | {r['lights']} | {r['pixels']} | "
+                     f"{1e3 * r['render_s']:.2f} | {1e3 * r['fit_s']:.1f} | {ratio(r, 'fit_s')} "
+                     f"| {r['steps']} | {rel['scipy_2point_s']} | {rel['scipy_exact_s']} | "
+                     f"{rel['adam_s']} | {memory} |")
+    sized = [r for r in rows if r["lights"] == 3 and r["precision"] == "float64"]
+    slope = _slope([r["pixels"] for r in sized[2:]], [r["fit_s"] for r in sized[2:]])
+    lit = [r for r in rows if r["size"] == 256 and r["precision"] == "float64"]
+    lit.sort(key=lambda r: r["lights"])
+    lines += ["", f"Fit time grows as pixels^{slope:.2f} (float64, 256^2 and up) and, at 256^2, "
+              f"from {1e3 * lit[0]['fit_s']:.0f} ms with 1 light to "
+              f"{1e3 * lit[-1]['fit_s']:.0f} ms with {lit[-1]['lights']}."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out = Path(__file__).parent / "results"
+    out.mkdir(exist_ok=True)
+    (out / "03_speed_and_scale.md").write_text(text)
+    (out / "03_speed_and_scale.json").write_text(json.dumps(rows, indent=1))
+    _figure(rows, out / "03_speed_and_scale.png")
+
+
+def _slope(x, y) -> float:
+    import numpy as np
+
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def _figure(rows, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    for precision in ("float64", "float32"):
+        sized = [r for r in rows if r["lights"] == 3 and r["precision"] == precision]
+        pixels = [r["pixels"] for r in sized]
+        left.loglog(pixels, [r["fit_s"] for r in sized], "o-", label=f"fit {precision}")
+        left.loglog(pixels, [r["render_s"] for r in sized], "--", label=f"render {precision}")
+        right.loglog(pixels, [max(r["max_rss_mb"] - r["render_only_rss_mb"], 1) for r in sized],
+                     "o-", label=precision)
+    left.set_xlabel("masked pixels")
+    left.set_ylabel("seconds")
+    left.legend()
+    right.set_xlabel("masked pixels")
+    right.set_ylabel("extra peak memory of a fit (MB)")
+    right.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
