@@ -253,6 +253,9 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
     if loss != "linear":
         solved, data, notes = _reweight(solved, data, start_data, optimiser, loss, loss_scale,
                                         max_steps=max_steps, callback=callback)
+    notes = [f"{counts[key]} {what} left out" for key, what in
+             (("saturated", "saturated pixel(s) (a channel >= the saturation level)"),
+              ("nonfinite", "non-finite pixel(s) (NaN or Inf)")) if counts[key]] + notes
     return _report(solved, data, counts, values_used, gauge=gauge, notes=notes)
 
 

@@ -153,6 +153,8 @@ def test_saturated_and_nonfinite_pixels_are_left_out_and_counted():
     image[rows[1], cols[1], 0] = 1.5
     result = pf.fit(sc, image, known=known_for(params))
     assert result.pixels["nonfinite"] == 1 and result.pixels["saturated"] == 1
+    assert any("non-finite" in w for w in result.warnings)
+    assert any("saturated" in w for w in result.warnings)
     assert relative_error(result.params, params).max() < 1e-6
 
 
