@@ -5,6 +5,7 @@ from ._geometry import Orthographic as Orthographic
 from ._geometry import Pinhole as Pinhole
 from ._geometry import Plane as Plane
 from ._geometry import Sphere as Sphere
+from ._geometry import Torus as Torus
 from ._geometry import gbuffer_arrays as gbuffer_arrays
 from ._geometry import shadow_visibility as shadow_visibility
 from ._mesh import Mesh as Mesh
@@ -12,6 +13,7 @@ from ._mesh import implicit_mesh as implicit_mesh
 from ._mesh import load_mesh as load_mesh
 from ._mesh import rasterize as rasterize
 from ._mesh import torus_function as torus_function
+from ._synth import LIGHT_PRESETS as LIGHT_PRESETS
 from ._synth import MATERIALS as MATERIALS
 from ._synth import SHAPES as SHAPES
 from ._synth import Problem as Problem

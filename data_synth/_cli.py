@@ -6,7 +6,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from ._synth import MATERIALS, SHAPES
+from ._synth import LIGHT_PRESETS, MATERIALS, SHAPES
 
 
 def register_synth(commands) -> None:
@@ -20,6 +20,8 @@ def register_synth(commands) -> None:
     synth.add_argument("--capture", choices=["single", "stereo"], default="single")
     synth.add_argument("--format", choices=["png", "tif", "exr", "npy"], default="png")
     synth.add_argument("--bits", type=int, choices=[8, 16], default=16)
+    synth.add_argument("--light-preset", choices=sorted(LIGHT_PRESETS),
+                       help="named light placement (overrides --lights)")
     synth.add_argument("--shadows", action="store_true")
     synth.add_argument("--overwrite", action="store_true")
     synth.add_argument("--out", required=True)
@@ -44,7 +46,8 @@ def run_synth(args) -> int:
     path = write_dataset(args.out, args.shape, size=args.size, num_lights=args.lights,
                          noise=args.noise, seed=args.seed, material=args.material,
                          capture=args.capture, bits=args.bits, file_format=args.format,
-                         shadows=args.shadows, overwrite=args.overwrite)
+                         shadows=args.shadows, light_preset=args.light_preset,
+                         overwrite=args.overwrite)
     print(f"wrote {path}")
     return 0
 

@@ -146,6 +146,49 @@ class Cylinder:
         return best_t, best_n
 
 
+@dataclasses.dataclass(frozen=True)
+class Torus:
+    """A torus around the y axis through `center`: tube radius `minor` at distance `major`."""
+
+    center: tuple = (0.0, 0.0, 0.0)
+    major: float = 0.8
+    minor: float = 0.35
+
+    def _distance(self, p):
+        ring = np.hypot(p[..., 0], p[..., 2]) - self.major
+        return np.hypot(ring, p[..., 1]) - self.minor
+
+    def intersect(self, origin, direction):
+        """Sphere tracing on the exact distance function, then Newton steps on the quartic
+        `(|p_xz| - R)^2 + y^2 - r^2 = 0` along the ray for full precision."""
+        o = origin - np.asarray(self.center)
+        bound = Sphere((0.0, 0.0, 0.0), self.major + self.minor + 1e-6)
+        t_in, _ = bound.intersect(o, direction)
+        hit = np.isfinite(t_in)
+        t = np.where(hit, t_in, 0.0)
+        t_max = t + 2 * (self.major + self.minor) + 1e-6
+        for _ in range(400):
+            d = self._distance(o + t[..., None] * direction)
+            t = np.where(hit, t + d, t)
+        for _ in range(4):
+            p = o + t[..., None] * direction
+            radial = np.hypot(p[..., 0], p[..., 2])
+            f = (radial - self.major) ** 2 + p[..., 1] ** 2 - self.minor**2
+            grad = np.stack([2 * (radial - self.major) * p[..., 0] / np.maximum(radial, 1e-12),
+                             2 * p[..., 1],
+                             2 * (radial - self.major) * p[..., 2] / np.maximum(radial, 1e-12)],
+                            -1)
+            slope = np.sum(grad * direction, -1)
+            t = t - np.where(np.abs(slope) > 1e-12, f / np.where(np.abs(slope) > 1e-12, slope,
+                                                                 1), 0)
+        p = o + t[..., None] * direction
+        ok = hit & (np.abs(self._distance(p)) < 1e-7) & (t < t_max) & (t > 1e-9)
+        radial = np.maximum(np.hypot(p[..., 0], p[..., 2]), 1e-12)
+        core = self.major * np.stack([p[..., 0] / radial, np.zeros_like(radial),
+                                      p[..., 2] / radial], -1)
+        return np.where(ok, t, np.inf), (p - core) / self.minor
+
+
 def ray_cast(shapes, origin, direction):
     """`(t, normal, which)`: nearest hit over `shapes` per ray (`t = inf`: no hit)."""
     best_t = np.full(origin.shape[:-1], np.inf)

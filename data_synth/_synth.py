@@ -14,13 +14,25 @@ from ._geometry import (
     Pinhole,
     Plane,
     Sphere,
+    Torus,
     _unit,
     gbuffer_arrays,
     shadow_visibility,
 )
 from ._mesh import implicit_mesh, load_mesh, rasterize, torus_function
 
-SHAPES = ("sphere", "plane-sphere", "cylinder", "torus", "blob")
+SHAPES = ("sphere", "plane-sphere", "cylinder", "torus", "torus-mesh", "blob")
+
+# Light placements by name (positions for point lights, directions towards the light).
+LIGHT_PRESETS = {
+    "key-fill-rim": ({"type": "point", "position": [2.5, 2.0, 3.5]},
+                     {"type": "point", "position": [-3.0, 0.5, 2.5]},
+                     {"type": "directional", "direction": [0.0, 0.6, -1.0]}),
+    "overhead": ({"type": "directional", "direction": [0.0, 1.0, 0.2]},),
+    "headlight": ({"type": "directional", "direction": [0.0, 0.0, 1.0]},),
+    "ring": tuple({"type": "point", "position": [3 * np.cos(a), 3 * np.sin(a), 3.0]}
+                  for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)),
+}
 
 MATERIALS = {
     "matte-rubber": dict(ra=[0.12, 0.12, 0.12], rd=[0.55, 0.5, 0.45], rs=[0.04, 0.04, 0.04],
@@ -59,6 +71,8 @@ def _shapes(name: str):
         return [Sphere((0.0, 0.0, 0.0), 0.8), Plane((0.0, -0.8, 0.0), (0.0, 1.0, 0.0), 2.5)]
     if name == "cylinder":
         return [Cylinder()]
+    if name == "torus":
+        return [Torus()]
     raise ValueError(f"unknown analytic shape {name!r}")
 
 
@@ -69,7 +83,7 @@ def geometry(shape: str = "sphere", *, size: int = 64, camera=None, mesh_path=No
     camera = camera or Pinhole()
     if mesh_path is not None:
         return (*rasterize(_fit_unit_cube(load_mesh(mesh_path)), camera, size), [])
-    if shape == "torus":
+    if shape == "torus-mesh":
         mesh = implicit_mesh(torus_function(), bounds=1.3, resolution=48)
         return (*rasterize(mesh, camera, size), [])
     if shape == "blob":
@@ -133,14 +147,16 @@ def _lit_random_light(rng, position, normal, mask, kind, minimum=0.1):
 
 
 def make_scene(shape="sphere", *, size=64, num_lights=3, camera=None, seed=0,
-               light_kind="point", highlight=True, shadows=False, mesh_path=None) -> SynthScene:
-    """A synthetic scene; with `highlight`, the first light makes a visible highlight."""
+               light_kind="point", highlight=True, shadows=False, mesh_path=None,
+               light_preset=None) -> SynthScene:
+    """A synthetic scene; with `highlight`, the first light makes a visible highlight; with
+    `light_preset` (a key of `LIGHT_PRESETS`), the lights are those instead."""
     rng = np.random.default_rng(seed)
     camera = camera or Pinhole()
     position, normal, mask, shapes = geometry(shape, size=size, camera=camera,
                                               mesh_path=mesh_path)
-    lights = []
-    for k in range(num_lights):
+    lights = [] if light_preset is None else [dict(li) for li in LIGHT_PRESETS[light_preset]]
+    for k in range(num_lights if light_preset is None else 0):
         if k == 0 and highlight:
             lights.append(highlight_light(rng, camera, position, normal, mask, kind=light_kind))
         else:

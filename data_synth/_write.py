@@ -12,7 +12,7 @@ from ._synth import MATERIALS, Sensor, make_params, make_scene, random_material,
 def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed=0,
                   material=None, capture="single", bits=16, file_format="png",
                   known=("Ia", "IL0"), camera=None, shadows=False, light_kind="point",
-                  overwrite=False):
+                  light_preset=None, overwrite=False):
     """Synthesise a dataset with `truth.json` and write it to `out`.
 
     **Arguments:**
@@ -20,12 +20,14 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     - `shape`: one of `data_synth.SHAPES`; `material`: a preset name from `MATERIALS` or
       None for a random one; `capture`: `"single"` (one image, every light on) or
       `"stereo"` (one image per light).
-    - `noise`: Gaussian read noise sigma; `bits`/`file_format`: how images are stored.
+    - `light_preset`: a key of `LIGHT_PRESETS` (then `num_lights` is the preset's);
+      `noise`: Gaussian read noise sigma; `bits`/`file_format`: how images are stored.
     - `known`: which values `scene.json` lists as known (`"Ia"`, `"IL0"` for light 0).
     """
     rng = np.random.default_rng(seed)
     scene = make_scene(shape, size=size, num_lights=num_lights, seed=seed, camera=camera,
-                       shadows=shadows, light_kind=light_kind)
+                       shadows=shadows, light_kind=light_kind, light_preset=light_preset)
+    num_lights = len(scene.lights)
     preset = MATERIALS[material] if material else random_material(rng, coefficient=(0.1, 0.9),
                                                                    h=(5.0, 80.0))
     truth = make_params(preset, num_lights, rng, intensity=(0.3, 1.0))

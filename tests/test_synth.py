@@ -54,7 +54,8 @@ def test_same_seed_gives_byte_identical_datasets(tmp_path):
     assert _digest(tmp_path / "a") != _digest(tmp_path / "c")
 
 
-@pytest.mark.parametrize("shape", ["sphere", "plane-sphere", "cylinder", "torus"])
+@pytest.mark.parametrize("shape", ["sphere", "plane-sphere", "cylinder", "torus",
+                                   "torus-mesh"])
 def test_written_datasets_fit_back_to_their_truth(tmp_path, shape):
     path = ds.write_dataset(tmp_path / shape, shape, size=32, seed=2, file_format="npy")
     dataset = pf.load_dataset(path)
@@ -111,3 +112,21 @@ def test_obj_and_ply_meshes(tmp_path):
     np.testing.assert_array_equal(a.faces, b.faces)
     _, _, mask = ds.rasterize(a, ds.Pinhole(eye=(2.0, 2.0, 2.0)), 32)
     assert mask.sum() > 50
+
+
+def test_ray_cast_torus_matches_its_marching_cubes_mesh():
+    camera = ds.Pinhole(eye=(0.0, 2.0, 3.5))
+    position, normal, mask = ds.gbuffer_arrays([ds.Torus()], camera, 48)
+    assert np.abs(ds.Torus()._distance(position[mask])).max() < 1e-9
+    _, m_normal, m_mask = ds.rasterize(ds.implicit_mesh(ds.torus_function(), 1.3, 56),
+                                       camera, 48)
+    both = mask & m_mask
+    assert both.sum() / (mask | m_mask).sum() >= 0.98
+    assert np.degrees(np.arccos(np.clip(np.sum(normal[both] * m_normal[both], -1), -1, 1)
+                                )).mean() < 1.0
+
+
+def test_light_presets():
+    scene = ds.make_scene("sphere", size=16, light_preset="key-fill-rim")
+    assert [li["type"] for li in scene.lights] == ["point", "point", "directional"]
+    assert len(ds.make_scene("sphere", size=16, light_preset="ring").lights) == 6
