@@ -6,6 +6,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+from phongfit import MODELS
+
 from ._synth import LIGHT_PRESETS, MATERIALS, SHAPES
 
 
@@ -22,6 +24,7 @@ def register_synth(commands) -> None:
     synth.add_argument("--bits", type=int, choices=[8, 16], default=16)
     synth.add_argument("--light-preset", choices=sorted(LIGHT_PRESETS),
                        help="named light placement (overrides --lights)")
+    synth.add_argument("--model", choices=list(MODELS), default="phong")
     synth.add_argument("--shadows", action="store_true")
     synth.add_argument("--overwrite", action="store_true")
     synth.add_argument("--out", required=True)
@@ -47,6 +50,7 @@ def run_synth(args) -> int:
                          noise=args.noise, seed=args.seed, material=args.material,
                          capture=args.capture, bits=args.bits, file_format=args.format,
                          shadows=args.shadows, light_preset=args.light_preset,
+                         model=args.model,
                          overwrite=args.overwrite)
     print(f"wrote {path}")
     return 0

@@ -211,12 +211,14 @@ class Sensor:
         return out
 
 
-def render_images(scene: SynthScene, params, lights_per_image, sensor=None, seed=0):
+def render_images(scene: SynthScene, params, lights_per_image, sensor=None, seed=0,
+                  model="phong"):
     """The observed images of a scene, one per entry of `lights_per_image`."""
     rng = np.random.default_rng(seed)
     sensor = sensor or Sensor()
     pf_scene = scene.phongfit_scene()
-    return [sensor.apply(np.asarray(phongfit.render(params, pf_scene, lights=lights)), rng)
+    return [sensor.apply(np.asarray(phongfit.render(params, pf_scene, lights=lights,
+                                                    model=model)), rng)
             for lights in lights_per_image]
 
 

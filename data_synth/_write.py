@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 import phongfit
@@ -12,7 +14,7 @@ from ._synth import MATERIALS, Sensor, make_params, make_scene, random_material,
 def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed=0,
                   material=None, capture="single", bits=16, file_format="png",
                   known=("Ia", "IL0"), camera=None, shadows=False, light_kind="point",
-                  light_preset=None, overwrite=False):
+                  light_preset=None, model="phong", overwrite=False):
     """Synthesise a dataset with `truth.json` and write it to `out`.
 
     **Arguments:**
@@ -23,6 +25,8 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     - `light_preset`: a key of `LIGHT_PRESETS` (then `num_lights` is the preset's);
       `noise`: Gaussian read noise sigma; `bits`/`file_format`: how images are stored.
     - `known`: which values `scene.json` lists as known (`"Ia"`, `"IL0"` for light 0).
+    - `model`: the reflectance model the images are rendered with (`truth.json` then says
+      which, as `"model"`).
     """
     rng = np.random.default_rng(seed)
     scene = make_scene(shape, size=size, num_lights=num_lights, seed=seed, camera=camera,
@@ -35,13 +39,17 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     integer = file_format in ("png",) or (file_format in ("tif", "tiff") and bits)
     sensor = Sensor(read_noise=noise, bits=bits if integer else None,
                     encoding="srgb" if integer else "linear", clip=True)
-    images = render_images(scene, truth, lights, sensor, seed=seed + 1)
+    images = render_images(scene, truth, lights, sensor, seed=seed + 1, model=model)
     known_values = {}
     if "Ia" in known:
         known_values["Ia"] = np.asarray(truth.Ia).tolist()
     if "IL0" in known:
         known_values["IL"] = [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)
     files = [f"image_{i:03d}.{file_format}" for i in range(len(images))]
-    return phongfit.save_dataset(out, scene.phongfit_scene(), images, lights=lights,
+    path = phongfit.save_dataset(out, scene.phongfit_scene(), images, lights=lights,
                                  files=files, bits=bits if integer else None,
                                  known=known_values, truth=truth, overwrite=overwrite)
+    if model != "phong":
+        doc = {"model": model, **truth.to_dict()}
+        (path / "truth.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return path

@@ -15,6 +15,7 @@ from ._identify import Identifiability as Identifiability
 from ._imageio import read_image as read_image
 from ._imageio import write_image as write_image
 from ._information import cramer_rao_bound as cramer_rao_bound
+from ._models import MODELS as MODELS
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
 from ._render import render as render

@@ -12,6 +12,8 @@ import time
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from ._models import MODELS
+
 EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
 
 
@@ -104,7 +106,8 @@ def run_fit(args) -> int:
     # A host callback keeps JAX from caching the compiled fit on disk, so progress and the
     # loss history are only recorded when they are shown or plotted.
     watch = not args.quiet or args.plot
-    result = phongfit.fit(dataset, known=_parse_known(args.known), solver=args.solver,
+    result = phongfit.fit(dataset, known=_parse_known(args.known), model=args.model,
+                          solver=args.solver,
                           gauge=not args.no_gauge, callback=progress if watch else None)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
            **result.to_dict(), "loss_history": progress.losses}
@@ -134,14 +137,15 @@ def run_render(args) -> int:
         doc = json.loads(params_path.read_text())
     except json.JSONDecodeError as error:
         raise phongfit.InputError(f"not valid JSON ({error})", file=str(params_path)) from None
-    params = phongfit.PhongParams.from_dict(doc.get("params", doc) if isinstance(doc, dict)
-                                            else doc, source=str(params_path))
+    values = doc.get("params", doc) if isinstance(doc, dict) else doc
+    params = phongfit.PhongParams.from_dict(values, source=str(params_path))
+    model = args.model or (values.get("model") if isinstance(values, dict) else None) or "phong"
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
-        image = phongfit.render(params, dataset.scene, lights=entry.lights)
+        image = phongfit.render(params, dataset.scene, lights=entry.lights, model=model)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
@@ -207,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", help="result file (default: result.json)")
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
+    fit.add_argument("--model", default="phong", choices=list(MODELS),
+                     help="reflectance model (default: phong, the dataset format's)")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
                                                         "bfgs"])
     fit.add_argument("--no-gauge", action="store_true",
@@ -219,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("dataset")
     render.add_argument("--params", required=True, help="parameter JSON (or a result JSON)")
     render.add_argument("--out", required=True, help="output folder")
+    render.add_argument("--model", choices=list(MODELS),
+                        help="reflectance model (default: the parameter file's, else phong)")
     render.add_argument("--format", choices=["png", "tif", "exr", "npy"])
     render.add_argument("--encoding", choices=["srgb", "linear"])
     render.add_argument("--quiet", action="store_true")

@@ -27,6 +27,7 @@ class FitResult:
     """The outcome of `fit`.
 
     - `params`: the fitted `PhongParams` (known values as given, gauges applied).
+    - `model`: the reflectance model fitted (see `phongfit.MODELS`).
     - `stderr`: standard errors in the shape of the parameter JSON (0 for known and
       gauge-fixed values, `inf` for undetermined ones).
     - `covariance`: `sigma^2 (J^T J)^-1` over the flat parameter vector (`param_names`),
@@ -42,6 +43,7 @@ class FitResult:
     """
 
     params: PhongParams
+    model: str
     stderr: dict
     covariance: np.ndarray
     param_names: tuple[str, ...]
@@ -62,7 +64,8 @@ class FitResult:
     def to_dict(self) -> dict:
         """The result JSON: `params` in the spec's parameter format, `stderr` alike, and the
         rest of the report."""
-        return {"params": self.params.to_dict(), "stderr": self.stderr, "rmse": self.rmse,
+        return {"params": {"model": self.model, **self.params.to_dict()},
+                "stderr": self.stderr, "rmse": self.rmse,
                 "converged": self.converged, "steps": self.steps, "result": self.result,
                 "identifiability": self.identifiability.to_dict(), "pixels": self.pixels,
                 "warnings": list(self.warnings), "param_names": list(self.param_names),
@@ -116,10 +119,11 @@ START_PIXELS = 8192
 START_HIGHLIGHT_PIXELS = 2048
 
 
-def _fit_data(scene, images, lights_on, known_values, free, usable, saturation):
+def _fit_data(scene, images, lights_on, known_values, free, usable, saturation,
+              model="phong"):
     """`(data, start_data, counts, values_used)`: the fit's data over every usable pixel, and
     the subsample the start searches h on."""
-    geometry = shading_geometry(scene)
+    geometry = shading_geometry(scene, model=model)
     index = np.asarray(geometry.index)
     valid = np.asarray(geometry.valid)
     observed = np.stack([im.reshape(-1, 3)[index] for im in images])
@@ -199,7 +203,8 @@ def _stderr_dict(variance: np.ndarray, num_lights: int) -> dict:
                 [_json_float(x) for x in v]) for k, v in out.items()}
 
 
-def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str = "lm",
+def fit(scene, images=None, *, lights=None, known=None, mask=None, model: str = "phong",
+        solver: str = "lm",
         gauge: bool = True, saturation: float | None = 1.0, loss: str = "linear",
         loss_scale: float | None = None, max_steps: int = 256,
         rtol: float | None = None, atol: float | None = None,
@@ -215,6 +220,7 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
     - `known`: known values, `{"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None]}`; the rest is fitted.
     - `mask`: optional `(H, W)` (or per image `(n, H, W)`) usable pixels, on top of the
       G-buffer's mask.
+    - `model`: the reflectance model, one of `phongfit.MODELS` (default `"phong"`).
     - `solver`: `"lm"` (Levenberg-Marquardt), `"gauss-newton"`, `"dogleg"` or `"bfgs"`.
     - `gauge`: apply the documented gauges (Ia = 1, IL of one light = 1) to directions the
       data cannot tell; if False, such parameters are reported undetermined instead.
@@ -244,7 +250,7 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, solver: str =
         raise InputError("every parameter is known: there is nothing to fit", field="known")
     usable = None if mask is None else np.asarray(mask, bool)
     data, start_data, counts, values_used = _fit_data(scene, images, lights_on, known_values,
-                                                      free, usable, saturation)
+                                                      free, usable, saturation, model)
     dtype = data.observed.dtype
     default_rtol, default_atol = default_tolerances(dtype)
     optimiser = make_solver(solver, rtol or default_rtol, atol or default_atol)
@@ -323,7 +329,8 @@ def _report(solved, data: FitData, counts: dict, values_used: int, *, gauge: boo
     params = from_vector(jnp.asarray(phi, data.observed.dtype))
     start = from_vector(jnp.asarray(np.asarray(solved.start), data.observed.dtype))
     return FitResult(
-        params=params, stderr=stderr, covariance=covariance, param_names=names,
+        params=params, model=data.geometry.model, stderr=stderr, covariance=covariance,
+        param_names=names,
         rmse=float(np.sqrt(ssr / max(values_used, 1))), steps=int(solved.steps),
         converged=converged, result=message,
         identifiability=report, pixels=counts, warnings=tuple(warnings), start=start,

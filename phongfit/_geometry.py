@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
+from ._models import check_model, lobe_cosine, log_normalization
 from ._scene import DistantCamera, PointLight, Scene
 
 
@@ -21,11 +22,13 @@ class ShadingGeometry(eqx.Module):
 
     - `diffuse[p, k]` = vis * max(L.N, 0);
     - `spec_weight[p, k]` = vis where L.N > 0 and R.V > 0, else 0;
-    - `log_base[p, k]` = log(R.V) where `spec_weight` > 0, else 0,
+    - `log_base[p, k]` = log(c) where `spec_weight` > 0, else 0, with c the lobe's cosine
+      (R.V for Phong, N.H for Blinn-Phong: see `phongfit._models`),
 
-    so that the specular factor is `spec_weight * exp(h * log_base)`: finite, with finite
-    derivatives in h, everywhere (the double-`where` is applied here, once).
-    `index` holds each pixel's flat index into the image; `valid` is False on padding.
+    so that the specular factor is `spec_weight * n(h) * exp(h * log_base)`: finite, with
+    finite derivatives in h, everywhere (the double-`where` is applied here, once).
+    `index` holds each pixel's flat index into the image; `valid` is False on padding;
+    `model` names the reflectance model.
     """
 
     diffuse: PixelLights
@@ -33,20 +36,28 @@ class ShadingGeometry(eqx.Module):
     log_base: PixelLights
     index: PixelIndex
     valid: PixelMask
+    model: str = eqx.field(static=True, default="phong")
 
     @property
     def num_pixels(self) -> int:
         return self.diffuse.shape[0]
 
     def specular(self, h) -> PixelLights:
-        return self.spec_weight * jnp.exp(h * self.log_base)
+        log_norm, _ = log_normalization(self.model, h)
+        return self.spec_weight * jnp.exp(h * self.log_base + log_norm)
+
+    def specular_dh(self, h) -> PixelLights:
+        """d specular / dh."""
+        _, dlog_norm = log_normalization(self.model, h)
+        return self.specular(h) * (self.log_base + dlog_norm)
 
 
 def _normalize(v):
     return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def pixel_terms(scene: Scene, position: Points, normal: Points, visibility) -> tuple:
+def pixel_terms(scene: Scene, position: Points, normal: Points, visibility,
+                model: str = "phong") -> tuple:
     """(diffuse, spec_weight, log_base) for pixels given by `position` and `normal`."""
     camera = scene.camera
     if isinstance(camera, DistantCamera):
@@ -60,8 +71,7 @@ def pixel_terms(scene: Scene, position: Points, normal: Points, visibility) -> t
     ]
     light_dir = jnp.stack(to_light, axis=1)  # pixels, lights, 3
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
-    reflect = 2 * n_dot_l[..., None] * normal[:, None, :] - light_dir
-    r_dot_v = jnp.einsum("pkc,pc->pk", reflect, view)
+    r_dot_v = lobe_cosine(model, light_dir, normal, view, n_dot_l)
     lit = n_dot_l > 0
     highlight = lit & (r_dot_v > 0)
     vis = jnp.ones_like(n_dot_l) if visibility is None else visibility
@@ -80,31 +90,32 @@ def padded_size(count: int) -> int:
     return -(-count // step) * step
 
 
-def geometry_at(scene: Scene, index, valid) -> ShadingGeometry:
+def geometry_at(scene: Scene, index, valid, model: str = "phong") -> ShadingGeometry:
     """The terms at flat pixel `index` (zeroed where `valid` is False)."""
     gbuffer = scene.gbuffer
     flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
     vis = None if gbuffer.visibility is None else flat(gbuffer.visibility)
     diffuse, spec_weight, log_base = pixel_terms(
-        scene, flat(gbuffer.position), flat(gbuffer.normal), vis
+        scene, flat(gbuffer.position), flat(gbuffer.normal), vis, model
     )
     keep = valid[:, None]
     return ShadingGeometry(
         jnp.where(keep, diffuse, 0), jnp.where(keep, spec_weight, 0),
-        jnp.where(keep, log_base, 0), index, valid,
+        jnp.where(keep, log_base, 0), index, valid, model,
     )
 
 
-def shading_geometry(scene: Scene, pixels: np.ndarray | None = None) -> ShadingGeometry:
-    """The geometric terms for the masked pixels (or the flat pixel indices `pixels`),
-    padded to a bucketed size."""
+def shading_geometry(scene: Scene, pixels: np.ndarray | None = None, *,
+                     model: str = "phong") -> ShadingGeometry:
+    """The geometric terms of `model` for the masked pixels (or the flat pixel indices
+    `pixels`), padded to a bucketed size."""
     mask = np.asarray(scene.gbuffer.mask)
     index = np.flatnonzero(mask) if pixels is None else np.asarray(pixels)
     size = padded_size(index.size)
     padded = np.zeros(size, dtype=np.int32)
     padded[: index.size] = index
     valid = np.arange(size) < index.size
-    return _geometry_jit(scene, jnp.asarray(padded), jnp.asarray(valid))
+    return _geometry_jit(scene, jnp.asarray(padded), jnp.asarray(valid), check_model(model))
 
 
 _geometry_jit = eqx.filter_jit(geometry_at)
@@ -115,4 +126,4 @@ def take_pixels(geometry: ShadingGeometry, take, valid) -> ShadingGeometry:
     """The geometry at rows `take` of its pixel list (`valid` False marks padding)."""
     pick = lambda a: jnp.where(valid[:, None], a[take], 0)  # noqa: E731
     return ShadingGeometry(pick(geometry.diffuse), pick(geometry.spec_weight),
-                           pick(geometry.log_base), geometry.index[take], valid)
+                           pick(geometry.log_base), geometry.index[take], valid, geometry.model)

@@ -22,7 +22,8 @@ def fit_figure(dataset, result, losses, path) -> None:
     fig, axes = plt.subplots(rows + 1, 3, figsize=(9, 3 * (rows + 1)), squeeze=False)
     mask = np.asarray(dataset.scene.gbuffer.mask)
     for i, entry in enumerate(dataset.images):
-        fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights))
+        fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights,
+                                   model=result.model))
         residual = np.where(mask[..., None], entry.pixels - fitted, 0).mean(-1)
         limit = max(np.abs(residual).max(), 1e-12)
         for ax, image, title in ((axes[i, 0], srgb_encode(np.clip(entry.pixels, 0, 1)),

@@ -9,6 +9,7 @@ import numpy as np
 from ._custom_types import ImageHW, LightsOn
 from ._errors import InputError
 from ._geometry import ShadingGeometry, geometry_at
+from ._models import check_model
 from ._params import PhongParams
 from ._scene import Scene
 
@@ -37,23 +38,25 @@ def lights_on_vector(lights, num_lights: int) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _render(params: PhongParams, scene: Scene, lights_on) -> ImageHW:
+def _render(params: PhongParams, scene: Scene, lights_on, model: str = "phong") -> ImageHW:
     height, width = scene.gbuffer.shape
     everywhere = jnp.arange(height * width)
-    geometry = geometry_at(scene, everywhere, scene.gbuffer.mask.reshape(-1))
+    geometry = geometry_at(scene, everywhere, scene.gbuffer.mask.reshape(-1), model)
     colour = shade(params, geometry, lights_on[None])[0]
     colour = jnp.where(geometry.valid[:, None], colour, 0)
     return colour.reshape(height, width, 3)
 
 
-def render(params: PhongParams, scene: Scene, *, lights=None) -> ImageHW:
-    """Render the Phong model over the scene's G-buffer.
+def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phong") -> ImageHW:
+    """Render the Phong model (or another of `phongfit.MODELS`) over the scene's G-buffer.
 
     **Arguments:**
 
     - `params`: the material and light intensities (`PhongParams`, one intensity per light).
     - `scene`: camera, lights and G-buffer.
     - `lights`: indices of the lights that are on (default: all of them).
+    - `model`: `"phong"` (the default, the dataset format's), `"blinn-phong"` or
+      `"normalized-phong"`.
 
     **Returns:** the linear `(H, W, 3)` image; 0 outside the mask.
     """
@@ -61,4 +64,4 @@ def render(params: PhongParams, scene: Scene, *, lights=None) -> ImageHW:
         raise InputError(f"params have {params.num_lights} light intensities, the scene has "
                          f"{scene.num_lights} lights", field="IL")
     on = lights_on_vector(lights, scene.num_lights)
-    return _render(params, scene, jnp.asarray(on, dtype=params.IL.dtype))
+    return _render(params, scene, jnp.asarray(on, dtype=params.IL.dtype), check_model(model))

@@ -51,7 +51,7 @@ def features(geometry: ShadingGeometry, h) -> jax.Array:
     """`u_p(h)`, shape `(pixels, 1 + 3M)`."""
     specular = geometry.specular(h)
     ones = jnp.ones_like(specular[:, :1])
-    return jnp.concatenate([ones, geometry.diffuse, specular, specular * geometry.log_base],
+    return jnp.concatenate([ones, geometry.diffuse, specular, geometry.specular_dh(h)],
                            axis=1)
 
 
