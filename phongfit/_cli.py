@@ -106,11 +106,22 @@ def run_fit(args) -> int:
     # A host callback keeps JAX from caching the compiled fit on disk, so progress and the
     # loss history are only recorded when they are shown or plotted.
     watch = not args.quiet or args.plot
-    result = phongfit.fit(dataset, known=_parse_known(args.known), model=args.model,
-                          solver=args.solver,
-                          gauge=not args.no_gauge, callback=progress if watch else None)
+    options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
+    choice = None
+    if args.model == "auto":
+        choice = phongfit.select_model(dataset, **options)
+        result = choice.best
+    else:
+        result = phongfit.fit(dataset, model=args.model, callback=progress if watch else None,
+                              **options)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
            **result.to_dict(), "loss_history": progress.losses}
+    if choice is not None:
+        doc["model_selection"] = choice.to_dict()
+        if not args.quiet:
+            print(f"model choice by {choice.criterion}: "
+                  + ", ".join(f"{s['model']} {s['score']:.6g}" for s in choice.scores)
+                  + f" -> {result.model}")
     # The dataset is never written to: the default result goes to the working folder.
     out = Path(args.out or "result.json")
     atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
@@ -211,8 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", help="result file (default: result.json)")
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
-    fit.add_argument("--model", default="phong", choices=list(MODELS),
-                     help="reflectance model (default: phong, the dataset format's)")
+    fit.add_argument("--model", default="phong", choices=[*MODELS, "auto"],
+                     help="reflectance model (default: phong, the dataset format's); auto fits "
+                          "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
                                                         "bfgs"])
     fit.add_argument("--no-gauge", action="store_true",

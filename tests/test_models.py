@@ -98,3 +98,16 @@ def test_cli_fits_and_renders_with_the_model_named(tmp_path):
     observed = np.load(data / "image_000.npy")
     unclipped = observed < 1  # the synthetic sensor clips at 1
     np.testing.assert_allclose(rendered[unclipped], observed[unclipped], atol=1e-9)
+
+
+def test_model_auto_picks_the_model_the_images_were_made_with():
+    sc = scene()
+    params = truth(h=20.0)
+    lights = [[0, 1], [1, 2], [0, 2]]
+    for model in ("blinn-phong", "phong"):
+        images = [pf.render(params, sc, lights=on, model=model) for on in lights]
+        choice = pf.select_model(sc, images, lights=lights, known=known_for(params))
+        assert choice.criterion == "held-out rmse" and choice.best.model == model
+        assert [s["model"] for s in choice.scores][0] == model
+        single = pf.select_model(sc, images[0], lights=[lights[0]], known=known_for(params))
+        assert single.criterion == "bic" and single.best.model == model

@@ -1,0 +1,74 @@
+"""Model choice: fit every candidate model and keep the one the data prefers."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ._fit import FitResult, fit
+from ._models import MODELS
+from ._render import render
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelChoice:
+    """The outcome of `select_model`.
+
+    - `best`: the chosen model's `FitResult`, fitted on every image.
+    - `criterion`: `"held-out rmse"` (several images: each candidate is fitted without the last
+      image and scored on it) or `"bic"` (one image: n log(SSR/n) + p log n).
+    - `scores`: per candidate, `{"model", "score", "rmse", "converged"}`, best first.
+    """
+
+    best: FitResult
+    criterion: str
+    scores: tuple[dict, ...]
+
+    def to_dict(self) -> dict:
+        return {"criterion": self.criterion, "chosen": self.best.model,
+                "candidates": list(self.scores)}
+
+
+def select_model(scene, images=None, *, lights=None, candidates=MODELS, **options) -> ModelChoice:
+    """Fit each of `candidates` and choose by held-out error, or BIC with one image.
+
+    Takes the arguments of `fit` (a `Scene` with images, or a `Dataset`); ties keep the earlier
+    candidate (Phong and normalised Phong are the same family up to rs's scale, so they tie)."""
+    if images is None and hasattr(scene, "images"):
+        dataset = scene
+        scene = dataset.scene
+        images = [entry.pixels for entry in dataset.images]
+        lights = [entry.lights for entry in dataset.images]
+        options["known"] = {**dataset.known, **(options.get("known") or {})}
+    if not isinstance(images, list | tuple):
+        images = [images]
+    lights = list(lights) if lights is not None else [None] * len(images)
+    mask = np.asarray(scene.gbuffer.mask)
+    # Residuals below 1e-9 of the data's scale are rounding noise: floored, they tie.
+    floor = 1e-9 * float(np.mean([np.nanmean(np.abs(np.asarray(im)[mask])) for im in images]))
+    scores = []
+    for model in candidates:
+        full = fit(scene, images, lights=lights, model=model, **options)
+        if len(images) > 1:
+            train = fit(scene, images[:-1], lights=lights[:-1], model=model, **options)
+            predicted = np.asarray(render(train.params, scene, lights=lights[-1], model=model))
+            observed = np.asarray(images[-1])
+            usable = mask & np.all(np.isfinite(observed) & (observed < 1), axis=-1)
+            score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
+        else:
+            n = full.pixels["used"] * 3
+            free = int(np.sum(np.diag(full.covariance) > 0))
+            ssr = max(full.rmse, floor) ** 2 * n
+            score = float(n * np.log(ssr / n) + free * np.log(n))
+        scores.append((score, model, full))
+    order = sorted(range(len(scores)), key=lambda i: (_rounded(scores[i][0]), i))
+    table = tuple({"model": scores[i][1], "score": scores[i][0], "rmse": scores[i][2].rmse,
+                   "converged": scores[i][2].converged} for i in order)
+    return ModelChoice(scores[order[0]][2], "held-out rmse" if len(images) > 1 else "bic",
+                       table)
+
+
+def _rounded(score: float) -> float:
+    # Scores equal to six digits are ties, and keep the candidates' order.
+    return float(f"{score:.6g}")
