@@ -2,6 +2,8 @@
 `scipy.optimize.least_squares`, and an Adam loop on phongfit's JAX renderer (as
 differentiable-rendering tutorials fit materials)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -88,23 +90,24 @@ def _loss(u, scene, target, mask, fixed, free):
     return jnp.sum(residual**2) / jnp.sum(mask * jnp.ones(3))
 
 
+@functools.partial(jax.jit, static_argnames="steps")
+def _adam_run(u, scene, target, mask, fixed, free, learning_rate, steps):
+    grad = jax.value_and_grad(_loss)
+
+    def step(state, i):
+        u, m, v = state
+        loss, g = grad(u, scene, target, mask, fixed, free)
+        m = 0.9 * m + 0.1 * g
+        v = 0.999 * v + 0.001 * g**2
+        mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
+        return (u - learning_rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), loss
+
+    (u, _, _), losses = jax.lax.scan(step, (u, jnp.zeros_like(u), jnp.zeros_like(u)),
+                                     jnp.arange(steps))
+    return u, losses
+
+
 def _adam(scene, target, mask, fixed, u0, free, learning_rate, steps):
-    grad = jax.jit(jax.value_and_grad(_loss))
-
-    @jax.jit
-    def run(u):
-        def step(state, i):
-            u, m, v = state
-            loss, g = grad(u, scene, target, mask, fixed, free)
-            m = 0.9 * m + 0.1 * g
-            v = 0.999 * v + 0.001 * g**2
-            mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
-            return (u - learning_rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), loss
-
-        (u, _, _), losses = jax.lax.scan(step, (u, jnp.zeros_like(u), jnp.zeros_like(u)),
-                                         jnp.arange(steps))
-        return u, losses
-
-    u, losses = run(u0)
+    u, losses = _adam_run(u0, scene, target, mask, fixed, free, learning_rate, steps)
     return np.sqrt(np.asarray(losses)), float(np.sqrt(_loss(u, scene, target, mask, fixed,
                                                             free)))
