@@ -9,13 +9,14 @@ import numpy as np
 from ._fit import FitResult, fit
 from ._models import MODELS
 from ._render import render
+from ._strauss import StraussResult, fit_strauss, render_strauss
 
 
 @dataclasses.dataclass(frozen=True)
 class ModelChoice:
     """The outcome of `select_model`.
 
-    - `best`: the chosen model's `FitResult`, fitted on every image.
+    - `best`: the chosen model's `FitResult` (or `StraussResult`), fitted on every image.
     - `criterion`: `"held-out rmse"` (several images: each candidate is fitted without the last
       image and scored on it) or `"bic"` (one image: n log(SSR/n) + p log n).
     - `scores`: per candidate, `{"model", "score", "rmse", "converged"}`, best first.
@@ -33,7 +34,8 @@ class ModelChoice:
 def select_model(scene, images=None, *, lights=None, candidates=MODELS, **options) -> ModelChoice:
     """Fit each of `candidates` and choose by held-out error, or BIC with one image.
 
-    Takes the arguments of `fit` (a `Scene` with images, or a `Dataset`); ties keep the earlier
+    Takes the arguments of `fit` (a `Scene` with images, or a `Dataset`); `candidates` may also
+    name `"strauss"` (fitted by `fit_strauss`, with the known Ia and IL). Ties keep the earlier
     candidate (Phong and normalised Phong are the same family up to rs's scale, so they tie)."""
     if images is None and hasattr(scene, "images"):
         dataset = scene
@@ -49,16 +51,15 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     floor = 1e-9 * float(np.mean([np.nanmean(np.abs(np.asarray(im)[mask])) for im in images]))
     scores = []
     for model in candidates:
-        full = fit(scene, images, lights=lights, model=model, **options)
+        full = _fit(model, scene, images, lights, options)
         if len(images) > 1:
-            train = fit(scene, images[:-1], lights=lights[:-1], model=model, **options)
-            predicted = np.asarray(render(train.params, scene, lights=lights[-1], model=model))
+            train = _fit(model, scene, images[:-1], lights[:-1], options)
+            predicted = np.asarray(_render(model, train.params, scene, lights[-1]))
             observed = np.asarray(images[-1])
             usable = mask & np.all(np.isfinite(observed) & (observed < 1), axis=-1)
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
         else:
-            n = full.pixels["used"] * 3
-            free = int(np.sum(np.diag(full.covariance) > 0))
+            n, free = _counts(full)
             ssr = max(full.rmse, floor) ** 2 * n
             score = float(n * np.log(ssr / n) + free * np.log(n))
         scores.append((score, model, full))
@@ -67,6 +68,26 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
                    "converged": scores[i][2].converged} for i in order)
     return ModelChoice(scores[order[0]][2], "held-out rmse" if len(images) > 1 else "bic",
                        table)
+
+
+def _fit(model, scene, images, lights, options):
+    if model == "strauss":
+        known = {k: v for k, v in (options.get("known") or {}).items() if k in ("Ia", "IL")}
+        return fit_strauss(scene, images, lights=lights, known=known)
+    return fit(scene, images, lights=lights, model=model, **options)
+
+
+def _render(model, params, scene, lights):
+    if model == "strauss":
+        return render_strauss(params, scene, lights=lights)
+    return render(params, scene, lights=lights, model=model)
+
+
+def _counts(result) -> tuple[int, int]:
+    """(values used, parameters fitted) of a fit."""
+    if isinstance(result, StraussResult):
+        return result.values_used, result.fitted
+    return result.pixels["used"] * 3, int(np.sum(np.diag(result.covariance) > 0))
 
 
 def _rounded(score: float) -> float:

@@ -1,0 +1,320 @@
+"""The Strauss reflectance model, which can make metals (Phong cannot).
+
+P. S. Strauss, "A Realistic Lighting Model for Computer Animators", IEEE Computer Graphics and
+Applications 10(6), 1990. With surface colour c, smoothness s, metalness m, transparency t:
+
+    rd = (1 - s^3)(1 - t)                      diffuse reflectivity
+    d  = 1 - m s                               diffuse scale
+    h  = 3 / (1 - s)                           specular exponent
+    rn = (1 - t) - rd
+    j  = F(alpha) G(alpha) G(beta)
+    rj = min(1, rn + (rn + kj) j)              specular reflectivity, kj = 0.1
+    Cs = C1 + m (1 - F(alpha)) (c - C1)        specular colour, C1 = white
+    Q  = Ia rd c + sum_k IL_k [ (N.L) d rd c + (R.V)^h rj Cs ]
+
+F (Fresnel) and G (shadowing) are his approximations, of the angles alpha (incidence, N to L)
+and beta (view, N to V) normalised by pi/2 to [0, 1]:
+
+    F(x) = (1/(x - kf)^2 - 1/kf^2) / (1/(1 - kf)^2 - 1/kf^2),   kf = 1.12
+    G(x) = (1/(1 - ks)^2 - 1/(x - ks)^2) / (1/(1 - ks)^2 - 1/ks^2),   ks = 1.01
+
+The specular term is 0 where L.N <= 0 or R.V <= 0; visibility multiplies each light's term.
+The `min(1, .)` of rj is kept as Strauss wrote it; its kink is met only when rj reaches 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from ._custom_types import RGB, LightsRGB, Scalar
+from ._errors import InputError
+from ._geometry import padded_size
+from ._params import _check_range, _rgb
+from ._render import lights_on_vector
+from ._scene import DistantCamera, PointLight, Scene
+
+KF, KS, KJ = 1.12, 1.01, 0.1
+NAMES = ("c.r", "c.g", "c.b", "s", "m", "t", "Ia.r", "Ia.g", "Ia.b")
+
+
+class StraussParams(eqx.Module):
+    """Strauss's surface colour `c` (RGB in [0, 1]), smoothness `s` in [0, 1), metalness `m`
+    and transparency `t` in [0, 1], with the ambient `Ia` and per-light `IL` intensities."""
+
+    c: RGB
+    s: Scalar
+    m: Scalar
+    t: Scalar
+    Ia: RGB
+    IL: LightsRGB
+
+    def __init__(self, c, s, m, t, Ia, IL):
+        if any(isinstance(v, jax.core.Tracer) for v in (c, s, m, t, Ia, IL)):
+            self.c, self.s, self.m, self.t, self.Ia, self.IL = c, s, m, t, Ia, IL
+            return
+        dtype = jnp.result_type(float)
+        colour = _rgb(c, "c")
+        _check_range(colour, "c", 0.0)
+        for name, value, high in (("s", s, 1.0 - 1e-9), ("m", m, 1.0), ("t", t, 1.0)):
+            v = np.asarray(value, float)
+            if v.shape != () or not 0 <= v <= high:
+                raise InputError(f"expected one number in [0, {high:g}], got {value!r}",
+                                 field=name)
+        lights = np.stack([_rgb(v, f"IL[{k}]") for k, v in enumerate(IL)])
+        ambient = _rgb(Ia, "Ia")
+        for name, array in (("Ia", ambient), ("IL", lights)):
+            _check_range(array, name, 0.0)
+        self.c, self.Ia, self.IL = (jnp.asarray(a, dtype) for a in (colour, ambient, lights))
+        self.s, self.m, self.t = (jnp.asarray(float(v), dtype) for v in (s, m, t))
+
+    def to_dict(self) -> dict:
+        floats = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
+        return {"model": "strauss", "c": floats(self.c), "s": float(self.s),
+                "m": float(self.m), "t": float(self.t), "Ia": floats(self.Ia),
+                "IL": [floats(row) for row in self.IL]}
+
+
+def _fresnel(x):
+    return (1 / (x - KF) ** 2 - 1 / KF**2) / (1 / (1 - KF) ** 2 - 1 / KF**2)
+
+
+def _shadow(x):
+    return (1 / (1 - KS) ** 2 - 1 / (x - KS) ** 2) / (1 / (1 - KS) ** 2 - 1 / KS**2)
+
+
+class StraussGeometry(eqx.Module):
+    """Per-pixel, per-light geometric terms of the Strauss model (computed once)."""
+
+    n_dot_l: jax.Array  # clamped at 0, times visibility
+    incidence: jax.Array  # alpha: angle(N, L) / (pi / 2)
+    view_angle: jax.Array  # beta: angle(N, V) / (pi / 2), per pixel
+    spec_weight: jax.Array  # visibility where L.N > 0 and R.V > 0
+    log_rv: jax.Array  # log(R.V) there, else 0
+    valid: jax.Array
+
+
+def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
+    g = scene.gbuffer
+    flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
+    position, normal = flat(g.position), flat(g.normal)
+    if isinstance(scene.camera, DistantCamera):
+        view = jnp.broadcast_to(scene.camera.view_dir, position.shape)
+    else:
+        view = scene.camera.eye - position
+        view = view / jnp.linalg.norm(view, axis=-1, keepdims=True)
+    dirs = []
+    for light in scene.lights:
+        if isinstance(light, PointLight):
+            v = light.position - position
+            dirs.append(v / jnp.linalg.norm(v, axis=-1, keepdims=True))
+        else:
+            dirs.append(jnp.broadcast_to(light.direction, position.shape))
+    light_dir = jnp.stack(dirs, axis=1)
+    n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
+    r_dot_v = jnp.einsum("pkc,pc->pk", 2 * n_dot_l[..., None] * normal[:, None] - light_dir,
+                         view)
+    vis = jnp.ones_like(n_dot_l) if g.visibility is None else flat(g.visibility)
+    lit, keep = n_dot_l > 0, valid[:, None]
+    highlight = lit & (r_dot_v > 0) & keep
+    n_dot_v = jnp.clip(jnp.sum(normal * view, -1), -1, 1)
+    angle = lambda cosine: jnp.arccos(jnp.clip(cosine, 0, 1)) / (jnp.pi / 2)  # noqa: E731
+    return StraussGeometry(
+        jnp.where(lit & keep, n_dot_l, 0) * vis, angle(n_dot_l), angle(n_dot_v),
+        jnp.where(highlight, vis, 0),
+        jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0), valid)
+
+
+def strauss_shade(params: StraussParams, geometry: StraussGeometry, lights_on):
+    """Colours `(images, pixels, 3)` of the geometry's pixels."""
+    s, m, t = params.s, params.m, params.t
+    rd = (1 - s**3) * (1 - t)
+    d = 1 - m * s
+    rn = (1 - t) - rd
+    fresnel = _fresnel(geometry.incidence)  # pixels, lights
+    j = fresnel * _shadow(geometry.incidence) * _shadow(geometry.view_angle)[:, None]
+    rj = jnp.minimum(1.0, rn + (rn + KJ) * j)
+    lobe = geometry.spec_weight * jnp.exp(geometry.log_rv * 3 / (1 - s)) * rj
+    spec_colour = 1 + m * (1 - fresnel)[..., None] * (params.c - 1)  # pixels, lights, 3
+    weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3
+    diffuse = jnp.einsum("pk,ikc->ipc", geometry.n_dot_l, weights) * d * rd * params.c
+    specular = jnp.einsum("pk,pkc,ikc->ipc", lobe, spec_colour, weights)
+    return params.Ia * rd * params.c + diffuse + specular
+
+
+@eqx.filter_jit
+def _render_strauss(params, scene, lights_on):
+    height, width = scene.gbuffer.shape
+    geometry = strauss_geometry(scene, jnp.arange(height * width),
+                                scene.gbuffer.mask.reshape(-1))
+    colour = strauss_shade(params, geometry, lights_on[None])[0]
+    return jnp.where(geometry.valid[:, None], colour, 0).reshape(height, width, 3)
+
+
+def render_strauss(params: StraussParams, scene: Scene, *, lights=None):
+    """Render the Strauss model over the scene's G-buffer: a linear `(H, W, 3)` image."""
+    on = lights_on_vector(lights, scene.num_lights)
+    return _render_strauss(params, scene, jnp.asarray(on, params.IL.dtype))
+
+
+def _names(num_lights: int) -> tuple[str, ...]:
+    return NAMES + tuple(f"IL[{k}].{c}" for k in range(num_lights) for c in "rgb")
+
+
+def _to_vector(p: StraussParams):
+    return jnp.concatenate([p.c, p.s[None], p.m[None], p.t[None], p.Ia, p.IL.reshape(-1)])
+
+
+def _from_vector(v) -> StraussParams:
+    return StraussParams(v[0:3], v[3], v[4], v[5], v[6:9], v[9:].reshape(-1, 3))
+
+
+# Parameters in [0, 1] (c, s, m, t) go through a logistic map, intensities through softplus.
+_UNIT = np.array([True] * 6 + [False] * 3)
+
+
+def _physical(theta, data):
+    unit = jnp.asarray(np.concatenate([_UNIT, np.zeros(data.known.size - 9, bool)]))
+    values = jnp.where(unit, jax.nn.sigmoid(theta), jax.nn.softplus(theta))
+    return jnp.where(jnp.asarray(data.free), values, data.known)
+
+
+def _unconstrained(phi, free):
+    unit = np.concatenate([_UNIT, np.zeros(phi.size - 9, bool)])
+    x = np.clip(phi, 1e-6, None)
+    theta = np.where(unit, np.log(np.clip(x, 1e-6, 1 - 1e-6) / (1 - np.clip(x, 1e-6, 1 - 1e-6))),
+                     x + np.log(-np.expm1(-x)))
+    return np.where(free, theta, 0.0)
+
+
+class _StraussData(eqx.Module):
+    geometry: StraussGeometry
+    observed: jax.Array
+    weight: jax.Array
+    lights_on: jax.Array
+    known: jax.Array
+    free: jax.Array
+
+
+def _residual(theta, data: _StraussData):
+    model = strauss_shade(_from_vector(_physical(theta, data)), data.geometry, data.lights_on)
+    return data.weight * (model - data.observed)
+
+
+@eqx.filter_jit
+def _solve(thetas, data: _StraussData, max_steps: int):
+    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-12, linear_solver=lx.QR())
+
+    def one(theta):
+        sol = optx.least_squares(_residual, solver, theta, args=data, max_steps=max_steps,
+                                 throw=False)
+        return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], \
+            jnp.sum(_residual(sol.value, data) ** 2)
+
+    return jax.vmap(one)(thetas)
+
+
+@eqx.filter_jit
+def _jacobian(phi, data: _StraussData):
+    def model(phi):
+        return data.weight * strauss_shade(_from_vector(phi), data.geometry, data.lights_on)
+
+    return jax.jacfwd(model)(phi).reshape(-1, phi.size)
+
+
+@dataclasses.dataclass(frozen=True)
+class StraussResult:
+    """A Strauss fit: parameters, standard errors (by name), RMS residual, convergence, and
+    the parameters the data leaves undetermined."""
+
+    params: StraussParams
+    stderr: dict
+    rmse: float
+    converged: bool
+    steps: int
+    undetermined: tuple[str, ...]
+    values_used: int
+    fitted: int
+
+    @property
+    def model(self) -> str:
+        return "strauss"
+
+
+def fit_strauss(scene: Scene, images, *, lights=None, known=None, max_steps: int = 200):
+    """Fit the Strauss model's unknowns to observed linear images of a known scene.
+
+    `known` maps `c`, `s`, `m`, `t`, `Ia` and `IL` (a list, None where unknown) to values;
+    the transparency `t` is 0 (opaque) unless given. The start is the best of a small grid of
+    smoothness x metalness starts, all solved at once.
+    """
+    images = [np.asarray(images)] if np.ndim(images) == 3 else [np.asarray(i) for i in images]
+    per_image = lights or [None] * len(images)
+    num_lights = scene.num_lights
+    known = {"t": 0.0, **(known or {})}
+    values = np.full(9 + 3 * num_lights, np.nan)
+    slots = {"c": slice(0, 3), "s": slice(3, 4), "m": slice(4, 5), "t": slice(5, 6),
+             "Ia": slice(6, 9)}
+    for key, value in known.items():
+        if key == "IL":
+            for k, v in enumerate(value):
+                if v is not None:
+                    values[9 + 3 * k: 12 + 3 * k] = _rgb(v, f"known.IL[{k}]")
+        elif key in slots:
+            if value is not None:
+                values[slots[key]] = value
+        else:
+            raise InputError(f"unknown key {key!r} for the Strauss model", field="known")
+    free = np.isnan(values)
+    mask = np.asarray(scene.gbuffer.mask).reshape(-1)
+    index = np.flatnonzero(mask)
+    size = padded_size(index.size)
+    take = np.zeros(size, np.int32)
+    take[: index.size] = index
+    valid = np.arange(size) < index.size
+    geometry = _strauss_geometry_jit(scene, jnp.asarray(take), jnp.asarray(valid))
+    observed = np.stack([im.reshape(-1, 3)[take] for im in images])
+    usable = valid[None, :, None] & np.isfinite(observed) & (observed < 1)
+    dtype = jnp.result_type(float)
+    data = _StraussData(geometry, jnp.asarray(np.where(usable, observed, 0), dtype),
+                        jnp.asarray(usable, dtype),
+                        jnp.asarray(np.stack([lights_on_vector(on, num_lights)
+                                              for on in per_image]), dtype),
+                        jnp.asarray(np.nan_to_num(values), dtype), jnp.asarray(free))
+    starts = []
+    mean = np.clip(observed[usable[..., 0]].mean(0) * 2, 0.05, 0.95) if usable.any() else 0.5
+    for s in (0.3, 0.6, 0.85):
+        for m in (0.1, 0.5, 0.9):
+            guess = np.concatenate([np.broadcast_to(mean, 3), [s, m, 0.0], [1.0] * 3,
+                                    [1.0] * (3 * num_lights)])
+            guess = np.where(free, guess, np.nan_to_num(values))
+            starts.append(_unconstrained(guess, free))
+    thetas, converged, steps, ssr = _solve(jnp.asarray(np.stack(starts), dtype), data,
+                                           max_steps)
+    best = int(np.argmin(np.asarray(ssr)))
+    phi = np.asarray(_physical(thetas[best], data))
+    jac = np.asarray(_jacobian(jnp.asarray(phi, dtype), data))[:, free]
+    used = int(usable.sum())
+    sigma2 = float(ssr[best]) / max(used - int(free.sum()), 1)
+    scale = np.maximum(np.abs(phi[free]), 1e-3)
+    u, singular, vt = np.linalg.svd(jac * scale, full_matrices=False)
+    keep = singular > 1e-7 * singular[0]
+    cov = (vt[keep].T / singular[keep] ** 2) @ vt[keep] * scale[:, None] * scale[None, :]
+    null = np.sum(vt[~keep] ** 2, axis=0) > 0.04
+    names = np.array(_names(num_lights))[free]
+    err = np.zeros(phi.size)
+    err[free] = np.where(null, np.inf, np.sqrt(np.clip(np.diag(cov) * sigma2, 0, None)))
+    stderr = {n: float(e) for n, e in zip(_names(num_lights), err)}
+    return StraussResult(_from_vector(jnp.asarray(phi, dtype)), stderr,
+                         float(np.sqrt(float(ssr[best]) / max(used, 1))),
+                         bool(converged[best]), int(steps[best]), tuple(names[null]), used,
+                         int(free.sum()))
+
+
+_strauss_geometry_jit = eqx.filter_jit(strauss_geometry)

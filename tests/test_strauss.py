@@ -1,0 +1,82 @@
+"""The Strauss model: analytic cases, gradients, recovery, and telling a metal from plastic."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import scene, single_pixel_scene
+from test_gradients import finite_difference
+
+import phongfit as pf
+from phongfit._strauss import _fresnel, _from_vector, _shadow, _to_vector
+
+KNOWN = {"Ia": 0.2, "IL": [1.0, None, None]}
+
+
+def metal(m=0.95, s=0.8):
+    return pf.StraussParams([0.9, 0.6, 0.2], s, m, 0.0, 0.2, [1.0, 0.6, 0.5])
+
+
+def test_fresnel_and_shadow_end_points():
+    assert _fresnel(0.0) == pytest.approx(0.0, abs=1e-15)
+    assert _fresnel(1.0) == pytest.approx(1.0)
+    assert _shadow(0.0) == pytest.approx(1.0)
+    assert _shadow(1.0) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_rough_dielectric_at_normal_incidence_is_lambertian():
+    # s = m = t = 0: rd = 1, d = 1, rn = 0 and F(0) = 0, so rj = 0: ambient + diffuse only.
+    p = pf.StraussParams([0.5, 0.4, 0.3], 0.0, 0.0, 0.0, 0.2, [[0.8, 0.8, 0.8]])
+    sc = single_pixel_scene([0, 0, 1], [0, 0, 1], [pf.DirectionalLight([0, 0, 1])])
+    out = np.asarray(pf.render_strauss(p, sc))[0, 0]
+    np.testing.assert_allclose(out, np.multiply([0.5, 0.4, 0.3], 0.2 + 0.8), rtol=1e-12)
+
+
+def test_metal_highlight_takes_the_surface_colour_plastic_stays_white():
+    theta = np.radians(10)
+    sc = single_pixel_scene([0, 0, 1], [-np.sin(theta), 0, np.cos(theta)],
+                            [pf.DirectionalLight([np.sin(theta), 0, np.cos(theta)])])
+    colour = [0.9, 0.5, 0.1]
+
+    def specular(m):
+        lit = pf.StraussParams(colour, 0.7, m, 0.0, 0.0, [[1.0, 1.0, 1.0]])
+        out = np.asarray(pf.render_strauss(lit, sc))[0, 0]
+        diffuse = (1 - 0.7**3) * (1 - 0.7 * m) * np.cos(theta) * np.asarray(colour)
+        return out - diffuse
+
+    metal_spec, plastic_spec = specular(1.0), specular(0.0)
+    np.testing.assert_allclose(plastic_spec / plastic_spec[0], 1.0, rtol=1e-12)
+    ratio = metal_spec / metal_spec[0]
+    assert ratio[2] < 0.2 and abs(ratio[1] - 0.5 / 0.9) < 0.05
+
+
+def test_gradients_match_finite_differences():
+    sc = scene()
+    base = _to_vector(pf.StraussParams([0.9, 0.6, 0.2], 0.5, 0.6, 0.2, 0.2, [1.0, 0.6, 0.5]))
+    weights = jax.random.normal(jax.random.PRNGKey(2), sc.gbuffer.shape + (3,),
+                                dtype=jnp.float64)
+
+    def loss(v):
+        return jnp.sum(weights * pf.render_strauss(_from_vector(v), sc))
+
+    exact = np.asarray(jax.grad(loss)(base))
+    numeric = np.asarray(finite_difference(loss, base, step=1e-7))
+    assert np.all(np.isfinite(exact))
+    assert np.all(np.abs(exact - numeric) <= 1e-5 * np.maximum(1, np.abs(numeric)))
+
+
+def test_noise_free_recovery_and_phong_cannot_make_a_metal():
+    sc = scene()
+    truth = metal()
+    image = np.asarray(pf.render_strauss(truth, sc))
+    result = pf.fit_strauss(sc, image, known=KNOWN)
+    assert result.converged and not result.undetermined
+    np.testing.assert_allclose(np.asarray(_to_vector(result.params)),
+                               np.asarray(_to_vector(truth)), rtol=1e-6, atol=1e-9)
+    noisy = image + np.asarray(sc.gbuffer.mask)[..., None] * np.random.default_rng(0).normal(
+        0, 1e-4, image.shape)
+    strauss = pf.fit_strauss(sc, noisy, known=KNOWN)
+    phong = pf.fit(sc, noisy, known=KNOWN)
+    assert phong.rmse > 3 * strauss.rmse
+    choice = pf.select_model(sc, noisy, known=KNOWN, candidates=("phong", "strauss"))
+    assert choice.best.model == "strauss"
