@@ -34,6 +34,8 @@ from ._strauss import StraussParams as StraussParams
 from ._strauss import StraussResult as StraussResult
 from ._strauss import fit_strauss as fit_strauss
 from ._strauss import render_strauss as render_strauss
+from ._texture import TexturedResult as TexturedResult
+from ._texture import fit_textured as fit_textured
 
 try:
     __version__ = importlib.metadata.version("phongfit")

@@ -14,13 +14,14 @@ from ._params import PhongParams
 from ._scene import Scene
 
 
-def shade(params: PhongParams, geometry: ShadingGeometry, lights_on: LightsOn):
+def shade(params: PhongParams, geometry: ShadingGeometry, lights_on: LightsOn, albedo=None):
     """Colours of the geometry's pixels, one image per row of `lights_on` (images, lights),
-    as `(images, pixels, 3)`."""
+    as `(images, pixels, 3)`; `albedo` `(pixels, 3)`, if given, replaces the global rd."""
     weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3
     diffuse = jnp.einsum("pk,ikc->ipc", geometry.diffuse, weights)
     specular = jnp.einsum("pk,ikc->ipc", geometry.specular(params.h), weights)
-    return params.Ia * params.ra + params.rd * diffuse + params.rs * specular
+    rd = params.rd if albedo is None else albedo
+    return params.Ia * params.ra + rd * diffuse + params.rs * specular
 
 
 def lights_on_vector(lights, num_lights: int) -> np.ndarray:
@@ -38,16 +39,19 @@ def lights_on_vector(lights, num_lights: int) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _render(params: PhongParams, scene: Scene, lights_on, model: str = "phong") -> ImageHW:
+def _render(params: PhongParams, scene: Scene, lights_on, model: str = "phong",
+            albedo=None) -> ImageHW:
     height, width = scene.gbuffer.shape
     everywhere = jnp.arange(height * width)
     geometry = geometry_at(scene, everywhere, scene.gbuffer.mask.reshape(-1), model)
-    colour = shade(params, geometry, lights_on[None])[0]
+    flat_albedo = None if albedo is None else albedo.reshape(-1, 3)
+    colour = shade(params, geometry, lights_on[None], flat_albedo)[0]
     colour = jnp.where(geometry.valid[:, None], colour, 0)
     return colour.reshape(height, width, 3)
 
 
-def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phong") -> ImageHW:
+def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phong",
+           albedo=None) -> ImageHW:
     """Render the Phong model (or another of `phongfit.MODELS`) over the scene's G-buffer.
 
     **Arguments:**
@@ -57,6 +61,7 @@ def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phon
     - `lights`: indices of the lights that are on (default: all of them).
     - `model`: `"phong"` (the default, the dataset format's), `"blinn-phong"` or
       `"normalized-phong"`.
+    - `albedo`: optional `(H, W, 3)` diffuse texture, used in place of `params.rd`.
 
     **Returns:** the linear `(H, W, 3)` image; 0 outside the mask.
     """
@@ -64,4 +69,11 @@ def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phon
         raise InputError(f"params have {params.num_lights} light intensities, the scene has "
                          f"{scene.num_lights} lights", field="IL")
     on = lights_on_vector(lights, scene.num_lights)
-    return _render(params, scene, jnp.asarray(on, dtype=params.IL.dtype), check_model(model))
+    if albedo is not None:
+        albedo = np.asarray(albedo, dtype=float)
+        if albedo.shape != (*scene.gbuffer.shape, 3):
+            raise InputError(f"expected shape {(*scene.gbuffer.shape, 3)}, got {albedo.shape}",
+                             field="albedo")
+        albedo = jnp.asarray(albedo, params.IL.dtype)
+    return _render(params, scene, jnp.asarray(on, dtype=params.IL.dtype), check_model(model),
+                   albedo)

@@ -1,0 +1,136 @@
+"""Textured diffuse: a per-pixel diffuse colour fitted with the global ra, rs, h and intensities.
+
+For given global parameters the model is linear in each pixel's own rd (per channel), so rd is
+eliminated in closed form (variable projection, Golub and Pereyra 1973):
+
+    rd[p, c] = sum_i w D[i,p,c] (y - Ia ra - rs S)[i,p,c] / sum_i w D[i,p,c]^2,
+
+with D and S the diffuse and specular factors summed over the lights on in image i. The
+solver then sees only the global parameters, and the Jacobian it forms is pixels x globals,
+never pixels x pixels. Separating rd from the ambient term needs images with different lights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from ._errors import InputError
+from ._fit import _as_images, _fit_data, _lights_per_image, fit
+from ._known import parse_known
+from ._params import PhongParams, from_vector, param_names, to_vector
+from ._solve import default_tolerances, to_physical, to_unconstrained
+from ._stats import FitData
+
+RD = slice(3, 6)
+
+
+@dataclasses.dataclass(frozen=True)
+class TexturedResult:
+    """A textured fit: the global parameters (`params.rd` holds the mean albedo), the albedo
+    map `(H, W, 3)` with its standard errors (`inf` where no light reaches the pixel), the
+    global parameters' standard errors (by name), the RMS residual, and the solver's
+    convergence and steps."""
+
+    params: PhongParams
+    albedo: np.ndarray
+    albedo_stderr: np.ndarray
+    stderr: dict
+    rmse: float
+    converged: bool
+    steps: int
+
+
+def _factors(phi, data: FitData):
+    """(ambient (3,), D and S (images, pixels, 3)) at the global parameters `phi`."""
+    params = from_vector(phi)
+    weights = data.lights_on[:, :, None] * params.IL[None]
+    diffuse = jnp.einsum("pk,ikc->ipc", data.geometry.diffuse, weights)
+    specular = jnp.einsum("pk,ikc->ipc", data.geometry.specular(params.h), weights)
+    return params.Ia * params.ra, diffuse, params.rs * specular
+
+
+def _albedo(phi, data: FitData):
+    ambient, diffuse, specular = _factors(phi, data)
+    rest = data.observed - ambient - specular
+    num = jnp.sum(data.weight * diffuse * rest, axis=0)
+    den = jnp.sum(data.weight * diffuse**2, axis=0)
+    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1), 0), den
+
+
+def _reduced_residual(theta, data: FitData):
+    phi = to_physical(theta, data)
+    albedo, _ = _albedo(phi, data)
+    ambient, diffuse, specular = _factors(phi, data)
+    return jnp.sqrt(data.weight) * (ambient + albedo * diffuse + specular - data.observed)
+
+
+@eqx.filter_jit
+def _solve(theta0, data: FitData, rtol: float, atol: float, max_steps: int):
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+    sol = optx.least_squares(_reduced_residual, solver, theta0, args=data,
+                             max_steps=max_steps, throw=False)
+    jac = jax.jacfwd(_reduced_residual)(sol.value, data).reshape(-1, theta0.size)
+    return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], jac
+
+
+def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100):
+    """Fit a per-pixel diffuse colour with the global Phong parameters.
+
+    Takes the scene, two or more images with different lights on (`lights`, per image) and
+    the known values (`rd` may not be among them). The start is the untextured fit.
+    """
+    images = _as_images(images, scene.gbuffer.shape)
+    if len(images) < 2:
+        raise InputError("a textured fit needs two or more images with different lights on: "
+                         "with one, each pixel's rd absorbs the ambient term", field="images")
+    known = dict(known or {})
+    if known.get("rd") is not None:
+        raise InputError("rd is the texture being fitted; it cannot be known", field="known")
+    lights = lights or [None] * len(images)
+    base = fit(scene, images, lights=lights, known=known, saturation=None)
+    lights_on = _lights_per_image(lights, len(images), scene.num_lights)
+    values, free = parse_known(known, scene.num_lights)
+    free[RD] = False
+    values[RD] = 0.0
+    data, _, _, used = _fit_data(scene, images, lights_on, values, free, None, None)
+    data = eqx.tree_at(lambda d: d.weight, data, jnp.broadcast_to(data.weight,
+                                                                  data.observed.shape))
+    phi0 = jnp.asarray(to_vector(base.params), data.observed.dtype)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    theta, converged, steps, jac = _solve(to_unconstrained(phi0, data), data, rtol, atol,
+                                          max_steps)
+    phi = to_physical(theta, data)
+    albedo, den = _albedo(phi, data)
+    residual = np.asarray(_reduced_residual(theta, data))
+    ssr = float(np.sum(residual**2))
+    pixels = int(np.asarray(data.geometry.valid).sum())
+    sigma2 = ssr / max(used - int(free.sum()) - 3 * pixels, 1)
+    slope = np.asarray(jax.nn.sigmoid(theta))
+    jtj = np.asarray(jac).T @ np.asarray(jac) / np.outer(slope, slope)
+    variance = np.zeros(phi.size)
+    variance[free] = np.diag(np.linalg.pinv(jtj, hermitian=True)) * sigma2
+    mean_albedo = np.asarray(albedo)[np.asarray(data.geometry.valid)].mean(0)
+    params = from_vector(jnp.asarray(np.asarray(phi)).at[RD].set(mean_albedo))
+    # A pixel that no light reaches in any image says nothing of its albedo.
+    den = np.asarray(den)
+    albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1)), np.inf)
+    return TexturedResult(
+        params, _image(albedo, data, scene), _image(albedo_err, data, scene),
+        {n: float(np.sqrt(v)) for n, v, f in zip(param_names(scene.num_lights), variance, free)
+         if f},
+        float(np.sqrt(ssr / max(used, 1))), bool(converged), int(steps))
+
+
+def _image(values, data: FitData, scene) -> np.ndarray:
+    height, width = scene.gbuffer.shape
+    out = np.zeros((height * width, 3))
+    valid = np.asarray(data.geometry.valid)
+    out[np.asarray(data.geometry.index)[valid]] = np.asarray(values)[valid]
+    return out.reshape(height, width, 3)
