@@ -23,16 +23,28 @@ class Pinhole:
     fov: float = 35.0
     up: tuple = (0.0, 1.0, 0.0)
 
-    def rays(self, size: int):
+    def basis(self):
+        """(right, up, forward) unit vectors of the image plane and the optical axis."""
         forward = _unit(np.subtract(self.target, self.eye))
         right = _unit(np.cross(forward, self.up))
-        up = np.cross(right, forward)
+        return right, np.cross(right, forward), forward
+
+    def rays(self, size: int):
+        right, up, forward = self.basis()
         half = np.tan(np.radians(self.fov) / 2)
         s = (np.arange(size) + 0.5) / size * 2 - 1
         x, y = np.meshgrid(s * half, -s * half)
         direction = _unit(forward + x[..., None] * right + y[..., None] * up)
         origin = np.broadcast_to(np.asarray(self.eye, float), direction.shape)
         return origin, direction
+
+    def image_coordinates(self, points):
+        """(x, y) of world points on the image, in [-1, 1] across the field of view."""
+        right, up, forward = self.basis()
+        rel = points - np.asarray(self.eye)
+        depth = np.maximum(rel @ forward, 1e-9)
+        half = np.tan(np.radians(self.fov) / 2)
+        return (rel @ right) / depth / half, (rel @ up) / depth / half
 
     def phongfit_camera(self):
         return phongfit.EyeCamera(self.eye)
@@ -49,17 +61,26 @@ class Orthographic:
     extent: float = 2.4
     up: tuple = (0.0, 1.0, 0.0)
 
-    def rays(self, size: int):
+    def basis(self):
+        """(right, up, back) unit vectors: the image plane, and towards the viewer."""
         back = _unit(self.view_dir)
         up = np.asarray(self.up, float)
         if abs(np.dot(up, back)) > 0.99:
             up = np.array([1.0, 0.0, 0.0])
         right = _unit(np.cross(up, back))
-        up = np.cross(back, right)
+        return right, np.cross(back, right), back
+
+    def rays(self, size: int):
+        right, up, back = self.basis()
         s = ((np.arange(size) + 0.5) / size * 2 - 1) * self.extent / 2
         x, y = np.meshgrid(s, -s)
         origin = 10 * back + x[..., None] * right + y[..., None] * up
         return origin, np.broadcast_to(-back, origin.shape)
+
+    def image_coordinates(self, points):
+        """(x, y) of world points on the image, in [-1, 1] across `extent`."""
+        right, up, _ = self.basis()
+        return (points @ right) / (self.extent / 2), (points @ up) / (self.extent / 2)
 
     def phongfit_camera(self):
         return phongfit.DistantCamera(self.view_dir)
@@ -233,20 +254,5 @@ def shadow_visibility(shapes, position, normal, mask, lights) -> np.ndarray:
 
 def project(camera, points: np.ndarray, size: int) -> np.ndarray:
     """Pixel coordinates `(column, row)` of world points seen by `camera`."""
-    if isinstance(camera, Pinhole):
-        forward = _unit(np.subtract(camera.target, camera.eye))
-        right = _unit(np.cross(forward, camera.up))
-        up = np.cross(right, forward)
-        rel = points - np.asarray(camera.eye)
-        depth = np.maximum(rel @ forward, 1e-9)
-        half = np.tan(np.radians(camera.fov) / 2)
-        x, y = (rel @ right) / depth / half, (rel @ up) / depth / half
-    else:
-        back = _unit(camera.view_dir)
-        up = np.asarray(camera.up, float)
-        if abs(np.dot(up, back)) > 0.99:
-            up = np.array([1.0, 0.0, 0.0])
-        right = _unit(np.cross(up, back))
-        up = np.cross(back, right)
-        x, y = (points @ right) / (camera.extent / 2), (points @ up) / (camera.extent / 2)
+    x, y = camera.image_coordinates(points)
     return np.stack([(x + 1) / 2 * size - 0.5, (1 - y) / 2 * size - 0.5], axis=-1)

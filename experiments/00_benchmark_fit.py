@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _baselines import NumpyProblem  # noqa: E402
+from _results import median_time, publish  # noqa: E402
 
 SIZE, REPEATS = 256, 7
 
@@ -39,12 +40,7 @@ def measure(precision: str) -> dict:
     known = {"Ia": [0.3] * 3, "IL": [[0.7] * 3, None, None]}
 
     def median(f):
-        times = []
-        for _ in range(REPEATS):
-            t = time.perf_counter()
-            f()
-            times.append(time.perf_counter() - t)
-        return float(np.median(times))
+        return median_time(f, REPEATS)
 
     render_time = median(lambda: pf.render(truth, scene).block_until_ready())
     t = time.perf_counter()
@@ -81,11 +77,7 @@ def main() -> None:
                      f"{1e3 * r['fit_s']:.1f} | {r['fit_s'] / r['render_s']:.1f} | "
                      f"{r['compile_s']:.1f} | {r['steps']} | {1e3 * r['scipy_s']:.0f} | "
                      f"{r['scipy_s'] / r['fit_s']:.0f} | {r['max_rel_error']:.1e} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results" / "benchmark.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text)
+    publish("benchmark", lines)
 
 
 if __name__ == "__main__":

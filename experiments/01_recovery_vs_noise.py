@@ -13,9 +13,12 @@ Run: `python experiments/01_recovery_vs_noise.py [--trials 200]` (about two minu
 """
 
 import argparse
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
 import jax
+from _results import publish, pyplot  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -77,19 +80,11 @@ def main() -> None:
              "95% interval coverage (all) | coverage range over parameters |",
              "|---|---|---|---|---|"]
     lines += [f"| {a} | {b:.2e} | {c} | {d} | {e} |" for a, b, c, d, e in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "01_recovery_vs_noise.md").write_text(text)
-    _figure(curves, names[free], out / "01_recovery_vs_noise.png")
+    publish("01_recovery_vs_noise", lines, lambda path: _figure(curves, names[free], path))
 
 
 def _figure(curves, names, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     sigmas = sorted(curves)
     fig, ax = plt.subplots(figsize=(7, 4.5))

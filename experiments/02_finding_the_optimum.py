@@ -24,9 +24,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, str(Path(__file__).parent))
-
 import numpy as np  # noqa: E402
 from _baselines import NumpyProblem, adam_fit  # noqa: E402
+from _results import publish, pyplot  # noqa: E402
 
 import data_synth as ds  # noqa: E402
 import phongfit as pf  # noqa: E402
@@ -74,19 +74,11 @@ def main() -> None:
         lines.append(f"| {name} | {100 * np.mean(values <= OPTIMUM):.1f}% | "
                      f"{100 * np.mean(values <= CLOSE):.1f}% | {np.median(values):.1e} | "
                      f"{times[name]:.1f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "02_finding_the_optimum.md").write_text(text)
-    _figure(results, out / "02_finding_the_optimum.png")
+    publish("02_finding_the_optimum", lines, lambda path: _figure(results, path))
 
 
 def _figure(results, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
     bins = np.logspace(-17, 0, 35)

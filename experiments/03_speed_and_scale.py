@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _results import median_time, publish, pyplot  # noqa: E402
 
 SIZES = (64, 128, 256, 512, 1024, 2048)
 LIGHTS = (1, 2, 4, 8)
@@ -47,12 +48,7 @@ def worker(precision: str, size: int, num_lights: int, fit: bool) -> dict:
              + [None] * (num_lights - 1)}
 
     def median(f, n=3):
-        times = []
-        for _ in range(n):
-            start = time.perf_counter()
-            f()
-            times.append(time.perf_counter() - start)
-        return float(np.median(times))
+        return median_time(f, n)
 
     render = median(lambda: pf.render(truth, scene).block_until_ready(), 5)
     out = {"render_s": render, "pixels": int(np.asarray(scene.gbuffer.mask).sum())}
@@ -134,13 +130,8 @@ def _write(rows) -> None:
     lines += ["", f"Fit time grows as pixels^{slope:.2f} (float64, 256^2 and up) and, at 256^2, "
               f"from {1e3 * lit[0]['fit_s']:.0f} ms with 1 light to "
               f"{1e3 * lit[-1]['fit_s']:.0f} ms with {lit[-1]['lights']}."]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "03_speed_and_scale.md").write_text(text)
-    (out / "03_speed_and_scale.json").write_text(json.dumps(rows, indent=1))
-    _figure(rows, out / "03_speed_and_scale.png")
+    table = publish("03_speed_and_scale", lines, lambda path: _figure(rows, path))
+    table.with_suffix(".json").write_text(json.dumps(rows, indent=1))
 
 
 def _slope(x, y) -> float:
@@ -150,10 +141,7 @@ def _slope(x, y) -> float:
 
 
 def _figure(rows, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
     for precision in ("float64", "float32"):

@@ -14,9 +14,12 @@ Writes experiments/results/04_what_can_be_known.md and .png.
 Run: `python experiments/04_what_can_be_known.py` (under a minute).
 """
 
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
 import jax
+from _results import publish, pyplot  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -56,12 +59,7 @@ def main() -> None:
     rows = _shrinking_highlight(scene, truth, image)
     for f, count, corr, err_h, err_rs in rows:
         lines.append(f"| {100 * f:g}% | {count} | {corr:.3f} | {err_h:.2e} | {err_rs:.2e} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "04_what_can_be_known.md").write_text(text)
-    _figure(rows, out / "04_what_can_be_known.png")
+    publish("04_what_can_be_known", lines, lambda path: _figure(rows, path))
 
 
 def _shrinking_highlight(scene, truth, image):
@@ -93,10 +91,7 @@ def _shrinking_highlight(scene, truth, image):
 
 
 def _figure(rows, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     counts = [r[1] for r in rows]
     fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))

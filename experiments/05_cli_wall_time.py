@@ -16,6 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import publish  # noqa: E402
+
 
 def timed(command, env) -> float:
     start = time.perf_counter()
@@ -37,16 +40,13 @@ def main() -> None:
         second = timed(fit, env)
         third = timed(fit, env)
     machine = f"{platform.machine()}, {platform.system()}, {os.cpu_count()} cores, CPU only"
-    text = (f"# `phongfit fit` wall time, 256x256, 3 lights ({machine})\n\n"
-            "| run | seconds |\n|---|---|\n"
-            f"| `python -c \"import jax, optimistix\"` | {imports:.2f} |\n"
-            f"| `phongfit fit`, first run (cold compilation cache) | {first:.2f} |\n"
-            f"| `phongfit fit`, second run (warm cache) | {second:.2f} |\n"
-            f"| `phongfit fit`, third run (warm cache) | {third:.2f} |\n")
-    print(text)
-    out = Path(__file__).parent / "results" / "cli_wall_time.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text)
+    publish("cli_wall_time", [
+        f"# `phongfit fit` wall time, 256x256, 3 lights ({machine})", "",
+        "| run | seconds |", "|---|---|",
+        f"| `python -c \"import jax, optimistix\"` | {imports:.2f} |",
+        f"| `phongfit fit`, first run (cold compilation cache) | {first:.2f} |",
+        f"| `phongfit fit`, second run (warm cache) | {second:.2f} |",
+        f"| `phongfit fit`, third run (warm cache) | {third:.2f} |"])
 
 
 if __name__ == "__main__":

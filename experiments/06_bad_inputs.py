@@ -14,6 +14,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import publish  # noqa: E402
+
 sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
 
 from test_dataset import BAD, _edit_scene  # noqa: E402
@@ -62,11 +65,7 @@ def main() -> None:
     lines = ["# Bad inputs and what `phongfit fit` answered", "",
              "| input | exit code | message |", "|---|---|---|"]
     lines += [f"| {name} | {code} | {message} |" for name, code, message in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "06_bad_inputs.md").write_text(text)
+    publish("06_bad_inputs", lines)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,12 @@ Writes experiments/results/07_strauss_vs_phong.md and .png.
 Run: `python experiments/07_strauss_vs_phong.py` (about a minute).
 """
 
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
 import jax
+from _results import publish, pyplot  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -54,19 +57,11 @@ def main() -> None:
              "chosen (BIC) | fitted metalness |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | {b} | {n:g} | {c:.2e} | {d:.2e} | {e:.1f} | {f} | {g:.3f} |"
               for a, b, n, c, d, e, f, g in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    out = Path(__file__).parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "07_strauss_vs_phong.md").write_text(text)
-    _figure(residuals, out / "07_strauss_vs_phong.png")
+    publish("07_strauss_vs_phong", lines, lambda path: _figure(residuals, path))
 
 
 def _figure(residuals, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, 2, figsize=(7, 6.5))
     limit = max(np.abs(r).max() for pair in residuals.values() for r in pair.values())
