@@ -4,6 +4,7 @@ through the `phongfit.commands` entry point group, such as data_synth's `synth` 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -45,6 +46,43 @@ def _parse_known(pairs: list[str]) -> dict:
         else:
             known[key] = parsed
     return known
+
+
+class _Interrupts:
+    """SIGINT and SIGTERM end the run at once with exit code 130, except while an output file
+    is being written: then the write completes (it renames a finished temporary file into
+    place) and the run ends after it. So no partial result can exist, and nothing is raised
+    into whatever Python happens to be running (a JAX callback, a finaliser), which would
+    print a traceback."""
+
+    writing = False
+    pending = False
+
+    @classmethod
+    def handle(cls, signum, frame):
+        if cls.writing:
+            cls.pending = True
+            return
+        cls.stop()
+
+    @staticmethod
+    def stop():
+        sys.stdout.flush()
+        print("phongfit: interrupted; no result was written", file=sys.stderr, flush=True)
+        os._exit(130)
+
+    @classmethod
+    @contextlib.contextmanager
+    def writing_outputs(cls):
+        cls.writing = True
+        try:
+            yield
+        finally:
+            cls.writing = False
+            if cls.pending:
+                print("phongfit: interrupted after writing its output", file=sys.stderr,
+                      flush=True)
+                os._exit(130)
 
 
 class _Progress:
@@ -124,14 +162,16 @@ def run_fit(args) -> int:
                   + f" -> {result.model}")
     # The dataset is never written to: the default result goes to the working folder.
     out = Path(args.out or "result.json")
-    atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
+    with _Interrupts.writing_outputs():
+        atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
     if not args.quiet:
         print(_summary(result, dataset.truth))
         print(f"result written to {out}")
     if args.plot:
         from ._plot import fit_figure
 
-        fit_figure(dataset, result, progress.losses, args.plot)
+        with _Interrupts.writing_outputs():
+            fit_figure(dataset, result, progress.losses, args.plot)
     return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
 
 
@@ -160,8 +200,9 @@ def run_render(args) -> int:
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
-        write_image(out / name, image, encoding=encoding,
-                    bits=bits or (16 if integer else None))
+        with _Interrupts.writing_outputs():
+            write_image(out / name, image, encoding=encoding,
+                        bits=bits or (16 if integer else None))
         if not args.quiet:
             print(f"wrote {out / name}")
     return EXIT_OK
@@ -252,10 +293,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -270,17 +307,16 @@ def main(argv=None) -> int:
     _setup_jax(args.float32)
     from ._errors import InputError
 
-    # SIGTERM unwinds like Ctrl-C, so temporary files are removed and no result is half-written.
-    signal.signal(signal.SIGTERM, _interrupt)
-
+    previous = {sig: signal.signal(sig, _Interrupts.handle)
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return args.run(args)
     except InputError as error:
         print(f"phongfit: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("phongfit: interrupted; no result was written", file=sys.stderr)
-        return 130
+    finally:  # an in-process caller gets its own handlers back
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
