@@ -71,8 +71,10 @@ def run_demo(args) -> int:
     from ._write import write_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
+        # Intensities low enough that the glossy highlight does not clip.
         path = write_dataset(Path(tmp) / "demo", "sphere", size=args.size, num_lights=3,
-                             noise=args.noise, seed=0, material="glossy-plastic")
+                             noise=args.noise, seed=0, material="glossy-plastic",
+                             intensity=(0.2, 0.5))
         dataset = phongfit.load_dataset(path)
         print(f"demo: a {args.size}x{args.size} glossy sphere, 3 point lights, noise "
               f"{args.noise}, 16-bit sRGB PNG; Ia and IL[0] known")

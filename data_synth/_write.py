@@ -14,7 +14,7 @@ from ._synth import MATERIALS, Sensor, make_params, make_scene, random_material,
 def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed=0,
                   material=None, capture="single", bits=16, file_format="png",
                   known=("Ia", "IL0"), camera=None, shadows=False, light_kind="point",
-                  light_preset=None, model="phong", overwrite=False):
+                  light_preset=None, model="phong", intensity=(0.3, 1.0), overwrite=False):
     """Synthesise a dataset with `truth.json` and write it to `out`.
 
     **Arguments:**
@@ -34,7 +34,7 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     num_lights = len(scene.lights)
     preset = MATERIALS[material] if material else random_material(rng, coefficient=(0.1, 0.9),
                                                                    h=(5.0, 80.0))
-    truth = make_params(preset, num_lights, rng, intensity=(0.3, 1.0))
+    truth = make_params(preset, num_lights, rng, intensity=intensity)
     lights = [None] if capture == "single" else [[k] for k in range(num_lights)]
     integer = file_format in ("png",) or (file_format in ("tif", "tiff") and bits)
     sensor = Sensor(read_noise=noise, bits=bits if integer else None,
