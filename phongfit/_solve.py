@@ -14,6 +14,8 @@ the one it would take on the full residual, without ever forming the pixels x pa
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,9 +52,9 @@ def to_unconstrained(phi, data: FitData):
     return x + jnp.log(-jnp.expm1(-x))
 
 
-def _compress(theta, data: FitData):
+def _compress(theta, data: FitData, normal_fn):
     phi = to_physical(theta, data)
-    jtj, jtr, ssr = normal_equations(phi, data)
+    jtj, jtr, ssr = normal_fn(phi, data)
     free = np.flatnonzero(np.asarray(data.free))
     slope = jax.nn.sigmoid(theta)  # d phi / d theta
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
@@ -79,18 +81,19 @@ def _compress(theta, data: FitData):
     return jnp.concatenate([reduced, rest[None]]), jac, ssr
 
 
-@jax.custom_jvp
-def compressed_residual(theta, data: FitData):
-    """The length p + 1 residual equivalent to the full one (see the module docstring)."""
-    return _compress(theta, data)[0]
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def compressed_residual(theta, data: FitData, normal_fn=normal_equations):
+    """The length p + 1 residual equivalent to the full one (see the module docstring);
+    `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)`."""
+    return _compress(theta, data, normal_fn)[0]
 
 
 @compressed_residual.defjvp
-def _compressed_jvp(primals, tangents):
+def _compressed_jvp(normal_fn, primals, tangents):
     # Only the parameters are differentiated; the data's tangents are ignored.
     theta, data = primals
     theta_dot, _ = tangents
-    out, jac, _ = _compress(theta, data)
+    out, jac, _ = _compress(theta, data, normal_fn)
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
 
 
@@ -136,9 +139,9 @@ class Scaling(eqx.Module):
     residual: jax.Array
 
 
-def _scaling(theta0, data: FitData) -> Scaling:
+def _scaling(theta0, data: FitData, normal_fn) -> Scaling:
     phi0 = to_physical(theta0, data)
-    jtj, _, _ = normal_equations(phi0, data)
+    jtj, _, _ = normal_fn(phi0, data)
     free = np.flatnonzero(np.asarray(data.free))
     norm2 = jnp.sum(data.weight * data.observed**2)
     residual = 1 / jnp.sqrt(jnp.where(norm2 > 0, norm2, 1))
@@ -148,11 +151,23 @@ def _scaling(theta0, data: FitData) -> Scaling:
 
 
 def _scaled_residual(xi, args):
-    data, scaling, callback = args
-    out = scaling.residual * compressed_residual(xi / scaling.column, data)
+    data, scaling, callback, normal_fn = args
+    out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn)
     if callback is not None:
         jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
     return out
+
+
+def solve_from(phi0, data: FitData, solver, *, max_steps: int, callback=None,
+               normal_fn=normal_equations):
+    """Solve from the physical start `phi0`: `(phi, result, steps)`."""
+    theta0 = to_unconstrained(phi0, data)
+    scaling = _scaling(theta0, data, normal_fn)
+    solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
+                                  args=(data, scaling, callback, normal_fn),
+                                  max_steps=max_steps, throw=False)
+    phi = to_physical(solution.value / scaling.column, data)
+    return phi, solution.result, solution.stats["num_steps"]
 
 
 @eqx.filter_jit
@@ -164,14 +179,10 @@ def solve(data: FitData, start_data: FitData, solver, *, max_steps: int,
     `callback(ssr)`, if given, is called from inside the solve at each evaluation.
     """
     phi0 = start(start_data)
-    theta0 = to_unconstrained(phi0, data)
-    scaling = _scaling(theta0, data)
-    solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
-                                  args=(data, scaling, callback), max_steps=max_steps,
-                                  throw=False)
-    phi = to_physical(solution.value / scaling.column, data)
+    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
+                                    callback=callback)
     jtj, _, ssr = normal_equations(phi, data)
-    return Solved(phi0, phi, solution.result, solution.stats["num_steps"], jtj, ssr)
+    return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
 @eqx.filter_jit

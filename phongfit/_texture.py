@@ -6,8 +6,16 @@ eliminated in closed form (variable projection, Golub and Pereyra 1973):
     rd[p, c] = sum_i w D[i,p,c] (y - Ia ra - rs S)[i,p,c] / sum_i w D[i,p,c]^2,
 
 with D and S the diffuse and specular factors summed over the lights on in image i. The
-solver then sees only the global parameters, and the Jacobian it forms is pixels x globals,
-never pixels x pixels. Separating rd from the ambient term needs images with different lights.
+solver then sees only the global parameters. It gets them through the same compressed
+residual as the untextured fit (`phongfit._solve`), from:
+
+- the exact gradient: by the envelope theorem, the gradient of the eliminated problem is the
+  model's gradient with rd held at its optimum;
+- Kaufman's J^T J (Kaufman 1975): the model's Jacobian with each pixel's rd direction
+  (D over the images) projected out.
+
+The Jacobian is pixels x globals, never pixels x pixels. Separating rd from the ambient term
+needs images with different lights.
 """
 
 from __future__ import annotations
@@ -17,7 +25,6 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 
@@ -25,7 +32,7 @@ from ._errors import InputError
 from ._fit import _as_images, _fit_data, _lights_per_image, fit
 from ._known import parse_known
 from ._params import PhongParams, from_vector, param_names, to_vector
-from ._solve import default_tolerances, to_physical, to_unconstrained
+from ._solve import default_tolerances, make_solver, solve_from
 from ._stats import FitData
 
 RD = slice(3, 6)
@@ -64,20 +71,38 @@ def _albedo(phi, data: FitData):
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1), 0), den
 
 
-def _reduced_residual(theta, data: FitData):
-    phi = to_physical(theta, data)
-    albedo, _ = _albedo(phi, data)
+def _model(phi, albedo, data: FitData):
     ambient, diffuse, specular = _factors(phi, data)
-    return jnp.sqrt(data.weight) * (ambient + albedo * diffuse + specular - data.observed)
+    return ambient + albedo * diffuse + specular
+
+
+def textured_normal_equations(phi, data: FitData):
+    """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring)."""
+    albedo, den = _albedo(phi, data)
+    albedo = jax.lax.stop_gradient(albedo)
+    residual = _model(phi, albedo, data) - data.observed
+    # Only the free parameters are differentiated; the rest of J^T J stays 0.
+    free = np.flatnonzero(np.asarray(data.free))
+    jac = jax.jacfwd(lambda x: _model(phi.at[free].set(x), albedo, data))(phi[free])
+    _, diffuse, _ = _factors(phi, data)
+    along = jnp.sum(data.weight[..., None] * diffuse[..., None] * jac, axis=0)
+    along = jnp.where(den[..., None] > 0, along / jnp.where(den > 0, den, 1)[..., None], 0)
+    projected = jac - diffuse[..., None] * along[None]
+    weighted = data.weight[..., None] * projected
+    size = phi.size
+    jtj = jnp.zeros((size, size), phi.dtype).at[np.ix_(free, free)].set(
+        jnp.einsum("ipcj,ipck->jk", weighted, projected))
+    jtr = jnp.zeros(size, phi.dtype).at[free].set(
+        jnp.einsum("ipc,ipcj->j", data.weight * residual, jac))
+    return jtj, jtr, jnp.sum(data.weight * residual**2)
 
 
 @eqx.filter_jit
-def _solve(theta0, data: FitData, rtol: float, atol: float, max_steps: int):
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
-    sol = optx.least_squares(_reduced_residual, solver, theta0, args=data,
-                             max_steps=max_steps, throw=False)
-    jac = jax.jacfwd(_reduced_residual)(sol.value, data).reshape(-1, theta0.size)
-    return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], jac
+def _solve(phi0, data: FitData, solver, max_steps: int):
+    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
+                                    normal_fn=textured_normal_equations)
+    jtj, _, ssr = textured_normal_equations(phi, data)
+    return phi, result == optx.RESULTS.successful, steps, jtj, ssr
 
 
 def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100):
@@ -102,20 +127,17 @@ def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100
     data, _, _, used = _fit_data(scene, images, lights_on, values, free, None, None)
     data = eqx.tree_at(lambda d: d.weight, data, jnp.broadcast_to(data.weight,
                                                                   data.observed.shape))
-    phi0 = jnp.asarray(to_vector(base.params), data.observed.dtype)
+    phi0 = jnp.asarray(to_vector(base.params), data.observed.dtype).at[RD].set(0.0)
     rtol, atol = default_tolerances(data.observed.dtype)
-    theta, converged, steps, jac = _solve(to_unconstrained(phi0, data), data, rtol, atol,
-                                          max_steps)
-    phi = to_physical(theta, data)
+    solver = make_solver("lm", rtol, atol)
+    phi, converged, steps, jtj, ssr = _solve(phi0, data, solver, max_steps)
     albedo, den = _albedo(phi, data)
-    residual = np.asarray(_reduced_residual(theta, data))
-    ssr = float(np.sum(residual**2))
+    ssr = float(ssr)
     pixels = int(np.asarray(data.geometry.valid).sum())
     sigma2 = ssr / max(used - int(free.sum()) - 3 * pixels, 1)
-    slope = np.asarray(jax.nn.sigmoid(theta))
-    jtj = np.asarray(jac).T @ np.asarray(jac) / np.outer(slope, slope)
     variance = np.zeros(phi.size)
-    variance[free] = np.diag(np.linalg.pinv(jtj, hermitian=True)) * sigma2
+    variance[free] = np.diag(np.linalg.pinv(np.asarray(jtj)[np.ix_(free, free)],
+                                            hermitian=True)) * sigma2
     mean_albedo = np.asarray(albedo)[np.asarray(data.geometry.valid)].mean(0)
     params = from_vector(jnp.asarray(np.asarray(phi)).at[RD].set(mean_albedo))
     # A pixel that no light reaches in any image says nothing of its albedo.

@@ -1,0 +1,60 @@
+"""Experiment 8: textured diffuse at 256x256, time and memory against the core fit.
+
+A sphere with a checkerboard albedo, 3 point lights, 4 images (each light alone, then all),
+noise-free; Ia and IL[0] known. Times (second call, after compilation) `fit_textured` beside
+the untextured `fit` of the same images and beside rendering the 4 images, and records the
+process's peak resident memory and the largest albedo error.
+
+Writes experiments/results/08_textured_diffuse.md.
+Run: `python experiments/08_textured_diffuse.py` (about half a minute).
+"""
+
+import resource
+import sys
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).parent))
+
+import numpy as np  # noqa: E402
+from _results import median_time, publish  # noqa: E402
+
+import data_synth as ds  # noqa: E402
+import phongfit as pf  # noqa: E402
+
+LIGHTS = [[0], [1], [2], [0, 1, 2]]
+KNOWN = {"Ia": 0.3, "IL": [0.7, None, None]}
+
+
+def main() -> None:
+    scene = ds.make_scene("sphere", size=256, num_lights=3, seed=1).phongfit_scene()
+    rows, cols = np.mgrid[0:256, 0:256]
+    check = ((rows // 16 + cols // 16) % 2).astype(float)
+    albedo = np.stack([0.2 + 0.5 * check, 0.6 - 0.3 * check, 0.3 + 0.2 * check], -1)
+    params = pf.PhongParams([0.2, 0.15, 0.1], 0.5, [0.4, 0.4, 0.45], 35.0, 0.3,
+                            [0.7, [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]])
+    images = [np.asarray(pf.render(params, scene, lights=on, albedo=albedo)) for on in LIGHTS]
+    result = pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN)
+    textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 3)
+    plain = median_time(lambda: pf.fit(scene, images, lights=LIGHTS, known=KNOWN), 3)
+    renders = median_time(lambda: [pf.render(params, scene, lights=on).block_until_ready()
+                                   for on in LIGHTS], 5)
+    seen = np.isfinite(result.albedo_stderr).all(-1) & np.asarray(scene.gbuffer.mask)
+    error = float(np.abs(result.albedo - albedo)[seen].max())
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    publish("08_textured_diffuse", [
+        "# Experiment 8: textured diffuse, 256x256, 4 images (2-core x86_64 CPU)", "",
+        "| measure | value |", "|---|---|",
+        f"| `fit_textured` (s) | {textured:.2f} |",
+        f"| untextured `fit` of the same images (s) | {plain:.3f} |",
+        f"| rendering the 4 images (s) | {renders:.3f} |",
+        f"| `fit_textured` / 4 renders | {textured / renders:.0f} |",
+        f"| solver steps | {result.steps} |",
+        f"| largest albedo error on lit pixels | {error:.1e} |",
+        f"| peak resident memory of the process (MB) | {peak:.0f} |"])
+
+
+if __name__ == "__main__":
+    main()
