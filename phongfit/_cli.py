@@ -98,37 +98,30 @@ class _Progress:
 
 
 def _summary(result, truth=None) -> str:
-    from ._params import param_names
+    import numpy as np
 
-    names = param_names(result.params.num_lights)
-    from ._params import to_vector
+    from ._select import params_vector
 
-    values = to_vector(result.params)
-    errors = _flatten(result.stderr)
-    true = None if truth is None else to_vector(truth)
+    rows = result.table()
+    same_kind = truth is not None and type(truth) is type(result.params)
+    true = np.asarray(params_vector(truth)) if same_kind else None
     lines = [f"{'parameter':<10} {'estimate':>12} {'± stderr':>12}"
              + (f" {'truth':>12}" if true is not None else "")]
-    for i, name in enumerate(names):
-        err = errors[i]
-        err_text = "undetermined" if err is None or err == float("inf") else f"{err:.3g}"
-        line = f"{name:<10} {float(values[i]):>12.6g} {err_text:>12}"
+    for i, (name, value, err) in enumerate(rows):
+        err_text = "undetermined" if not np.isfinite(err) else f"{err:.3g}"
+        line = f"{name:<10} {value:>12.6g} {err_text:>12}"
         if true is not None:
             line += f" {float(true[i]):>12.6g}"
         lines.append(line)
-    status = "converged" if result.converged else f"NOT converged ({result.result})"
-    lines.append(f"rmse {result.rmse:.4g}, {result.steps} steps, {status}; "
-                 f"{result.pixels['used']} pixels used")
-    lines += [f"gauge: {g}" for g in result.identifiability.gauges]
-    lines += [f"warning: {w}" for w in result.warnings]
+    status = "converged" if result.converged else "NOT converged"
+    lines.append(f"model {result.model}: rmse {result.rmse:.4g}, {result.steps} steps, "
+                 f"{status}")
+    identifiability = getattr(result, "identifiability", None)
+    if identifiability is not None:
+        lines += [f"gauge: {g}" for g in identifiability.gauges]
+    lines += [f"warning: {w}" for w in getattr(result, "warnings", ())]
+    lines += [f"undetermined: {n}" for n in getattr(result, "undetermined", ())]
     return "\n".join(lines)
-
-
-def _flatten(stderr: dict) -> list:
-    out = list(stderr["ra"]) + list(stderr["rd"]) + list(stderr["rs"]) + [stderr["h"]]
-    out += list(stderr["Ia"])
-    for row in stderr["IL"]:
-        out += list(row)
-    return out
 
 
 def run_fit(args) -> int:
@@ -147,8 +140,13 @@ def run_fit(args) -> int:
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     choice = None
     if args.model == "auto":
-        choice = phongfit.select_model(dataset, **options)
+        choice = phongfit.select_model(dataset, candidates=(*MODELS, "strauss"), **options)
         result = choice.best
+    elif args.model == "strauss":
+        known = {k: v for k, v in options["known"].items() if k in ("Ia", "IL")}
+        result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],
+                                      lights=[e.lights for e in dataset.images],
+                                      known={**dataset.known, **known})
     else:
         result = phongfit.fit(dataset, model=args.model, callback=progress if watch else None,
                               **options)
@@ -179,6 +177,7 @@ def run_render(args) -> int:
     import phongfit
 
     from ._imageio import write_image
+    from ._select import params_from_dict, render_any
 
     dataset = phongfit.load_dataset(args.dataset)
     params_path = Path(args.params)
@@ -189,14 +188,14 @@ def run_render(args) -> int:
     except json.JSONDecodeError as error:
         raise phongfit.InputError(f"not valid JSON ({error})", file=str(params_path)) from None
     values = doc.get("params", doc) if isinstance(doc, dict) else doc
-    params = phongfit.PhongParams.from_dict(values, source=str(params_path))
+    params = params_from_dict(values, source=str(params_path))
     model = args.model or (values.get("model") if isinstance(values, dict) else None) or "phong"
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
-        image = phongfit.render(params, dataset.scene, lights=entry.lights, model=model)
+        image = render_any(params, dataset.scene, lights=entry.lights, model=model)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
@@ -263,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", help="result file (default: result.json)")
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
-    fit.add_argument("--model", default="phong", choices=[*MODELS, "auto"],
+    fit.add_argument("--model", default="phong", choices=[*MODELS, "strauss", "auto"],
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
@@ -278,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("dataset")
     render.add_argument("--params", required=True, help="parameter JSON (or a result JSON)")
     render.add_argument("--out", required=True, help="output folder")
-    render.add_argument("--model", choices=list(MODELS),
+    render.add_argument("--model", choices=[*MODELS, "strauss"],
                         help="reflectance model (default: the parameter file's, else phong)")
     render.add_argument("--format", choices=["png", "tif", "exr", "npy"])
     render.add_argument("--encoding", choices=["srgb", "linear"])

@@ -41,7 +41,7 @@ class Dataset:
     scene: Scene
     images: tuple[ImageEntry, ...]
     known: dict
-    truth: PhongParams | None
+    truth: PhongParams | None  # or StraussParams, where truth.json says "model": "strauss"
     encoding: str | None
 
 
@@ -181,8 +181,10 @@ def load_dataset(path) -> Dataset:
     known = known or {}
     truth = None
     if (root / "truth.json").is_file():
-        truth = PhongParams.from_dict(_read_json(root / "truth.json"),
-                                      source=str(root / "truth.json"))
+        from ._select import params_from_dict
+
+        truth = params_from_dict(_read_json(root / "truth.json"),
+                                 source=str(root / "truth.json"))
     return Dataset(root, scene, tuple(images), known, truth, default_encoding)
 
 
@@ -203,7 +205,7 @@ def scene_json(scene: Scene) -> tuple[dict, list]:
 
 def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
                  encoding: str = "srgb", bits: int | None = 16, known=None,
-                 truth: PhongParams | None = None, overwrite: bool = False) -> Path:
+                 truth=None, overwrite: bool = False) -> Path:
     """Write a dataset folder: scene.json, gbuffer.npz, the images and truth.json.
 
     **Arguments:**
@@ -211,7 +213,8 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     - `images`: linear `(H, W, 3)` arrays; `lights`: per image, the lights on (None: all).
     - `files`: file names (default `image_000.png`, ...); the suffix picks the format.
     - `encoding`, `bits`: how integer files are stored (see `write_image`).
-    - `known`, `truth`: known values and the true parameters, if any.
+    - `known`, `truth`: known values and the true parameters (`PhongParams` or
+      `StraussParams`), if any.
 
     The folder is written beside its destination and renamed into place, so a reader never
     sees half a dataset."""

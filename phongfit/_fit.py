@@ -14,7 +14,7 @@ from ._errors import InputError
 from ._geometry import padded_size, shading_geometry, take_pixels
 from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
 from ._known import parse_known
-from ._params import PhongParams, from_vector, param_names
+from ._params import PhongParams, from_vector, param_names, to_vector
 from ._render import lights_on_vector
 from ._robust import robust_scale, robust_weights
 from ._scene import Scene
@@ -60,6 +60,12 @@ class FitResult:
     def ok(self) -> bool:
         """Converged, and every parameter is determined (or gauged)."""
         return self.converged and self.identifiability.determined
+
+    def table(self) -> list[tuple[str, float, float]]:
+        """`(name, value, stderr)` per parameter (stderr 0 for known values)."""
+        values = np.asarray(to_vector(self.params))
+        errors = np.sqrt(np.diag(self.covariance))
+        return [(n, float(v), float(e)) for n, v, e in zip(self.param_names, values, errors)]
 
     def to_dict(self) -> dict:
         """The result JSON: `params` in the spec's parameter format, `stderr` alike, and the

@@ -8,8 +8,10 @@ import numpy as np
 
 from ._fit import FitResult, fit
 from ._models import MODELS
+from ._params import PhongParams, to_vector
 from ._render import render
-from ._strauss import StraussResult, fit_strauss, render_strauss
+from ._strauss import StraussParams, StraussResult, fit_strauss, render_strauss
+from ._strauss import _to_vector as strauss_vector
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +56,8 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
         full = _fit(model, scene, images, lights, options)
         if len(images) > 1:
             train = _fit(model, scene, images[:-1], lights[:-1], options)
-            predicted = np.asarray(_render(model, train.params, scene, lights[-1]))
+            predicted = np.asarray(render_any(train.params, scene, lights=lights[-1],
+                                              model=model))
             observed = np.asarray(images[-1])
             usable = mask & np.all(np.isfinite(observed) & (observed < 1), axis=-1)
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
@@ -77,10 +80,27 @@ def _fit(model, scene, images, lights, options):
     return fit(scene, images, lights=lights, model=model, **options)
 
 
-def _render(model, params, scene, lights):
-    if model == "strauss":
+def render_any(params, scene, *, lights=None, model: str = "phong"):
+    """Render with whichever model `params` belong to: `StraussParams` with Strauss, else the
+    Phong-family `model`."""
+    if isinstance(params, StraussParams):
         return render_strauss(params, scene, lights=lights)
     return render(params, scene, lights=lights, model=model)
+
+
+def params_vector(params):
+    """The flat parameter vector of Phong-family or Strauss parameters."""
+    if isinstance(params, StraussParams):
+        return strauss_vector(params)
+    return to_vector(params)
+
+
+def params_from_dict(data, *, source=None):
+    """Parameters from a parameter JSON object: Strauss's when `"model"` says so, else
+    `PhongParams`."""
+    if isinstance(data, dict) and data.get("model") == "strauss":
+        return StraussResult.params_from_dict(data, source=source)
+    return PhongParams.from_dict(data, source=source)
 
 
 def _counts(result) -> tuple[int, int]:

@@ -246,6 +246,38 @@ class StraussResult:
     def model(self) -> str:
         return "strauss"
 
+    @property
+    def ok(self) -> bool:
+        return self.converged and not self.undetermined
+
+    def table(self) -> list[tuple[str, float, float]]:
+        """`(name, value, stderr)` per parameter (stderr 0 for known values)."""
+        values = np.asarray(_to_vector(self.params))
+        return [(n, float(v), self.stderr[n]) for n, v in zip(self.stderr, values)]
+
+    def to_dict(self) -> dict:
+        """The result JSON, with the keys of a Phong fit's where they mean the same."""
+        finite = lambda v: v if np.isfinite(v) else None  # noqa: E731
+        return {"params": self.params.to_dict(),
+                "stderr": {n: finite(e) for n, e in self.stderr.items()},
+                "rmse": self.rmse, "converged": self.converged, "steps": self.steps,
+                "identifiability": {"determined": not self.undetermined,
+                                    "undetermined": list(self.undetermined)},
+                "pixels": {"values_used": self.values_used}, "warnings": []}
+
+    @classmethod
+    def params_from_dict(cls, data: dict, *, source=None) -> StraussParams:
+        """Strauss parameters from their JSON (`to_dict` of `StraussParams`)."""
+        missing = [k for k in ("c", "s", "m", "t", "Ia", "IL") if k not in data]
+        if missing:
+            raise InputError(f"missing {', '.join(missing)} for the Strauss model",
+                             file=source)
+        try:
+            return StraussParams(data["c"], data["s"], data["m"], data["t"], data["Ia"],
+                                 data["IL"])
+        except InputError as error:
+            raise InputError(error.message, file=source, field=error.field) from None
+
 
 def fit_strauss(scene: Scene, images, *, lights=None, known=None, max_steps: int = 200):
     """Fit the Strauss model's unknowns to observed linear images of a known scene.

@@ -80,3 +80,26 @@ def test_noise_free_recovery_and_phong_cannot_make_a_metal():
     assert phong.rmse > 3 * strauss.rmse
     choice = pf.select_model(sc, noisy, known=KNOWN, candidates=("phong", "strauss"))
     assert choice.best.model == "strauss"
+
+
+def test_cli_fits_renders_and_chooses_strauss(tmp_path):
+    import json
+
+    from phongfit._cli import main
+
+    sc = scene()
+    truth = metal()
+    image = np.asarray(pf.render_strauss(truth, sc))
+    data = pf.save_dataset(tmp_path / "d", sc, [image], files=["metal.npy"],
+                           known={"Ia": [0.2] * 3, "IL": [[1.0] * 3, None, None]}, truth=truth)
+    assert pf.load_dataset(data).truth.to_dict()["model"] == "strauss"
+    out = tmp_path / "r.json"
+    assert main(["fit", str(data), "--model", "strauss", "--quiet", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["params"]["model"] == "strauss" and abs(doc["params"]["m"] - 0.95) < 1e-6
+    assert main(["render", str(data), "--params", str(out), "--out", str(tmp_path / "r"),
+                 "--quiet"]) == 0
+    np.testing.assert_allclose(np.load(tmp_path / "r" / "metal.npy"), image, atol=1e-8)
+    auto = tmp_path / "auto.json"
+    assert main(["fit", str(data), "--model", "auto", "--quiet", "--out", str(auto)]) == 0
+    assert json.loads(auto.read_text())["model_selection"]["chosen"] == "strauss"
