@@ -108,7 +108,8 @@ def _summary(result, truth=None) -> str:
     lines = [f"{'parameter':<10} {'estimate':>12} {'± stderr':>12}"
              + (f" {'truth':>12}" if true is not None else "")]
     for i, (name, value, err) in enumerate(rows):
-        err_text = "undetermined" if not np.isfinite(err) else f"{err:.3g}"
+        err_text = ("-" if np.isnan(err) else "undetermined" if not np.isfinite(err)
+                    else f"{err:.3g}")
         line = f"{name:<10} {value:>12.6g} {err_text:>12}"
         if true is not None:
             line += f" {float(true[i]):>12.6g}"
@@ -125,9 +126,11 @@ def _summary(result, truth=None) -> str:
 
 
 def run_fit(args) -> int:
+    import numpy as np
+
     import phongfit
 
-    from ._imageio import atomic_write_text
+    from ._imageio import atomic_write_text, write_image
 
     dataset = phongfit.load_dataset(args.dataset)
     if not args.quiet:
@@ -142,6 +145,10 @@ def run_fit(args) -> int:
     if args.model == "auto":
         choice = phongfit.select_model(dataset, candidates=(*MODELS, "strauss"), **options)
         result = choice.best
+    elif args.texture:
+        result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
+                                       lights=[e.lights for e in dataset.images],
+                                       known={**dataset.known, **options["known"]})
     elif args.model == "strauss":
         known = {k: v for k, v in options["known"].items() if k in ("Ia", "IL")}
         result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],
@@ -161,6 +168,13 @@ def run_fit(args) -> int:
     # The dataset is never written to: the default result goes to the working folder.
     out = Path(args.out or "result.json")
     with _Interrupts.writing_outputs():
+        if args.texture:
+            albedo = out.with_name(out.stem + "_albedo.exr")
+            write_image(albedo, result.albedo)
+            write_image(albedo.with_name(out.stem + "_albedo_stderr.exr"),
+                        np.where(np.isfinite(result.albedo_stderr), result.albedo_stderr, -1))
+            doc["texture"] = {"albedo": albedo.name, "albedo_stderr": albedo.stem + "_stderr.exr",
+                              "note": "linear EXR; stderr -1 where no light reaches a pixel"}
         atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
     if not args.quiet:
         print(_summary(result, dataset.truth))
@@ -265,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--model", default="phong", choices=[*MODELS, "strauss", "auto"],
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
+    fit.add_argument("--texture", action="store_true",
+                     help="fit a per-pixel diffuse colour (needs 2+ images with different "
+                          "lights); writes RESULT_albedo.exr beside the result")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
                                                         "bfgs"])
     fit.add_argument("--no-gauge", action="store_true",

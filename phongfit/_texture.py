@@ -53,6 +53,28 @@ class TexturedResult:
     converged: bool
     steps: int
 
+    model = "phong"
+
+    @property
+    def ok(self) -> bool:
+        return self.converged
+
+    def table(self) -> list[tuple[str, float, float]]:
+        """`(name, value, stderr)` of the global parameters (rd: the mean albedo, its stderr
+        not given)."""
+        values = np.asarray(to_vector(self.params))
+        names = param_names(self.params.num_lights)
+        return [(n, float(v), self.stderr.get(n, 0.0 if not n.startswith("rd") else np.nan))
+                for n, v in zip(names, values)]
+
+    def to_dict(self) -> dict:
+        finite = lambda v: v if np.isfinite(v) else None  # noqa: E731
+        return {"params": {"model": self.model, **self.params.to_dict()},
+                "texture": {"rd": "per-pixel albedo map; params.rd is its mean"},
+                "stderr": {n: finite(e) for n, e in self.stderr.items()},
+                "rmse": self.rmse, "converged": self.converged, "steps": self.steps,
+                "warnings": []}
+
 
 def _factors(phi, data: FitData):
     """(ambient (3,), D and S (images, pixels, 3)) at the global parameters `phi`."""

@@ -43,3 +43,24 @@ def test_a_single_image_is_refused():
     sc = scene()
     with pytest.raises(pf.InputError, match="two or more images"):
         pf.fit_textured(sc, [np.zeros((*sc.gbuffer.shape, 3))], known=KNOWN)
+
+
+def test_cli_texture_writes_the_albedo_map(tmp_path):
+    import json
+
+    from phongfit._cli import main
+
+    sc = scene()
+    albedo = checkerboard(sc.gbuffer.shape)
+    images = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo)) for on in LIGHTS]
+    data = pf.save_dataset(tmp_path / "d", sc, images, lights=LIGHTS,
+                           files=[f"i{k}.exr" for k in range(len(LIGHTS))],
+                           known={"Ia": [0.3] * 3, "IL": [[0.7] * 3, None, None]})
+    out = tmp_path / "r.json"
+    assert main(["fit", str(data), "--texture", "--quiet", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    fitted = pf.read_image(tmp_path / doc["texture"]["albedo"])
+    mask = np.asarray(sc.gbuffer.mask)
+    lit = mask & (pf.read_image(tmp_path / doc["texture"]["albedo_stderr"])[..., 0] >= 0)
+    np.testing.assert_allclose(fitted[lit], albedo[lit], atol=1e-6)  # EXR stores float32
+    assert main(["fit", str(data), "--texture", "--quiet", "--out", str(out)]) == 0
