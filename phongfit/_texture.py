@@ -40,7 +40,8 @@ RD = slice(3, 6)
 
 @dataclasses.dataclass(frozen=True)
 class TexturedResult:
-    """A textured fit: the global parameters (`params.rd` holds the mean albedo), the albedo
+    """A textured fit: the global parameters (`params.rd` holds the albedo's inverse-variance
+    weighted mean), the albedo
     map `(H, W, 3)` with its standard errors (`inf` where no light reaches the pixel), the
     global parameters' standard errors (by name), the RMS residual, and the solver's
     convergence and steps."""
@@ -160,7 +161,11 @@ def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100
     variance = np.zeros(phi.size)
     variance[free] = np.diag(np.linalg.pinv(np.asarray(jtj)[np.ix_(free, free)],
                                             hermitian=True)) * sigma2
-    mean_albedo = np.asarray(albedo)[np.asarray(data.geometry.valid)].mean(0)
+    # The summary rd is the inverse-variance weighted mean: barely lit pixels, whose albedo
+    # is poorly known, would dominate a plain mean.
+    weights = np.asarray(den)
+    mean_albedo = (np.sum(weights * np.asarray(albedo), axis=0)
+                   / np.maximum(np.sum(weights, axis=0), 1e-300))
     params = from_vector(jnp.asarray(np.asarray(phi)).at[RD].set(mean_albedo))
     # A pixel that no light reaches in any image says nothing of its albedo.
     den = np.asarray(den)
