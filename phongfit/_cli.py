@@ -100,7 +100,7 @@ class _Progress:
 def _summary(result, truth=None) -> str:
     import numpy as np
 
-    from ._select import params_vector
+    from ._dispatch import params_vector
 
     rows = result.table()
     same_kind = truth is not None and type(truth) is type(result.params)
@@ -190,8 +190,8 @@ def run_fit(args) -> int:
 def run_render(args) -> int:
     import phongfit
 
+    from ._dispatch import params_from_dict, render_any
     from ._imageio import write_image
-    from ._select import params_from_dict, render_any
 
     dataset = phongfit.load_dataset(args.dataset)
     params_path = Path(args.params)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._dispatch import params_from_dict
 from ._errors import InputError
 from ._imageio import FORMATS, read_image, write_image
 from ._known import parse_known
@@ -181,8 +182,6 @@ def load_dataset(path) -> Dataset:
     known = known or {}
     truth = None
     if (root / "truth.json").is_file():
-        from ._select import params_from_dict
-
         truth = params_from_dict(_read_json(root / "truth.json"),
                                  source=str(root / "truth.json"))
     return Dataset(root, scene, tuple(images), known, truth, default_encoding)

@@ -38,10 +38,6 @@ class ShadingGeometry(eqx.Module):
     valid: PixelMask
     model: str = eqx.field(static=True, default="phong")
 
-    @property
-    def num_pixels(self) -> int:
-        return self.diffuse.shape[0]
-
     def specular(self, h) -> PixelLights:
         log_norm, _ = log_normalization(self.model, h)
         return self.spec_weight * jnp.exp(h * self.log_base + log_norm)

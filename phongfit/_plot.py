@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._dispatch import render_any
 from ._imageio import _atomic_write
-from ._select import render_any
 from ._srgb import srgb_encode
 
 

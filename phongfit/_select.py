@@ -6,12 +6,10 @@ import dataclasses
 
 import numpy as np
 
+from ._dispatch import render_any
 from ._fit import FitResult, fit
 from ._models import MODELS
-from ._params import PhongParams, to_vector
-from ._render import render
-from ._strauss import StraussParams, StraussResult, fit_strauss, render_strauss
-from ._strauss import _to_vector as strauss_vector
+from ._strauss import StraussResult, fit_strauss
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,29 +76,6 @@ def _fit(model, scene, images, lights, options):
         known = {k: v for k, v in (options.get("known") or {}).items() if k in ("Ia", "IL")}
         return fit_strauss(scene, images, lights=lights, known=known)
     return fit(scene, images, lights=lights, model=model, **options)
-
-
-def render_any(params, scene, *, lights=None, model: str = "phong"):
-    """Render with whichever model `params` belong to: `StraussParams` with Strauss, else the
-    Phong-family `model`."""
-    if isinstance(params, StraussParams):
-        return render_strauss(params, scene, lights=lights)
-    return render(params, scene, lights=lights, model=model)
-
-
-def params_vector(params):
-    """The flat parameter vector of Phong-family or Strauss parameters."""
-    if isinstance(params, StraussParams):
-        return strauss_vector(params)
-    return to_vector(params)
-
-
-def params_from_dict(data, *, source=None):
-    """Parameters from a parameter JSON object: Strauss's when `"model"` says so, else
-    `PhongParams`."""
-    if isinstance(data, dict) and data.get("model") == "strauss":
-        return StraussResult.params_from_dict(data, source=source)
-    return PhongParams.from_dict(data, source=source)
 
 
 def _counts(result) -> tuple[int, int]:

@@ -80,6 +80,19 @@ class StraussParams(eqx.Module):
                 "m": float(self.m), "t": float(self.t), "Ia": floats(self.Ia),
                 "IL": [floats(row) for row in self.IL]}
 
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str | None = None) -> StraussParams:
+        """Strauss parameters from their JSON (what `to_dict` writes)."""
+        missing = [k for k in ("c", "s", "m", "t", "Ia", "IL") if k not in data]
+        if missing:
+            raise InputError(f"missing {', '.join(missing)} for the Strauss model",
+                             file=source)
+        try:
+            return cls(data["c"], data["s"], data["m"], data["t"], data["Ia"],
+                                 data["IL"])
+        except InputError as error:
+            raise InputError(error.message, file=source, field=error.field) from None
+
 
 def _fresnel(x):
     return (1 / (x - KF) ** 2 - 1 / KF**2) / (1 / (1 - KF) ** 2 - 1 / KF**2)
@@ -264,19 +277,6 @@ class StraussResult:
                 "identifiability": {"determined": not self.undetermined,
                                     "undetermined": list(self.undetermined)},
                 "pixels": {"values_used": self.values_used}, "warnings": []}
-
-    @classmethod
-    def params_from_dict(cls, data: dict, *, source=None) -> StraussParams:
-        """Strauss parameters from their JSON (`to_dict` of `StraussParams`)."""
-        missing = [k for k in ("c", "s", "m", "t", "Ia", "IL") if k not in data]
-        if missing:
-            raise InputError(f"missing {', '.join(missing)} for the Strauss model",
-                             file=source)
-        try:
-            return StraussParams(data["c"], data["s"], data["m"], data["t"], data["Ia"],
-                                 data["IL"])
-        except InputError as error:
-            raise InputError(error.message, file=source, field=error.field) from None
 
 
 def fit_strauss(scene: Scene, images, *, lights=None, known=None, max_steps: int = 200):

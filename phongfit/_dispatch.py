@@ -1,0 +1,31 @@
+"""Dispatch on the kind of parameters: Phong-family `PhongParams` or `StraussParams`."""
+
+from __future__ import annotations
+
+from ._params import PhongParams, to_vector
+from ._render import render
+from ._strauss import StraussParams, render_strauss
+from ._strauss import _to_vector as strauss_vector
+
+
+def render_any(params, scene, *, lights=None, model: str = "phong"):
+    """Render with whichever model `params` belong to: `StraussParams` with Strauss, else the
+    Phong-family `model`."""
+    if isinstance(params, StraussParams):
+        return render_strauss(params, scene, lights=lights)
+    return render(params, scene, lights=lights, model=model)
+
+
+def params_vector(params):
+    """The flat parameter vector of Phong-family or Strauss parameters."""
+    if isinstance(params, StraussParams):
+        return strauss_vector(params)
+    return to_vector(params)
+
+
+def params_from_dict(data, *, source=None):
+    """Parameters from a parameter JSON object: Strauss's when `"model"` says so, else
+    `PhongParams`."""
+    if isinstance(data, dict) and data.get("model") == "strauss":
+        return StraussParams.from_dict(data, source=source)
+    return PhongParams.from_dict(data, source=source)
