@@ -44,6 +44,11 @@ def test_srgb_eight_bit_decodes_to_the_iec_curve(tmp_path):
     np.testing.assert_allclose(decoded, expected, rtol=1e-15)
     assert decoded[255] == 1.0 and decoded[0] == 0.0
     np.testing.assert_allclose(pf.srgb_decode(pf.srgb_encode(c)), c, atol=1e-15)
+    # Every 16-bit code, which puts codes on both sides of the curve's 0.04045 threshold.
+    fine = np.arange(65536) / 65535
+    exact = np.where(fine <= 0.04045, fine / 12.92, ((fine + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(pf.srgb_decode(fine), exact, rtol=1e-15)
+    np.testing.assert_allclose(pf.srgb_encode(exact), fine, atol=1e-12)
 
 
 def test_grey_and_rgba_images(tmp_path):
