@@ -12,7 +12,7 @@ residual as the untextured fit (`phongfit._solve`), from:
 - the exact gradient: by the envelope theorem, the gradient of the eliminated problem is the
   model's gradient with rd held at its optimum;
 - Kaufman's J^T J (Kaufman 1975): the model's Jacobian with each pixel's rd direction
-  (D over the images) projected out.
+  (D over the images) projected out, formed from per-channel Gram matrices.
 
 The Jacobian is pixels x globals, never pixels x pixels. Separating rd from the ambient term
 needs images with different lights.
@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -31,7 +30,7 @@ import optimistix as optx
 from ._errors import InputError
 from ._fit import _as_images, _fit_data, _lights_per_image, fit
 from ._known import parse_known
-from ._params import PhongParams, from_vector, param_names, to_vector
+from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
 from ._solve import default_tolerances, make_solver, solve_from
 from ._stats import FitData
 
@@ -94,30 +93,50 @@ def _albedo(phi, data: FitData):
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1), 0), den
 
 
-def _model(phi, albedo, data: FitData):
-    ambient, diffuse, specular = _factors(phi, data)
-    return ambient + albedo * diffuse + specular
-
-
 def textured_normal_equations(phi, data: FitData):
-    """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring)."""
+    """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring).
+
+    Per channel the model's Jacobian has 3 + M distinct columns F: the ambient term, the
+    specular sum S (for rs), its h-derivative (for h), and one per light (for IL_k). With
+    b[p] = sum_i w D F and den[p] = sum_i w D^2, Kaufman's projected Gram matrix is
+    sum_ip w F F^T - sum_p b b^T / den: no Jacobian of pixels x parameters is formed."""
+    params = from_vector(phi)
     albedo, den = _albedo(phi, data)
-    albedo = jax.lax.stop_gradient(albedo)
-    residual = _model(phi, albedo, data) - data.observed
-    # Only the free parameters are differentiated; the rest of J^T J stays 0.
-    free = np.flatnonzero(np.asarray(data.free))
-    jac = jax.jacfwd(lambda x: _model(phi.at[free].set(x), albedo, data))(phi[free])
-    _, diffuse, _ = _factors(phi, data)
-    along = jnp.sum(data.weight[..., None] * diffuse[..., None] * jac, axis=0)
-    along = jnp.where(den[..., None] > 0, along / jnp.where(den > 0, den, 1)[..., None], 0)
-    projected = jac - diffuse[..., None] * along[None]
-    weighted = data.weight[..., None] * projected
-    size = phi.size
-    jtj = jnp.zeros((size, size), phi.dtype).at[np.ix_(free, free)].set(
-        jnp.einsum("ipcj,ipck->jk", weighted, projected))
-    jtr = jnp.zeros(size, phi.dtype).at[free].set(
-        jnp.einsum("ipc,ipcj->j", data.weight * residual, jac))
-    return jtj, jtr, jnp.sum(data.weight * residual**2)
+    geometry, on = data.geometry, data.lights_on
+    spec, spec_dh = geometry.specular(params.h), geometry.specular_dh(params.h)
+    weights = on[:, :, None] * params.IL[None]  # images, lights, 3
+    diffuse = jnp.einsum("pk,ikc->ipc", geometry.diffuse, weights)
+    s_sum = jnp.einsum("pk,ikc->ipc", spec, weights)
+    s_dh = jnp.einsum("pk,ikc->ipc", spec_dh, weights)
+    per_light = on[:, None, None, :] * (albedo[None, :, :, None] * geometry.diffuse[None, :, None]
+                                        + params.rs[None, None, :, None] * spec[None, :, None])
+    features = jnp.concatenate([jnp.broadcast_to(jnp.ones_like(s_sum)[..., None],
+                                                 s_sum.shape + (1,)),
+                                s_sum[..., None], s_dh[..., None], per_light], axis=-1)
+    residual = params.Ia * params.ra + albedo * diffuse + params.rs * s_sum - data.observed
+    w = data.weight
+    gram = jnp.einsum("ipc,ipca,ipcb->cab", w, features, features)
+    along = jnp.einsum("ipc,ipca->pca", w * diffuse, features)
+    inv_den = jnp.where(den > 0, 1 / jnp.where(den > 0, den, 1), 0)
+    gram = gram - jnp.einsum("pca,pcb,pc->cab", along, along, inv_den)
+    grad = jnp.einsum("ipc,ipca->ca", w * residual, features)
+    mapping = _column_map(params, data.num_lights)  # channels, 3 + M, params
+    jtj = jnp.einsum("caj,cab,cbk->jk", mapping, gram, mapping)
+    jtr = jnp.einsum("caj,ca->j", mapping, grad)
+    return jtj, jtr, jnp.sum(w * residual**2)
+
+
+def _column_map(params: PhongParams, num_lights: int):
+    """d I / d phi_j = F[a] * mapping[c, a, j]: which parameter each column belongs to."""
+    size = 13 + 3 * num_lights
+    rows = []
+    for c in range(3):
+        ambient = jnp.zeros(size).at[c].set(params.Ia[c]).at[10 + c].set(params.ra[c])
+        specular = jnp.zeros(size).at[6 + c].set(1.0)
+        exponent = jnp.zeros(size).at[H_INDEX].set(params.rs[c])
+        lights = [jnp.zeros(size).at[13 + 3 * k + c].set(1.0) for k in range(num_lights)]
+        rows.append(jnp.stack([ambient, specular, exponent, *lights]))
+    return jnp.stack(rows).astype(params.IL.dtype)
 
 
 @eqx.filter_jit
