@@ -7,8 +7,11 @@ Ia and IL[0] known. Each is fitted with Phong and with Strauss, and `select_mode
 image) chooses. The table gives RMS residuals and the choice; the figure shows the residual
 images (Phong's is structured around the coloured highlight).
 
+A second table times `fit_strauss` (second call, after compilation) against the Phong `fit` of
+the same noise-free metal image at 64^2, 128^2 and 256^2.
+
 Writes experiments/results/07_strauss_vs_phong.md and .png.
-Run: `python experiments/07_strauss_vs_phong.py` (about a minute).
+Run: `python experiments/07_strauss_vs_phong.py` (about six minutes).
 """
 
 import sys
@@ -16,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 import jax
-from _results import publish, pyplot  # noqa: E402
+from _results import median_time, publish, pyplot  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -57,6 +60,17 @@ def main() -> None:
              "chosen (BIC) | fitted metalness |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | {b} | {n:g} | {c:.2e} | {d:.2e} | {e:.1f} | {f} | {g:.3f} |"
               for a, b, n, c, d, e, f, g in rows]
+    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps |",
+              "|---|---|---|---|---|"]
+    for size in (64, 128, 256):
+        timed = ds.make_scene("sphere", size=size, num_lights=3, seed=1).phongfit_scene()
+        truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0, 0.6, 0.5])
+        image = np.asarray(pf.render_strauss(truth, timed))
+        result = pf.fit_strauss(timed, image, known=KNOWN)
+        strauss = median_time(lambda: pf.fit_strauss(timed, image, known=KNOWN), 3)
+        phong = median_time(lambda: pf.fit(timed, image, known=KNOWN), 3)
+        lines.append(f"| {size}^2 | {strauss:.2f} | {phong:.3f} | {strauss / phong:.0f} | "
+                     f"{result.steps} |")
     publish("07_strauss_vs_phong", lines, lambda path: _figure(residuals, path))
 
 
