@@ -3,7 +3,8 @@
 A sphere with a checkerboard albedo, 3 point lights, 4 images (each light alone, then all),
 noise-free; Ia and IL[0] known. Times (second call, after compilation) `fit_textured` beside
 the untextured `fit` of the same images and beside rendering the 4 images, and records the
-process's peak resident memory and the largest albedo error.
+largest albedo error and the process's peak resident memory after each stage (rendering,
+then the untextured fit, then the textured one: what each adds over the one before).
 
 Writes experiments/results/08_textured_diffuse.md.
 Run: `python experiments/08_textured_diffuse.py` (about half a minute).
@@ -36,14 +37,20 @@ def main() -> None:
     params = pf.PhongParams([0.2, 0.15, 0.1], 0.5, [0.4, 0.4, 0.45], 35.0, 0.3,
                             [0.7, [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]])
     images = [np.asarray(pf.render(params, scene, lights=on, albedo=albedo)) for on in LIGHTS]
+    def render_all():
+        return [pf.render(params, scene, lights=on).block_until_ready() for on in LIGHTS]
+
+    render_all()  # compile first
+    renders = median_time(render_all, 7)
+    peaks = [peak_mb()]
+    pf.fit(scene, images, lights=LIGHTS, known=KNOWN)  # compile first
+    plain = median_time(lambda: pf.fit(scene, images, lights=LIGHTS, known=KNOWN), 5)
+    peaks.append(peak_mb())
     result = pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN)
-    textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 3)
-    plain = median_time(lambda: pf.fit(scene, images, lights=LIGHTS, known=KNOWN), 3)
-    renders = median_time(lambda: [pf.render(params, scene, lights=on).block_until_ready()
-                                   for on in LIGHTS], 5)
+    textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 5)
+    peaks.append(peak_mb())
     seen = np.isfinite(result.albedo_stderr).all(-1) & np.asarray(scene.gbuffer.mask)
     error = float(np.abs(result.albedo - albedo)[seen].max())
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     publish("08_textured_diffuse", [
         "# Experiment 8: textured diffuse, 256x256, 4 images (2-core x86_64 CPU)", "",
         "| measure | value |", "|---|---|",
@@ -51,9 +58,15 @@ def main() -> None:
         f"| untextured `fit` of the same images (s) | {plain:.3f} |",
         f"| rendering the 4 images (s) | {renders:.3f} |",
         f"| `fit_textured` / 4 renders | {textured / renders:.0f} |",
-        f"| solver steps | {result.steps} |",
+        f"| solver steps on every pixel (after the start's on a subsample) | {result.steps} |",
         f"| largest albedo error on lit pixels | {error:.1e} |",
-        f"| peak resident memory of the process (MB) | {peak:.0f} |"])
+        f"| peak resident memory after rendering (MB) | {peaks[0]:.0f} |",
+        f"| ... after the untextured fit (MB) | {peaks[1]:.0f} |",
+        f"| ... after the textured fit (MB) | {peaks[2]:.0f} |"])
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 if __name__ == "__main__":

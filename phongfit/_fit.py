@@ -265,10 +265,15 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, model: str = 
     if loss != "linear":
         solved, data, notes = _reweight(solved, data, start_data, optimiser, loss, loss_scale,
                                         max_steps=max_steps, callback=callback)
-    notes = [f"{counts[key]} {what} left out" for key, what in
-             (("saturated", "saturated pixel(s) (a channel >= the saturation level)"),
-              ("nonfinite", "non-finite pixel(s) (NaN or Inf)")) if counts[key]] + notes
+    notes = _left_out_notes(counts) + notes
     return _report(solved, data, counts, values_used, gauge=gauge, notes=notes)
+
+
+def _left_out_notes(counts: dict) -> list[str]:
+    """Warnings for the pixels `_fit_data` left out."""
+    return [f"{counts[key]} {what} left out" for key, what in
+            (("saturated", "saturated pixel(s) (a channel >= the saturation level)"),
+             ("nonfinite", "non-finite pixel(s) (NaN or Inf)")) if counts[key]]
 
 
 ROBUST_ROUNDS = 20

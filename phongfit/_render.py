@@ -70,10 +70,10 @@ def render(params: PhongParams, scene: Scene, *, lights=None, model: str = "phon
                          f"{scene.num_lights} lights", field="IL")
     on = lights_on_vector(lights, scene.num_lights)
     if albedo is not None:
-        albedo = np.asarray(albedo, dtype=float)
+        # jnp, not np: the albedo may be a tracer (the render is differentiable in it too).
+        albedo = jnp.asarray(albedo, params.IL.dtype)
         if albedo.shape != (*scene.gbuffer.shape, 3):
             raise InputError(f"expected shape {(*scene.gbuffer.shape, 3)}, got {albedo.shape}",
                              field="albedo")
-        albedo = jnp.asarray(albedo, params.IL.dtype)
     return _render(params, scene, jnp.asarray(on, dtype=params.IL.dtype), check_model(model),
                    albedo)

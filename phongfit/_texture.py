@@ -21,17 +21,22 @@ needs images with different lights.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import operator
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
 from ._errors import InputError
-from ._fit import _as_images, _fit_data, _lights_per_image, fit
+from ._fit import _as_images, _fit_data, _left_out_notes, _lights_per_image
+from ._geometry import ShadingGeometry
 from ._known import parse_known
 from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
 from ._solve import default_tolerances, make_solver, solve_from
+from ._start import start
 from ._stats import FitData
 
 RD = slice(3, 6)
@@ -42,8 +47,8 @@ class TexturedResult:
     """A textured fit: the global parameters (`params.rd` holds the albedo's inverse-variance
     weighted mean), the albedo
     map `(H, W, 3)` with its standard errors (`inf` where no light reaches the pixel), the
-    global parameters' standard errors (by name), the RMS residual, and the solver's
-    convergence and steps."""
+    global parameters' standard errors (by name), the RMS residual, the solver's
+    convergence and steps, and warnings (pixels left out, non-convergence)."""
 
     params: PhongParams
     albedo: np.ndarray
@@ -52,6 +57,7 @@ class TexturedResult:
     rmse: float
     converged: bool
     steps: int
+    warnings: tuple[str, ...] = ()
 
     model = "phong"
 
@@ -73,27 +79,98 @@ class TexturedResult:
                 "texture": {"rd": "per-pixel albedo map; params.rd is its mean"},
                 "stderr": {n: finite(e) for n, e in self.stderr.items()},
                 "rmse": self.rmse, "converged": self.converged, "steps": self.steps,
-                "warnings": []}
+                "warnings": list(self.warnings)}
 
 
-def _factors(phi, data: FitData):
-    """(ambient (3,), D and S (images, pixels, 3)) at the global parameters `phi`."""
-    params = from_vector(phi)
-    weights = data.lights_on[:, :, None] * params.IL[None]
-    diffuse = jnp.einsum("pk,ikc->ipc", data.geometry.diffuse, weights)
-    specular = jnp.einsum("pk,ikc->ipc", data.geometry.specular(params.h), weights)
-    return params.Ia * params.ra, diffuse, params.rs * specular
+class TexturedData(eqx.Module):
+    """A textured fit's data, channel-major (the layout in which XLA on CPU forms the
+    per-channel Gram matrices fastest): `observed[c, i, p]` and `weight[c, i, p]`, with
+    the geometry, lights, known values and free pattern as in `FitData` (rd not free)."""
+
+    geometry: ShadingGeometry
+    observed: jax.Array
+    weight: jax.Array
+    lights_on: jax.Array
+    known: jax.Array
+    free: tuple[bool, ...] = eqx.field(static=True)
+
+    @property
+    def num_lights(self) -> int:
+        return self.lights_on.shape[1]
 
 
-def _albedo(phi, data: FitData):
-    ambient, diffuse, specular = _factors(phi, data)
-    rest = data.observed - ambient - specular
-    num = jnp.sum(data.weight * diffuse * rest, axis=0)
-    den = jnp.sum(data.weight * diffuse**2, axis=0)
+@eqx.filter_jit
+def _textured_data(data: FitData) -> TexturedData:
+    channel_major = lambda a: jnp.moveaxis(  # noqa: E731
+        jnp.broadcast_to(a, data.observed.shape), -1, 0)
+    free = list(data.free)
+    free[RD] = [False] * 3
+    return TexturedData(data.geometry, channel_major(data.observed),
+                        channel_major(data.weight), data.lights_on,
+                        data.known.at[RD].set(0.0), tuple(free))
+
+
+# XLA on CPU reduces a short axis (images, lights) about ten times slower than it adds the
+# slices, and stacks columns into a trailing axis slowly: so sums over images and lights are
+# written out as chains of adds, and the Gram matrices as one long reduction per pair of
+# columns. Shapes are static, so this unrolls over images and lights at trace time.
+
+
+def _over_lights(weights, factor):
+    """`sum_k weights[c, i, k] factor[p, k]`, `(channels, images, pixels)`."""
+    return functools.reduce(operator.add, (weights[:, :, k, None] * factor[None, None, :, k]
+                                           for k in range(factor.shape[1])))
+
+
+def _over_images(values):
+    """`values (channels, images, pixels)` summed over images."""
+    return functools.reduce(operator.add, (values[:, i] for i in range(values.shape[1])))
+
+
+def _total(values):
+    """Per channel, the sum over everything else: `(channels,)`."""
+    return jnp.sum(values.reshape(values.shape[0], -1), axis=1)
+
+
+def _gram(columns, weight, total=_total):
+    """`G[c, a, b] = total(weight columns[a] columns[b])`, one reduction per pair."""
+    size = len(columns)
+    entries = {}
+    for a in range(size):
+        for b in range(a, size):
+            entries[a, b] = entries[b, a] = total(weight * columns[a] * columns[b])
+    return jnp.stack([jnp.stack([entries[a, b] for b in range(size)], -1)
+                      for a in range(size)], -2)
+
+
+def _factors(params: PhongParams, data: TexturedData):
+    """The diffuse and specular sums over the lights on, and d specular / dh: each
+    `(channels, images, pixels)`; and the per-light specular factor `(pixels, lights)`."""
+    geometry = data.geometry
+    spec = geometry.specular(params.h)
+    weights = data.lights_on[None] * params.IL.T[:, None, :]  # channels, images, lights
+    sums = [_over_lights(weights, f)
+            for f in (geometry.diffuse, spec, geometry.specular_dh(params.h))]
+    return (*sums, spec)
+
+
+def _albedo(params: PhongParams, data: TexturedData, diffuse, specular):
+    """Each pixel's least-squares rd, `(channels, pixels)`, and `den = sum_i w D^2`."""
+    rest = (data.observed - (params.Ia * params.ra)[:, None, None]
+            - params.rs[:, None, None] * specular)
+    num = _over_images(data.weight * diffuse * rest)
+    den = _over_images(data.weight * diffuse**2)
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1), 0), den
 
 
-def textured_normal_equations(phi, data: FitData):
+def albedo_map(phi, data: TexturedData):
+    """The albedo at `phi` and `den = sum_i w D^2`, each `(channels, pixels)`."""
+    params = from_vector(phi)
+    diffuse, specular, _, _ = _factors(params, data)
+    return _albedo(params, data, diffuse, specular)
+
+
+def textured_normal_equations(phi, data: TexturedData):
     """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring).
 
     Per channel the model's Jacobian has 3 + M distinct columns F: the ambient term, the
@@ -101,25 +178,20 @@ def textured_normal_equations(phi, data: FitData):
     b[p] = sum_i w D F and den[p] = sum_i w D^2, Kaufman's projected Gram matrix is
     sum_ip w F F^T - sum_p b b^T / den: no Jacobian of pixels x parameters is formed."""
     params = from_vector(phi)
-    albedo, den = _albedo(phi, data)
-    geometry, on = data.geometry, data.lights_on
-    spec, spec_dh = geometry.specular(params.h), geometry.specular_dh(params.h)
-    weights = on[:, :, None] * params.IL[None]  # images, lights, 3
-    diffuse = jnp.einsum("pk,ikc->ipc", geometry.diffuse, weights)
-    s_sum = jnp.einsum("pk,ikc->ipc", spec, weights)
-    s_dh = jnp.einsum("pk,ikc->ipc", spec_dh, weights)
-    per_light = on[:, None, None, :] * (albedo[None, :, :, None] * geometry.diffuse[None, :, None]
-                                        + params.rs[None, None, :, None] * spec[None, :, None])
-    features = jnp.concatenate([jnp.broadcast_to(jnp.ones_like(s_sum)[..., None],
-                                                 s_sum.shape + (1,)),
-                                s_sum[..., None], s_dh[..., None], per_light], axis=-1)
-    residual = params.Ia * params.ra + albedo * diffuse + params.rs * s_sum - data.observed
-    w = data.weight
-    gram = jnp.einsum("ipc,ipca,ipcb->cab", w, features, features)
-    along = jnp.einsum("ipc,ipca->pca", w * diffuse, features)
+    diffuse, s_sum, s_dh, spec = _factors(params, data)
+    albedo, den = _albedo(params, data, diffuse, s_sum)
+    on, w = data.lights_on, data.weight
+    columns = [jnp.ones_like(s_sum), s_sum, s_dh] + [
+        on[None, :, k, None] * (albedo * data.geometry.diffuse[:, k]
+                                + params.rs[:, None] * spec[:, k])[:, None]
+        for k in range(data.num_lights)]
+    residual = ((params.Ia * params.ra)[:, None, None] + albedo[:, None] * diffuse
+                + params.rs[:, None, None] * s_sum - data.observed)
+    along = [_over_images(w * diffuse * f) for f in columns]  # each channels, pixels
     inv_den = jnp.where(den > 0, 1 / jnp.where(den > 0, den, 1), 0)
-    gram = gram - jnp.einsum("pca,pcb,pc->cab", along, along, inv_den)
-    grad = jnp.einsum("ipc,ipca->ca", w * residual, features)
+    gram = (_gram(columns, w)
+            - _gram(along, inv_den, total=lambda v: jnp.sum(v, axis=1)))
+    grad = jnp.stack([_total(w * residual * f) for f in columns], -1)
     mapping = _column_map(params, data.num_lights)  # channels, 3 + M, params
     jtj = jnp.einsum("caj,cab,cbk->jk", mapping, gram, mapping)
     jtr = jnp.einsum("caj,ca->j", mapping, grad)
@@ -139,20 +211,30 @@ def _column_map(params: PhongParams, num_lights: int):
     return jnp.stack(rows).astype(params.IL.dtype)
 
 
+def _solve_textured(phi0, data: TexturedData, solver, max_steps: int):
+    return solve_from(phi0.at[RD].set(0.0), data, solver, max_steps=max_steps,
+                      normal_fn=textured_normal_equations)
+
+
 @eqx.filter_jit
-def _solve(phi0, data: FitData, solver, max_steps: int):
-    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
-                                    normal_fn=textured_normal_equations)
+def _start(start_data: FitData, solver, max_steps: int):
+    """The untextured linear start on the start subsample, then the textured fit on it."""
+    phi, _, _ = _solve_textured(start(start_data), _textured_data(start_data), solver,
+                                max_steps)
+    return phi
+
+
+@eqx.filter_jit
+def _solve(phi0, data: TexturedData, solver, max_steps: int):
+    phi, result, steps = _solve_textured(phi0, data, solver, max_steps)
     jtj, _, ssr = textured_normal_equations(phi, data)
-    return phi, result == optx.RESULTS.successful, steps, jtj, ssr
+    albedo, den = albedo_map(phi, data)
+    return phi, result == optx.RESULTS.successful, steps, jtj, ssr, albedo.T, den.T
 
 
-def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100):
-    """Fit a per-pixel diffuse colour with the global Phong parameters.
-
-    Takes the scene, two or more images with different lights on (`lights`, per image) and
-    the known values (`rd` may not be among them). The start is the untextured fit.
-    """
+def _problem(scene, images, lights, known, saturation):
+    """`(data, start_data, counts, values_used)` as `_fit_data` gives them (rd free), after
+    checking what a textured fit needs."""
     images = _as_images(images, scene.gbuffer.shape)
     if len(images) < 2:
         raise InputError("a textured fit needs two or more images with different lights on: "
@@ -160,40 +242,48 @@ def fit_textured(scene, images, *, lights=None, known=None, max_steps: int = 100
     known = dict(known or {})
     if known.get("rd") is not None:
         raise InputError("rd is the texture being fitted; it cannot be known", field="known")
-    lights = lights or [None] * len(images)
-    base = fit(scene, images, lights=lights, known=known, saturation=None)
     lights_on = _lights_per_image(lights, len(images), scene.num_lights)
     values, free = parse_known(known, scene.num_lights)
-    free[RD] = False
-    values[RD] = 0.0
-    data, _, _, used = _fit_data(scene, images, lights_on, values, free, None, None)
-    data = eqx.tree_at(lambda d: d.weight, data, jnp.broadcast_to(data.weight,
-                                                                  data.observed.shape))
-    phi0 = jnp.asarray(to_vector(base.params), data.observed.dtype).at[RD].set(0.0)
+    return _fit_data(scene, images, lights_on, values, free, None, saturation)
+
+
+def fit_textured(scene, images, *, lights=None, known=None, saturation: float | None = 1.0,
+                 max_steps: int = 100) -> TexturedResult:
+    """Fit a per-pixel diffuse colour with the global Phong parameters.
+
+    Takes the scene, two or more images with different lights on (`lights`, per image), the
+    known values (`rd` may not be among them) and the saturation level (as in `fit`). The
+    start is the untextured linear start, refined by the textured fit on a pixel subsample
+    (the one `fit` searches h on); the fit on every pixel then takes a few steps from there.
+    """
+    data, start_data, counts, used = _problem(scene, images, lights, known, saturation)
     rtol, atol = default_tolerances(data.observed.dtype)
     solver = make_solver("lm", rtol, atol)
-    phi, converged, steps, jtj, ssr = _solve(phi0, data, solver, max_steps)
-    albedo, den = _albedo(phi, data)
+    phi0 = _start(start_data, solver, max_steps)
+    textured = _textured_data(data)
+    phi, converged, steps, jtj, ssr, albedo, den = _solve(phi0, textured, solver, max_steps)
+    free = np.asarray(textured.free)
     ssr = float(ssr)
-    pixels = int(np.asarray(data.geometry.valid).sum())
-    sigma2 = ssr / max(used - int(free.sum()) - 3 * pixels, 1)
+    # Each albedo value some light reaches is one fitted unknown.
+    sigma2 = ssr / max(used - int(free.sum()) - int(np.sum(np.asarray(den) > 0)), 1)
     variance = np.zeros(phi.size)
     variance[free] = np.diag(np.linalg.pinv(np.asarray(jtj)[np.ix_(free, free)],
                                             hermitian=True)) * sigma2
     # The summary rd is the inverse-variance weighted mean: barely lit pixels, whose albedo
     # is poorly known, would dominate a plain mean.
-    weights = np.asarray(den)
-    mean_albedo = (np.sum(weights * np.asarray(albedo), axis=0)
-                   / np.maximum(np.sum(weights, axis=0), 1e-300))
+    den, albedo = np.asarray(den), np.asarray(albedo)
+    mean_albedo = np.sum(den * albedo, axis=0) / np.maximum(np.sum(den, axis=0), 1e-300)
     params = from_vector(jnp.asarray(np.asarray(phi)).at[RD].set(mean_albedo))
     # A pixel that no light reaches in any image says nothing of its albedo.
-    den = np.asarray(den)
     albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1)), np.inf)
+    warnings = _left_out_notes(counts)
+    if not converged:
+        warnings.append("the solver did not converge")
     return TexturedResult(
         params, _image(albedo, data, scene), _image(albedo_err, data, scene),
         {n: float(np.sqrt(v)) for n, v, f in zip(param_names(scene.num_lights), variance, free)
          if f},
-        float(np.sqrt(ssr / max(used, 1))), bool(converged), int(steps))
+        float(np.sqrt(ssr / max(used, 1))), bool(converged), int(steps), tuple(warnings))
 
 
 def _image(values, data: FitData, scene) -> np.ndarray:

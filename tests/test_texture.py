@@ -39,6 +39,51 @@ def test_checkerboard_albedo_and_globals_are_recovered():
     assert abs(float(result.params.h) - 35.0) <= 4 * result.stderr["h"]
 
 
+def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
+    """J^T r, J^T J and |r|^2 against the dense Jacobian of the rendered images (an
+    independent path): r(phi, A) = render(phi, albedo A) - observed. At A*(phi), B^T r = 0,
+    J^T r is the gradient of the eliminated problem, and Kaufman's J^T J is
+    J^T (I - B B^+) J, with J = dr/dphi and B = dr/dA."""
+    import jax
+    import jax.numpy as jnp
+
+    from phongfit import _texture
+    from phongfit._params import from_vector, to_vector
+
+    sc = scene(size=8)
+    albedo = checkerboard(sc.gbuffer.shape)
+    rng = np.random.default_rng(1)
+    images = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo))
+              + rng.normal(0, 0.01, (*sc.gbuffer.shape, 3)) for on in LIGHTS]
+    data, _, _, _ = _texture._problem(sc, images, LIGHTS, KNOWN, None)
+    textured = _texture._textured_data(data)
+    phi = jnp.asarray(to_vector(GLOBAL)) * (1 + 0.05 * jnp.sin(jnp.arange(22.0)))
+    jtj, jtr, ssr = _texture.textured_normal_equations(phi, textured)
+    found, _ = _texture.albedo_map(phi, textured)
+
+    index = np.asarray(data.geometry.index)[np.asarray(data.geometry.valid)]
+    observed = np.stack([im.reshape(-1, 3)[index] for im in images])
+
+    def residual(phi, values):
+        image = jnp.zeros((sc.gbuffer.shape[0] * sc.gbuffer.shape[1], 3)).at[index].set(values)
+        image = image.reshape(*sc.gbuffer.shape, 3)
+        return jnp.stack([pf.render(from_vector(phi), sc, lights=on, albedo=image)
+                          .reshape(-1, 3)[index] for on in LIGHTS]) - observed
+
+    values = jnp.asarray(found.T[: index.size])
+    r = residual(phi, values).reshape(-1)
+    jac = jax.jacfwd(residual)(phi, values).reshape(r.size, -1)
+    b = jax.jacfwd(residual, argnums=1)(phi, values).reshape(r.size, -1)
+    np.testing.assert_allclose(b.T @ r, 0, atol=1e-13)
+    projected = jac - b @ (np.linalg.pinv(b) @ jac)
+    other = np.r_[0:3, 6:22]
+    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
+    np.testing.assert_allclose(jtr[other], (jac.T @ r)[other], rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(jtj[np.ix_(other, other)],
+                               (projected.T @ projected)[np.ix_(other, other)],
+                               rtol=1e-10, atol=1e-12)
+
+
 def test_a_single_image_is_refused():
     sc = scene()
     with pytest.raises(pf.InputError, match="two or more images"):
