@@ -47,7 +47,7 @@ def main() -> None:
     plain = median_time(lambda: pf.fit(scene, images, lights=LIGHTS, known=KNOWN), 5)
     peaks.append(peak_mb())
     result = pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN)
-    textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 5)
+    textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 9)
     peaks.append(peak_mb())
     seen = np.isfinite(result.albedo_stderr).all(-1) & np.asarray(scene.gbuffer.mask)
     error = float(np.abs(result.albedo - albedo)[seen].max())

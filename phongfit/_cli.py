@@ -148,7 +148,8 @@ def run_fit(args) -> int:
     elif args.texture:
         result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
                                        lights=[e.lights for e in dataset.images],
-                                       known={**dataset.known, **options["known"]})
+                                       known={**dataset.known, **options["known"]},
+                                       gauge=options["gauge"])
     elif args.model == "strauss":
         known = {k: v for k, v in options["known"].items() if k in ("Ia", "IL")}
         result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],

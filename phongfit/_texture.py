@@ -31,8 +31,9 @@ import numpy as np
 import optimistix as optx
 
 from ._errors import InputError
-from ._fit import _as_images, _fit_data, _left_out_notes, _lights_per_image
+from ._fit import _as_images, _covariance, _fit_data, _left_out_notes, _lights_per_image
 from ._geometry import ShadingGeometry
+from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
 from ._known import parse_known
 from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
 from ._solve import default_tolerances, make_solver, solve_from
@@ -44,11 +45,18 @@ RD = slice(3, 6)
 
 @dataclasses.dataclass(frozen=True)
 class TexturedResult:
-    """A textured fit: the global parameters (`params.rd` holds the albedo's inverse-variance
-    weighted mean), the albedo
-    map `(H, W, 3)` with its standard errors (`inf` where no light reaches the pixel), the
-    global parameters' standard errors (by name), the RMS residual, the solver's
-    convergence and steps, and warnings (pixels left out, non-convergence)."""
+    """A textured fit.
+
+    - `params`: the global parameters (gauges applied); `params.rd` holds the albedo's
+      inverse-variance weighted mean.
+    - `albedo`, `albedo_stderr`: the albedo map `(H, W, 3)` and its standard errors, which
+      include the global parameters' uncertainty (`inf` outside the mask, where no light
+      reaches a pixel, or where a global parameter it depends on is undetermined).
+    - `stderr`: the fitted global parameters' standard errors by name (`inf`: undetermined).
+    - `rmse`, `converged`, `steps`: as in `FitResult`.
+    - `identifiability`: what the data determines and the gauges applied (as in `fit`).
+    - `warnings`: pixels left out, non-convergence, undetermined parameters.
+    """
 
     params: PhongParams
     albedo: np.ndarray
@@ -57,17 +65,19 @@ class TexturedResult:
     rmse: float
     converged: bool
     steps: int
+    identifiability: Identifiability
     warnings: tuple[str, ...] = ()
 
     model = "phong"
 
     @property
     def ok(self) -> bool:
-        return self.converged
+        """Converged, and every global parameter is determined (or gauged)."""
+        return self.converged and self.identifiability.determined
 
     def table(self) -> list[tuple[str, float, float]]:
         """`(name, value, stderr)` of the global parameters (rd: the mean albedo, its stderr
-        not given)."""
+        not given; 0 for known and gauge-fixed values)."""
         values = np.asarray(to_vector(self.params))
         names = param_names(self.params.num_lights)
         return [(n, float(v), self.stderr.get(n, 0.0 if not n.startswith("rd") else np.nan))
@@ -79,6 +89,7 @@ class TexturedResult:
                 "texture": {"rd": "per-pixel albedo map; params.rd is its mean"},
                 "stderr": {n: finite(e) for n, e in self.stderr.items()},
                 "rmse": self.rmse, "converged": self.converged, "steps": self.steps,
+                "identifiability": self.identifiability.to_dict(),
                 "warnings": list(self.warnings)}
 
 
@@ -170,13 +181,18 @@ def albedo_map(phi, data: TexturedData):
     return _albedo(params, data, diffuse, specular)
 
 
-def textured_normal_equations(phi, data: TexturedData):
-    """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring).
+class _Terms(eqx.Module):
+    """The pieces of the eliminated problem at one point (see `textured_normal_equations`)."""
 
-    Per channel the model's Jacobian has 3 + M distinct columns F: the ambient term, the
-    specular sum S (for rs), its h-derivative (for h), and one per light (for IL_k). With
-    b[p] = sum_i w D F and den[p] = sum_i w D^2, Kaufman's projected Gram matrix is
-    sum_ip w F F^T - sum_p b b^T / den: no Jacobian of pixels x parameters is formed."""
+    params: PhongParams
+    albedo: jax.Array  # channels, pixels
+    den: jax.Array  # channels, pixels
+    columns: list  # 3 + M of (channels, images, pixels)
+    along: list  # 3 + M of (channels, pixels)
+    residual: jax.Array  # channels, images, pixels
+
+
+def _terms(phi, data: TexturedData) -> _Terms:
     params = from_vector(phi)
     diffuse, s_sum, s_dh, spec = _factors(params, data)
     albedo, den = _albedo(params, data, diffuse, s_sum)
@@ -187,15 +203,41 @@ def textured_normal_equations(phi, data: TexturedData):
         for k in range(data.num_lights)]
     residual = ((params.Ia * params.ra)[:, None, None] + albedo[:, None] * diffuse
                 + params.rs[:, None, None] * s_sum - data.observed)
-    along = [_over_images(w * diffuse * f) for f in columns]  # each channels, pixels
-    inv_den = jnp.where(den > 0, 1 / jnp.where(den > 0, den, 1), 0)
-    gram = (_gram(columns, w)
-            - _gram(along, inv_den, total=lambda v: jnp.sum(v, axis=1)))
-    grad = jnp.stack([_total(w * residual * f) for f in columns], -1)
-    mapping = _column_map(params, data.num_lights)  # channels, 3 + M, params
+    along = [_over_images(w * diffuse * f) for f in columns]
+    return _Terms(params, albedo, den, columns, along, residual)
+
+
+def _inverse(den):
+    return jnp.where(den > 0, 1 / jnp.where(den > 0, den, 1), 0)
+
+
+def textured_normal_equations(phi, data: TexturedData):
+    """`(J^T J, J^T r, |r|^2)` of the eliminated problem (see the module docstring).
+
+    Per channel the model's Jacobian has 3 + M distinct columns F: the ambient term, the
+    specular sum S (for rs), its h-derivative (for h), and one per light (for IL_k). With
+    b[p] = sum_i w D F and den[p] = sum_i w D^2, Kaufman's projected Gram matrix is
+    sum_ip w F F^T - sum_p b b^T / den: no Jacobian of pixels x parameters is formed."""
+    return _normal_equations(_terms(phi, data), data)
+
+
+def _normal_equations(t: _Terms, data: TexturedData):
+    w = data.weight
+    gram = (_gram(t.columns, w)
+            - _gram(t.along, _inverse(t.den), total=lambda v: jnp.sum(v, axis=1)))
+    grad = jnp.stack([_total(w * t.residual * f) for f in t.columns], -1)
+    mapping = _column_map(t.params, data.num_lights)  # channels, 3 + M, params
     jtj = jnp.einsum("caj,cab,cbk->jk", mapping, gram, mapping)
     jtr = jnp.einsum("caj,ca->j", mapping, grad)
-    return jtj, jtr, jnp.sum(w * residual**2)
+    return jtj, jtr, jnp.sum(w * t.residual**2)
+
+
+def _albedo_jacobian(t: _Terms, data: TexturedData):
+    """`d albedo[c, p] / d phi`, `(channels, pixels, params)`: from the albedo's normal
+    equation, `-b[p] . (d F / d phi) / den[p]`."""
+    mapping = _column_map(t.params, data.num_lights)
+    along = jnp.stack(t.along, -1)  # channels, pixels, 3 + M
+    return -jnp.einsum("cpa,caj->cpj", along, mapping) * _inverse(t.den)[..., None]
 
 
 def _column_map(params: PhongParams, num_lights: int):
@@ -227,9 +269,25 @@ def _start(start_data: FitData, solver, max_steps: int):
 @eqx.filter_jit
 def _solve(phi0, data: TexturedData, solver, max_steps: int):
     phi, result, steps = _solve_textured(phi0, data, solver, max_steps)
-    jtj, _, ssr = textured_normal_equations(phi, data)
-    albedo, den = albedo_map(phi, data)
-    return phi, result == optx.RESULTS.successful, steps, jtj, ssr, albedo.T, den.T
+    return phi, result == optx.RESULTS.successful, steps, _at(phi, data)
+
+
+@eqx.filter_jit
+def _at(phi, data: TexturedData):
+    """J^T J, |r|^2, the albedo, den and the albedo's Jacobian, each pixels first."""
+    t = _terms(phi, data)
+    jtj, _, ssr = _normal_equations(t, data)
+    return jtj, ssr, t.albedo.T, t.den.T, jnp.swapaxes(_albedo_jacobian(t, data), 0, 1)
+
+
+@eqx.filter_jit
+def _spread(albedo_jac, covariance):
+    """`J C J^T` per albedo value; `inf` where it depends on an undetermined parameter (an
+    infinite variance in `covariance`)."""
+    undetermined = ~jnp.isfinite(jnp.diagonal(covariance))
+    finite = jnp.where(undetermined[:, None] | undetermined[None, :], 0, covariance)
+    spread = jnp.sum((albedo_jac @ finite) * albedo_jac, axis=-1)
+    return jnp.where(jnp.any((albedo_jac != 0) & undetermined, axis=-1), jnp.inf, spread)
 
 
 def _problem(scene, images, lights, known, saturation):
@@ -248,47 +306,65 @@ def _problem(scene, images, lights, known, saturation):
 
 
 def fit_textured(scene, images, *, lights=None, known=None, saturation: float | None = 1.0,
-                 max_steps: int = 100) -> TexturedResult:
+                 gauge: bool = True, max_steps: int = 100) -> TexturedResult:
     """Fit a per-pixel diffuse colour with the global Phong parameters.
 
     Takes the scene, two or more images with different lights on (`lights`, per image), the
-    known values (`rd` may not be among them) and the saturation level (as in `fit`). The
-    start is the untextured linear start, refined by the textured fit on a pixel subsample
-    (the one `fit` searches h on); the fit on every pixel then takes a few steps from there.
+    known values (`rd` may not be among them), the saturation level and `gauge` (as in
+    `fit`: with no Ia or IL known, the documented gauges fix the scales). The start is the
+    untextured linear start, refined by the textured fit on a pixel subsample (the one `fit`
+    searches h on); the fit on every pixel then takes a few steps from there.
     """
     data, start_data, counts, used = _problem(scene, images, lights, known, saturation)
     rtol, atol = default_tolerances(data.observed.dtype)
     solver = make_solver("lm", rtol, atol)
     phi0 = _start(start_data, solver, max_steps)
     textured = _textured_data(data)
-    phi, converged, steps, jtj, ssr, albedo, den = _solve(phi0, textured, solver, max_steps)
+    phi, converged, steps, at_phi = _solve(phi0, textured, solver, max_steps)
+    dtype = data.observed.dtype
     free = np.asarray(textured.free)
-    ssr = float(ssr)
-    # Each albedo value some light reaches is one fitted unknown.
-    sigma2 = ssr / max(used - int(free.sum()) - int(np.sum(np.asarray(den) > 0)), 1)
-    variance = np.zeros(phi.size)
-    variance[free] = np.diag(np.linalg.pinv(np.asarray(jtj)[np.ix_(free, free)],
-                                            hermitian=True)) * sigma2
+    lights_used = np.asarray(data.lights_on).any(axis=0)
+    tol = 1e-7 if dtype == jnp.float64 else 1e-3
+    phi = np.asarray(phi, dtype=float)
+    jtj, ssr, albedo, den, albedo_jac = at_phi
+    report, applied = analyse(np.asarray(jtj), phi, free, lights_used, tol=tol, gauge=gauge)
+    if applied:  # the same images in the gauge; the albedo follows the rd scale
+        phi = apply_gauges(phi, applied, lights_used)
+        jtj, ssr, albedo, den, albedo_jac = _at(jnp.asarray(phi, dtype), textured)
+    fitted = free.copy()
+    fitted[gauge_fixed(applied, lights_used)] = False
+    den, albedo = np.asarray(den), np.asarray(albedo)
+    # Each albedo value some light reaches is one more fitted unknown.
+    unknowns = int(np.sum(den > 0))
+    cov_fitted, sigma2 = _covariance(np.asarray(jtj, dtype=float), float(ssr), used - unknowns,
+                                     phi, fitted, tol)
+    covariance = np.zeros((free.size, free.size))
+    covariance[np.ix_(fitted, fitted)] = cov_fitted
+    # The albedo's variance: its own (sigma^2 / den) plus the globals' through d albedo/d phi.
+    # A pixel that no light reaches in any image says nothing of its albedo.
+    spread = np.asarray(_spread(albedo_jac, jnp.asarray(covariance, dtype)))
+    albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1) + spread), np.inf)
     # The summary rd is the inverse-variance weighted mean: barely lit pixels, whose albedo
     # is poorly known, would dominate a plain mean.
-    den, albedo = np.asarray(den), np.asarray(albedo)
     mean_albedo = np.sum(den * albedo, axis=0) / np.maximum(np.sum(den, axis=0), 1e-300)
-    params = from_vector(jnp.asarray(np.asarray(phi)).at[RD].set(mean_albedo))
-    # A pixel that no light reaches in any image says nothing of its albedo.
-    albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1)), np.inf)
+    params = from_vector(jnp.asarray(phi, dtype).at[RD].set(mean_albedo))
     warnings = _left_out_notes(counts)
     if not converged:
         warnings.append("the solver did not converge")
+    warnings.extend(report.messages)
+    names = param_names(scene.num_lights)
+    errors = np.sqrt(np.diag(covariance))
     return TexturedResult(
-        params, _image(albedo, data, scene), _image(albedo_err, data, scene),
-        {n: float(np.sqrt(v)) for n, v, f in zip(param_names(scene.num_lights), variance, free)
-         if f},
-        float(np.sqrt(ssr / max(used, 1))), bool(converged), int(steps), tuple(warnings))
+        params, _image(albedo, data, scene), _image(albedo_err, data, scene, np.inf),
+        {n: float(e) for n, e, f in zip(names, errors, fitted) if f},
+        float(np.sqrt(float(ssr) / max(used, 1))), bool(converged), int(steps), report,
+        tuple(warnings))
 
 
-def _image(values, data: FitData, scene) -> np.ndarray:
+def _image(values, data: FitData, scene, fill: float = 0.0) -> np.ndarray:
+    """Pixel values `(pixels, 3)` as an `(H, W, 3)` image, `fill` outside the mask."""
     height, width = scene.gbuffer.shape
-    out = np.zeros((height * width, 3))
+    out = np.full((height * width, 3), fill)
     valid = np.asarray(data.geometry.valid)
     out[np.asarray(data.geometry.index)[valid]] = np.asarray(values)[valid]
     return out.reshape(height, width, 3)

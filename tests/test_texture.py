@@ -84,6 +84,27 @@ def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
                                rtol=1e-10, atol=1e-12)
 
 
+def test_with_nothing_known_the_gauges_fix_the_scales():
+    sc = scene()
+    albedo = checkerboard(sc.gbuffer.shape)
+    clean = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo)) for on in LIGHTS]
+    result = pf.fit_textured(sc, clean, lights=LIGHTS)
+    assert result.ok and len(result.identifiability.gauges) == 6
+    assert result.stderr.get("Ia.r") is None and result.stderr.get("IL[0].g") is None
+    il0 = np.asarray(GLOBAL.IL[0])
+    np.testing.assert_allclose(result.params.IL[0], 1.0)
+    np.testing.assert_allclose(result.params.ra, GLOBAL.Ia * GLOBAL.ra, rtol=1e-8)
+    np.testing.assert_allclose(result.params.rs, GLOBAL.rs * il0, rtol=1e-8)
+    np.testing.assert_allclose(result.params.IL[2], GLOBAL.IL[2] / il0, rtol=1e-8)
+    seen = np.isfinite(result.albedo_stderr).all(-1)
+    np.testing.assert_allclose(result.albedo[seen], (albedo * il0)[seen], rtol=1e-8)
+
+    free = pf.fit_textured(sc, clean, lights=LIGHTS, gauge=False)
+    assert not free.ok and "Ia.r" in free.identifiability.undetermined
+    assert not np.isfinite(free.stderr["Ia.r"]) and not np.isfinite(free.albedo_stderr).any()
+    assert any("make one of them known" in w for w in free.warnings)
+
+
 def test_a_single_image_is_refused():
     sc = scene()
     with pytest.raises(pf.InputError, match="two or more images"):
