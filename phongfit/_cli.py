@@ -151,10 +151,11 @@ def run_fit(args) -> int:
                                        known={**dataset.known, **options["known"]},
                                        gauge=options["gauge"])
     elif args.model == "strauss":
-        known = {k: v for k, v in options["known"].items() if k in ("Ia", "IL")}
+        # Only the light intensities mean the same in both models.
+        known = {k: v for k, v in {**dataset.known, **options["known"]}.items()
+                 if k in ("Ia", "IL")}
         result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],
-                                      lights=[e.lights for e in dataset.images],
-                                      known={**dataset.known, **known})
+                                      lights=[e.lights for e in dataset.images], known=known)
     else:
         result = phongfit.fit(dataset, model=args.model, callback=progress if watch else None,
                               **options)

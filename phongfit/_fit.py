@@ -130,14 +130,26 @@ def _fit_data(scene, images, lights_on, known_values, free, usable, saturation,
     """`(data, start_data, counts, values_used)`: the fit's data over every usable pixel, and
     the subsample the start searches h on."""
     geometry = shading_geometry(scene, model=model)
-    index = np.asarray(geometry.index)
-    valid = np.asarray(geometry.valid)
+    observed, weight, counts = observations(images, np.asarray(geometry.index),
+                                            np.asarray(geometry.valid), usable, saturation)
+    dtype = jnp.result_type(float)
+    data = FitData(geometry, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
+                   jnp.asarray(lights_on, dtype),
+                   jnp.asarray(np.nan_to_num(known_values), dtype),
+                   tuple(bool(f) for f in free))
+    return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
+
+
+def observations(images, index, valid, usable, saturation):
+    """`(observed, weight, counts)` at the pixels `index` (`valid` False on padding):
+    the values `(images, pixels, 3)` (0 where not finite), which pixels of which image are
+    used, and how many were left out and why. A pixel with any channel saturated or
+    non-finite is left out whole."""
     observed = np.stack([im.reshape(-1, 3)[index] for im in images])
     inside = valid[None, :] & np.ones(observed.shape[:2], bool)
     if usable is not None:
         inside &= np.asarray(usable).reshape(len(images) if np.ndim(usable) == 3 else 1,
                                              -1)[:, index]
-    # A pixel with any channel saturated or non-finite is left out whole.
     finite = np.all(np.isfinite(observed), axis=-1)
     saturated = (np.any(np.where(np.isfinite(observed), observed, 0) >= saturation, axis=-1)
                  if saturation is not None else np.zeros_like(finite))
@@ -148,23 +160,28 @@ def _fit_data(scene, images, lights_on, known_values, free, usable, saturation,
     if not weight.any():
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
-    dtype = jnp.result_type(float)
-    observed = jnp.asarray(np.where(np.isfinite(observed), observed, 0), dtype)
-    data = FitData(geometry, observed, jnp.asarray(weight[..., None], dtype),
-                   jnp.asarray(lights_on, dtype),
-                   jnp.asarray(np.nan_to_num(known_values), dtype),
-                   tuple(bool(f) for f in free))
-    return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
+    return np.where(np.isfinite(observed), observed, 0), weight, counts
 
 
 def _start_data(data: FitData, used: np.ndarray) -> FitData:
     """The pixels the start searches h on: every pixel when there are few, else the
     brightest-highlight pixels (largest R.V) and an even sample of the rest."""
+    geometry = data.geometry
+    chosen = start_rows(used, geometry.spec_weight, geometry.log_base)
+    if chosen is None:
+        return data
+    take, valid = chosen
+    return _take(data, jnp.asarray(take), jnp.asarray(valid))
+
+
+def start_rows(used: np.ndarray, spec_weight, log_base):
+    """`(take, valid)`, rows of a pixel subsample padded to a bucketed size, or None where
+    there are few pixels: the `START_HIGHLIGHT_PIXELS` of the highest lobe cosine
+    (`log_base`, where `spec_weight` > 0) and an even sample of the rest."""
     rows = np.flatnonzero(used)
     if rows.size <= START_PIXELS:
-        return data
-    geometry = data.geometry
-    spec_weight, log_base = np.asarray(geometry.spec_weight), np.asarray(geometry.log_base)
+        return None
+    spec_weight, log_base = np.asarray(spec_weight), np.asarray(log_base)
     base = np.max(np.where(spec_weight > 0, log_base, -np.inf), axis=1)[rows]
     top = np.argpartition(-base, START_HIGHLIGHT_PIXELS)[:START_HIGHLIGHT_PIXELS]
     rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
@@ -173,7 +190,7 @@ def _start_data(data: FitData, used: np.ndarray) -> FitData:
     size = padded_size(chosen.size)
     take = np.zeros(size, dtype=np.int32)
     take[: chosen.size] = chosen
-    return _take(data, jnp.asarray(take), jnp.asarray(np.arange(size) < chosen.size))
+    return take, np.arange(size) < chosen.size
 
 
 @eqx.filter_jit

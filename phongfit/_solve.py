@@ -14,6 +14,7 @@ the one it would take on the full residual, without ever forming the pixels x pa
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -31,32 +32,63 @@ from ._stats import FitData, model, normal_equations
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
 
 
-def lower_bounds(free: np.ndarray) -> np.ndarray:
-    bounds = np.zeros(free.size)
-    bounds[H_INDEX] = 1.0
-    return bounds[free]
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """Where each parameter may go, and the smooth map from the solver's unconstrained
+    coordinate onto it: (0, 1) through the logistic function where `unit`, else
+    [lower, inf) through softplus. Hashable, so it can be a static argument."""
+
+    lower: tuple[float, ...]
+    unit: tuple[bool, ...]
+
+    @classmethod
+    def phong(cls, size: int) -> Bounds:
+        """The Phong family's: coefficients and intensities >= 0, h >= 1."""
+        lower = [0.0] * size
+        lower[H_INDEX] = 1.0
+        return cls(tuple(lower), (False,) * size)
+
+    def arrays(self, free: np.ndarray):
+        return np.asarray(self.lower)[free], np.asarray(self.unit)[free]
 
 
-def to_physical(theta, data: FitData):
-    """The physical parameter vector from the free unconstrained one: softplus onto
-    [0, inf) for coefficients and intensities, [1, inf) for h."""
+def _bounds(data, bounds: Bounds | None) -> Bounds:
+    return Bounds.phong(len(data.free)) if bounds is None else bounds
+
+
+def to_physical(theta, data: FitData, bounds: Bounds | None = None):
+    """The physical parameter vector from the free unconstrained one (default bounds: the
+    Phong family's, softplus onto [0, inf) for coefficients and intensities, [1, inf) for
+    h)."""
     free = np.asarray(data.free)
-    values = jnp.asarray(lower_bounds(free), theta.dtype) + jax.nn.softplus(theta)
+    lower, unit = _bounds(data, bounds).arrays(free)
+    values = jnp.where(unit, jax.nn.sigmoid(theta),
+                       jnp.asarray(lower, theta.dtype) + jax.nn.softplus(theta))
     return data.known.at[np.flatnonzero(free)].set(values)
 
 
-def to_unconstrained(phi, data: FitData):
+def _slope(theta, data, bounds: Bounds | None):
+    """d phi / d theta on the free entries."""
+    _, unit = _bounds(data, bounds).arrays(np.asarray(data.free))
+    logistic = jax.nn.sigmoid(theta)
+    return jnp.where(unit, logistic * (1 - logistic), logistic)
+
+
+def to_unconstrained(phi, data: FitData, bounds: Bounds | None = None):
     """The inverse of `to_physical` on the free entries."""
     free = np.asarray(data.free)
-    x = phi[free] - jnp.asarray(lower_bounds(free), phi.dtype)
-    return x + jnp.log(-jnp.expm1(-x))
+    lower, unit = _bounds(data, bounds).arrays(free)
+    x = phi[free] - jnp.asarray(lower, phi.dtype)
+    inside = jnp.clip(phi[free], 1e-12, 1 - 1e-12)
+    return jnp.where(unit, jnp.log(inside) - jnp.log1p(-inside),
+                     x + jnp.log(-jnp.expm1(-x)))
 
 
-def _compress(theta, data: FitData, normal_fn):
-    phi = to_physical(theta, data)
+def _compress(theta, data: FitData, normal_fn, bounds):
+    phi = to_physical(theta, data, bounds)
     jtj, jtr, ssr = normal_fn(phi, data)
     free = np.flatnonzero(np.asarray(data.free))
-    slope = jax.nn.sigmoid(theta)  # d phi / d theta
+    slope = _slope(theta, data, bounds)
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
     jtr = jtr[free] * slope
     # Jacobi scaling D before the eigen-decomposition keeps directions that few pixels
@@ -81,19 +113,20 @@ def _compress(theta, data: FitData, normal_fn):
     return jnp.concatenate([reduced, rest[None]]), jac, ssr
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def compressed_residual(theta, data: FitData, normal_fn=normal_equations):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
+def compressed_residual(theta, data: FitData, normal_fn=normal_equations, bounds=None):
     """The length p + 1 residual equivalent to the full one (see the module docstring);
-    `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)`."""
-    return _compress(theta, data, normal_fn)[0]
+    `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)` over the
+    physical parameters `phi = to_physical(theta, data, bounds)`."""
+    return _compress(theta, data, normal_fn, bounds)[0]
 
 
 @compressed_residual.defjvp
-def _compressed_jvp(normal_fn, primals, tangents):
+def _compressed_jvp(normal_fn, bounds, primals, tangents):
     # Only the parameters are differentiated; the data's tangents are ignored.
     theta, data = primals
     theta_dot, _ = tangents
-    out, jac, _ = _compress(theta, data, normal_fn)
+    out, jac, _ = _compress(theta, data, normal_fn, bounds)
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
 
 
@@ -139,34 +172,35 @@ class Scaling(eqx.Module):
     residual: jax.Array
 
 
-def _scaling(theta0, data: FitData, normal_fn) -> Scaling:
-    phi0 = to_physical(theta0, data)
+def _scaling(theta0, data: FitData, normal_fn, bounds) -> Scaling:
+    phi0 = to_physical(theta0, data, bounds)
     jtj, _, _ = normal_fn(phi0, data)
     free = np.flatnonzero(np.asarray(data.free))
     norm2 = jnp.sum(data.weight * data.observed**2)
     residual = 1 / jnp.sqrt(jnp.where(norm2 > 0, norm2, 1))
-    diag = jnp.diag(jtj)[free] * jax.nn.sigmoid(theta0) ** 2 * residual**2
+    diag = jnp.diag(jtj)[free] * _slope(theta0, data, bounds) ** 2 * residual**2
     diag = jnp.maximum(diag, 1e-12 * jnp.max(diag) + jnp.finfo(diag.dtype).tiny)
     return Scaling(jnp.sqrt(diag) / 100, residual)
 
 
 def _scaled_residual(xi, args):
-    data, scaling, callback, normal_fn = args
-    out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn)
+    data, scaling, callback, normal_fn, bounds = args
+    out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn, bounds)
     if callback is not None:
         jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
     return out
 
 
 def solve_from(phi0, data: FitData, solver, *, max_steps: int, callback=None,
-               normal_fn=normal_equations):
-    """Solve from the physical start `phi0`: `(phi, result, steps)`."""
-    theta0 = to_unconstrained(phi0, data)
-    scaling = _scaling(theta0, data, normal_fn)
+               normal_fn=normal_equations, bounds: Bounds | None = None):
+    """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
+    `bounds` default to the Phong family's."""
+    theta0 = to_unconstrained(phi0, data, bounds)
+    scaling = _scaling(theta0, data, normal_fn, bounds)
     solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
-                                  args=(data, scaling, callback, normal_fn),
+                                  args=(data, scaling, callback, normal_fn, bounds),
                                   max_steps=max_steps, throw=False)
-    phi = to_physical(solution.value / scaling.column, data)
+    phi = to_physical(solution.value / scaling.column, data, bounds)
     return phi, solution.result, solution.stats["num_steps"]
 
 

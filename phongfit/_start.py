@@ -56,12 +56,20 @@ def _linear_solve(data: FitData, fixed: _FixedParts, h):
     per_image = jnp.concatenate([top, bottom], axis=2)
     spec_rhs = jnp.einsum("ipc,pa->ica", data.weight * data.observed, specular)
     per_image_rhs = jnp.concatenate([fixed.rhs, spec_rhs], axis=2)
-    on = data.lights_on
+    return solve_per_channel(per_image, per_image_rhs, fixed.sum_squares, data.lights_on)
+
+
+def solve_per_channel(per_image, per_image_rhs, sum_squares, lights_on):
+    """`(x, ssr)`: the least-squares solution per channel of a model linear in features
+    `[u_0, u_1k, u_2k]` per pixel (one, and two per light), where image i sees u_1k and u_2k
+    only for the lights on in it. Takes the per-image Gram matrices `(images, 3, 1 + 2M,
+    1 + 2M)`, right-hand sides `(images, 3, 1 + 2M)` and data sums of squares."""
+    on = lights_on
     select = jnp.concatenate([jnp.ones_like(on[:, :1]), on, on], axis=1)  # images, 1 + 2M
     gram = jnp.einsum("ia,icab,ib->cab", select, per_image, select)
     rhs = jnp.einsum("ia,ica->ca", select, per_image_rhs)
     x = jnp.einsum("cab,cb->ca", _pinv(gram), rhs)
-    ssr = jnp.sum(fixed.sum_squares) - jnp.sum(x * rhs)
+    ssr = jnp.sum(sum_squares) - jnp.sum(x * rhs)
     return x, ssr
 
 
@@ -93,8 +101,20 @@ def best_h(data: FitData):
     ranked = jnp.argsort(jnp.where(interior, ssr, jnp.inf))
     cost = lambda t: _linear_solve(data, fixed, jnp.exp(t))[1]  # noqa: E731
 
-    def golden(_, state):
-        # One new evaluation per step: the surviving interior point keeps its value.
+    def refine(best):
+        low = jnp.log(grid[jnp.maximum(best - 1, 0)])
+        high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
+        return golden_section(cost, low, high)
+
+    candidates, costs = jax.lax.map(refine, ranked[:2])
+    return jnp.exp(candidates[jnp.argmin(costs)])
+
+
+def golden_section(cost, low, high, steps: int = GOLDEN_STEPS):
+    """`(x, cost(x))`: the least of `cost` found in [low, high] by golden-section steps (one
+    new evaluation per step: the surviving interior point keeps its value)."""
+
+    def step(_, state):
         low, high, left, right, f_left, f_right = state
         keep_left = f_left < f_right
         low, high = jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
@@ -105,18 +125,11 @@ def best_h(data: FitData):
                 jnp.where(keep_left, probe, right), jnp.where(keep_left, left, probe),
                 jnp.where(keep_left, f_probe, f_right), jnp.where(keep_left, f_left, f_probe))
 
-    def refine(best):
-        low = jnp.log(grid[jnp.maximum(best - 1, 0)])
-        high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
-        left = high - _INV_PHI * (high - low)
-        right = low + _INV_PHI * (high - low)
-        state = (low, high, left, right, cost(left), cost(right))
-        low, high, left, right, f_left, f_right = jax.lax.fori_loop(0, GOLDEN_STEPS, golden,
-                                                                    state)
-        return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
-
-    candidates, costs = jax.lax.map(refine, ranked[:2])
-    return jnp.exp(candidates[jnp.argmin(costs)])
+    left = high - _INV_PHI * (high - low)
+    right = low + _INV_PHI * (high - low)
+    state = (low, high, left, right, cost(left), cost(right))
+    _, _, left, right, f_left, f_right = jax.lax.fori_loop(0, steps, step, state)
+    return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
 
 
 def start(data: FitData) -> jax.Array:

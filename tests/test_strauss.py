@@ -103,3 +103,60 @@ def test_cli_fits_renders_and_chooses_strauss(tmp_path):
     auto = tmp_path / "auto.json"
     assert main(["fit", str(data), "--model", "auto", "--quiet", "--out", str(auto)]) == 0
     assert json.loads(auto.read_text())["model_selection"]["chosen"] == "strauss"
+
+
+def test_normal_equations_match_the_dense_jacobian_block_by_block(monkeypatch):
+    """J^T J, J^T r and |r|^2 formed a block of pixels at a time (blocks forced small here)
+    against jax.jacfwd of the whole weighted residual."""
+    from phongfit import _strauss
+    from phongfit._fit import _lights_per_image
+
+    monkeypatch.setattr(_strauss, "CHUNK", 64)
+    sc = scene()
+    lights = [[0], [1, 2]]
+    images = [np.asarray(pf.render_strauss(metal(), sc, lights=on)) * 1.01 for on in lights]
+    values, free = _strauss._parse_known(KNOWN, 3)
+    data, _, _, _ = _strauss._strauss_data(sc, images, _lights_per_image(lights, 2, 3),
+                                           values, free, 1.0)
+    assert data.observed.shape[1] // 64 > 4
+    phi = _to_vector(pf.StraussParams([0.8, 0.5, 0.3], 0.7, 0.6, 0.1, 0.2, [1.0, 0.7, 0.4]))
+    jtj, jtr, ssr = _strauss.strauss_normal_equations(phi, data)
+
+    def residual(v):
+        model = _strauss.strauss_shade(_from_vector(v), data.geometry, data.lights_on)
+        return (jnp.sqrt(data.weight) * (model - data.observed)).reshape(-1)
+
+    r = residual(phi)
+    jac = jax.jacfwd(residual)(phi)[:, np.asarray(free)]
+    f = np.flatnonzero(free)
+    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(jtr)[f], jac.T @ r, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(jtj)[np.ix_(f, f)], jac.T @ jac, rtol=1e-10,
+                               atol=1e-12)
+    assert not np.any(np.asarray(jtj)[~np.asarray(free)])
+
+
+def test_with_nothing_known_every_parameter_is_recovered():
+    # No gauge is needed: the white part of the specular colour separates IL from c.
+    sc = scene()
+    truth = metal()
+    result = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)))
+    assert result.ok and result.fitted == 17
+    np.testing.assert_allclose(np.asarray(_to_vector(result.params)),
+                               np.asarray(_to_vector(truth)), rtol=1e-7, atol=1e-9)
+
+
+def test_without_a_highlight_smoothness_and_metalness_are_reported_undetermined():
+    # Normals tilted 45-55 degrees from the view, light 20 degrees the other way: lit, but R.V
+    # < 0 everywhere, so only the product of the diffuse factors shows.
+    tilt = np.radians(np.linspace(45, 55, 16)).reshape(4, 4)
+    normals = np.stack([np.sin(tilt), np.zeros_like(tilt), np.cos(tilt)], -1)
+    light = pf.DirectionalLight([-np.sin(np.radians(20)), 0, np.cos(np.radians(20))])
+    sc = pf.Scene(pf.DistantCamera([0, 0, 1]), [light],
+                  pf.GBuffer(np.zeros((4, 4, 3)), normals, np.ones((4, 4), bool)))
+    truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0])
+    result = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)),
+                            known={"Ia": 0.2, "IL": [1.0]})
+    assert not result.ok and {"s", "m"} <= set(result.undetermined)
+    assert not np.isfinite(result.stderr["s"])
+    assert any("highlight" in message for message in result.messages)
