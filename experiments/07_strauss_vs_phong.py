@@ -11,7 +11,7 @@ A second table times `fit_strauss` (second call, after compilation) against the 
 the same noise-free metal image at 64^2, 128^2 and 256^2.
 
 Writes experiments/results/07_strauss_vs_phong.md and .png.
-Run: `python experiments/07_strauss_vs_phong.py` (about six minutes).
+Run: `python experiments/07_strauss_vs_phong.py` (about a minute).
 """
 
 import sys
@@ -60,7 +60,8 @@ def main() -> None:
              "chosen (BIC) | fitted metalness |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | {b} | {n:g} | {c:.2e} | {d:.2e} | {e:.1f} | {f} | {g:.3f} |"
               for a, b, n, c, d, e, f, g in rows]
-    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps |",
+    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps on every "
+              "pixel (after the starts on a subsample) |",
               "|---|---|---|---|---|"]
     for size in (64, 128, 256):
         timed = ds.make_scene("sphere", size=size, num_lights=3, seed=1).phongfit_scene()
