@@ -60,16 +60,17 @@ def main() -> None:
              "chosen (BIC) | fitted metalness |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | {b} | {n:g} | {c:.2e} | {d:.2e} | {e:.1f} | {f} | {g:.3f} |"
               for a, b, n, c, d, e, f, g in rows]
-    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps on every "
-              "pixel (after the starts on a subsample) |",
+    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps "
+              "on every pixel (after the starts on a subsample) |",
               "|---|---|---|---|---|"]
     for size in (64, 128, 256):
         timed = ds.make_scene("sphere", size=size, num_lights=3, seed=1).phongfit_scene()
         truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0, 0.6, 0.5])
         image = np.asarray(pf.render_strauss(truth, timed))
         result = pf.fit_strauss(timed, image, known=KNOWN)
-        strauss = median_time(lambda: pf.fit_strauss(timed, image, known=KNOWN), 3)
-        phong = median_time(lambda: pf.fit(timed, image, known=KNOWN), 3)
+        strauss = median_time(lambda: pf.fit_strauss(timed, image, known=KNOWN), 7)
+        pf.fit(timed, image, known=KNOWN)  # compile first
+        phong = median_time(lambda: pf.fit(timed, image, known=KNOWN), 7)
         lines.append(f"| {size}^2 | {strauss:.2f} | {phong:.3f} | {strauss / phong:.0f} | "
                      f"{result.steps} |")
     publish("07_strauss_vs_phong", lines, lambda path: _figure(residuals, path))
