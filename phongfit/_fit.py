@@ -12,7 +12,7 @@ import optimistix as optx
 
 from ._errors import InputError
 from ._geometry import padded_size, shading_geometry, take_pixels
-from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
+from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._known import parse_known
 from ._params import PhongParams, from_vector, param_names, to_vector
 from ._render import lights_on_vector
@@ -322,7 +322,7 @@ def _report(solved, data: FitData, counts: dict, values_used: int, *, gauge: boo
     num_lights = data.num_lights
     lights_used = np.asarray(data.lights_on).any(axis=0)
     phi = np.asarray(solved.phi, dtype=float)
-    tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
+    tol = null_tolerance(data.observed.dtype)
     warnings = list(notes)
     moved = False
     if not np.all(np.isfinite(phi)):

@@ -23,6 +23,11 @@ import numpy as np
 from ._params import CHANNELS, param_names
 
 _SCALE_FLOOR = 1e-3
+
+
+def null_tolerance(dtype) -> float:
+    """Singular values below this fraction of the largest count as zero, by precision."""
+    return 1e-7 if np.dtype(dtype) == np.float64 else 1e-3
 _COMPONENT = 0.2
 
 

@@ -44,11 +44,12 @@ from ._fit import (
     start_rows,
 )
 from ._geometry import padded_size
+from ._identify import null_tolerance
 from ._known import _known_rgb, _light_entries
 from ._params import _check_range, _rgb
 from ._render import lights_on_vector
 from ._scene import DistantCamera, PointLight, Scene
-from ._solve import Bounds, solve_from
+from ._solve import Bounds, default_tolerances, solve_from
 from ._start import golden_section, solve_per_channel
 from ._stats import channel_grams
 
@@ -351,7 +352,10 @@ def _starts(data: StraussData):
     return jax.vmap(for_metalness)(jnp.asarray(metalness, known.dtype))
 
 
-def _solver(rtol=1e-10, atol=1e-12):
+def _solver(dtype, loose: bool = False):
+    rtol, atol = default_tolerances(dtype)
+    if loose:  # the subsample only has to pick the basin; the solve on every pixel polishes
+        rtol, atol = max(rtol, 1e-6), max(atol, 1e-8)
     return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
 
 
@@ -359,15 +363,17 @@ def _solver(rtol=1e-10, atol=1e-12):
 def _solve(data: StraussData, start_data: StraussData, max_steps: int):
     """Multi-start on the subsample, then the best on every pixel; with J^T J there."""
     bounds = _bounds(data.lights_on.shape[1])
+    dtype = data.observed.dtype
 
     def from_start(phi0):
-        # The subsample only has to pick the basin; the solve on every pixel polishes.
-        phi, _, _ = solve_from(phi0, start_data, _solver(1e-6, 1e-8), max_steps=max_steps,
+        phi, _, _ = solve_from(phi0, start_data, _solver(dtype, loose=True),
+                               max_steps=max_steps,
                                normal_fn=strauss_normal_equations, bounds=bounds)
-        return phi, strauss_normal_equations(phi, start_data)[2]
+        model = strauss_shade(_from_vector(phi), start_data.geometry, start_data.lights_on)
+        return phi, jnp.sum(start_data.weight * (model - start_data.observed) ** 2)
 
     phis, ssr = jax.vmap(from_start)(_starts(start_data))
-    phi, result, steps = solve_from(phis[jnp.argmin(ssr)], data, _solver(),
+    phi, result, steps = solve_from(phis[jnp.argmin(ssr)], data, _solver(dtype),
                                     max_steps=max_steps, normal_fn=strauss_normal_equations,
                                     bounds=bounds)
     jtj, _, ssr = strauss_normal_equations(phi, data)
@@ -498,7 +504,8 @@ def fit_strauss(scene: Scene, images, *, lights=None, known=None,
                                                    saturation)
     phi, converged, steps, jtj, ssr = _solve(data, start_data, max_steps)
     phi, ssr = np.asarray(phi, dtype=float), float(ssr)
-    cov, _ = _covariance(np.asarray(jtj, dtype=float), ssr, used, phi, free, 1e-7)
+    cov, _ = _covariance(np.asarray(jtj, dtype=float), ssr, used, phi, free,
+                         null_tolerance(data.observed.dtype))
     names = _names(num_lights)
     err = np.zeros(phi.size)
     err[free] = np.sqrt(np.clip(np.diag(cov), 0, None))

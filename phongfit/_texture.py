@@ -33,7 +33,7 @@ import optimistix as optx
 from ._errors import InputError
 from ._fit import _as_images, _covariance, _fit_data, _left_out_notes, _lights_per_image
 from ._geometry import ShadingGeometry
-from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed
+from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._known import parse_known
 from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
 from ._solve import default_tolerances, make_solver, solve_from
@@ -324,7 +324,7 @@ def fit_textured(scene, images, *, lights=None, known=None, saturation: float | 
     dtype = data.observed.dtype
     free = np.asarray(textured.free)
     lights_used = np.asarray(data.lights_on).any(axis=0)
-    tol = 1e-7 if dtype == jnp.float64 else 1e-3
+    tol = null_tolerance(dtype)
     phi = np.asarray(phi, dtype=float)
     jtj, ssr, albedo, den, albedo_jac = at_phi
     report, applied = analyse(np.asarray(jtj), phi, free, lights_used, tol=tol, gauge=gauge)

@@ -209,3 +209,37 @@ def test_randomly_corrupted_datasets_exit_2_with_a_message(good_dataset, tmp_pat
     assert code in (0, 1, 2)
     if code == 2:
         assert err.startswith("phongfit: error:") and len(err) > 30
+
+
+FLOAT32_MODELS_SCRIPT = """
+import numpy as np
+import data_synth as ds, phongfit as pf
+sc = ds.make_scene("sphere", size=32, num_lights=3, seed=1).phongfit_scene()
+truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0, 0.6, 0.5])
+r = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)),
+                   known={"Ia": 0.2, "IL": [1.0, None, None]})
+assert str(r.params.c.dtype) == "float32" and r.ok
+print(float(r.params.s), float(r.params.m))
+lights = [[0], [1], [2], [0, 1, 2]]
+rows, cols = np.mgrid[0:32, 0:32]
+check = ((rows // 4 + cols // 4) % 2).astype(float)
+albedo = np.stack([0.2 + 0.5 * check, 0.6 - 0.3 * check, 0.3 + 0.2 * check], -1)
+g = pf.PhongParams([0.2, 0.15, 0.1], 0.5, [0.4, 0.4, 0.45], 35.0, 0.3,
+                   [0.7, [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]])
+images = [np.asarray(pf.render(g, sc, lights=on, albedo=albedo)) for on in lights]
+t = pf.fit_textured(sc, images, lights=lights, known={"Ia": 0.3, "IL": [0.7, None, None]})
+seen = np.isfinite(t.albedo_stderr).all(-1)
+assert t.ok and seen.sum() > 300
+print(float(t.params.h), float(np.abs(t.albedo - albedo)[seen].max()))
+"""
+
+
+def test_float32_strauss_and_textured_fits_recover_the_truth():
+    env = {**os.environ, "JAX_ENABLE_X64": "0"}
+    proc = subprocess.run([sys.executable, "-c", FLOAT32_MODELS_SCRIPT], capture_output=True,
+                          text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (s, m), (h, albedo_error) = (map(float, line.split())
+                                 for line in proc.stdout.strip().splitlines())
+    assert abs(s - 0.8) < 1e-5 and abs(m - 0.95) < 1e-4
+    assert abs(h / 35 - 1) < 1e-4 and albedo_error < 1e-5
