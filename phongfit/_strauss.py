@@ -230,8 +230,8 @@ CHUNK = 16384  # pixels per block when forming J^T J
 def _blocks(data: StraussData):
     """The data as blocks of at most CHUNK pixels, stacked on a leading axis."""
     size = data.observed.shape[1]
-    chunk = min(size & -size, CHUNK)  # sizes are padded_size buckets: a power of 2 divides
-    count = size // chunk
+    count = -(-size // CHUNK)
+    chunk = size // count  # `_strauss_data` pads longer pixel lists to whole blocks
     split = lambda a, axis: jnp.moveaxis(  # noqa: E731
         a.reshape(*a.shape[:axis], count, chunk, *a.shape[axis + 1:]), axis, 0)
     geometry = jax.tree_util.tree_map(lambda a: split(a, 0), data.geometry)
@@ -372,7 +372,9 @@ def _solve(data: StraussData, start_data: StraussData, max_steps: int):
         model = strauss_shade(_from_vector(phi), start_data.geometry, start_data.lights_on)
         return phi, jnp.sum(start_data.weight * (model - start_data.observed) ** 2)
 
-    phis, ssr = jax.vmap(from_start)(_starts(start_data))
+    # One after another, not vmapped: a vmapped solve runs every start for as many steps as
+    # the slowest needs.
+    phis, ssr = jax.lax.map(from_start, _starts(start_data))
     phi, result, steps = solve_from(phis[jnp.argmin(ssr)], data, _solver(dtype),
                                     max_steps=max_steps, normal_fn=strauss_normal_equations,
                                     bounds=bounds)
@@ -452,6 +454,9 @@ def _parse_known(known, num_lights: int):
 def _strauss_data(scene, images, lights_on, values, free, saturation):
     index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
     size = padded_size(index.size)
+    if size > CHUNK:  # whole blocks of at most CHUNK for `strauss_normal_equations`
+        count = -(-size // CHUNK)
+        size = count * (-(-size // (64 * count)) * 64)
     take = np.zeros(size, np.int32)
     take[: index.size] = index
     valid = np.arange(size) < index.size
