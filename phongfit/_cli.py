@@ -142,6 +142,10 @@ def run_fit(args) -> int:
     watch = not args.quiet or args.plot
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     choice = None
+    if args.texture and args.model in ("auto", "strauss"):
+        raise phongfit.InputError(f"--texture fits the Phong family only (one of "
+                                  f"{', '.join(MODELS)}), not --model {args.model}",
+                                  field="--model")
     if args.model == "auto":
         choice = phongfit.select_model(dataset, candidates=(*MODELS, "strauss"), **options)
         result = choice.best
@@ -149,7 +153,7 @@ def run_fit(args) -> int:
         result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
                                        lights=[e.lights for e in dataset.images],
                                        known={**dataset.known, **options["known"]},
-                                       gauge=options["gauge"])
+                                       model=args.model, gauge=options["gauge"])
     elif args.model == "strauss":
         # Only the light intensities mean the same in both models.
         known = {k: v for k, v in {**dataset.known, **options["known"]}.items()
@@ -282,8 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--texture", action="store_true",
-                     help="fit a per-pixel diffuse colour (needs 2+ images with different "
-                          "lights); writes RESULT_albedo.exr beside the result")
+                     help="fit a per-pixel diffuse colour with a Phong-family model (needs "
+                          "2+ images with different lights); writes RESULT_albedo.exr beside "
+                          "the result")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
                                                         "bfgs"])
     fit.add_argument("--no-gauge", action="store_true",

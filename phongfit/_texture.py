@@ -56,6 +56,7 @@ class TexturedResult:
     - `rmse`, `converged`, `steps`: as in `FitResult`.
     - `identifiability`: what the data determines and the gauges applied (as in `fit`).
     - `warnings`: pixels left out, non-convergence, undetermined parameters.
+    - `model`: the reflectance model (one of `phongfit.MODELS`).
     """
 
     params: PhongParams
@@ -67,8 +68,7 @@ class TexturedResult:
     steps: int
     identifiability: Identifiability
     warnings: tuple[str, ...] = ()
-
-    model = "phong"
+    model: str = "phong"
 
     @property
     def ok(self) -> bool:
@@ -290,7 +290,7 @@ def _spread(albedo_jac, covariance):
     return jnp.where(jnp.any((albedo_jac != 0) & undetermined, axis=-1), jnp.inf, spread)
 
 
-def _problem(scene, images, lights, known, saturation):
+def _problem(scene, images, lights, known, saturation, model="phong"):
     """`(data, start_data, counts, values_used)` as `_fit_data` gives them (rd free), after
     checking what a textured fit needs."""
     images = _as_images(images, scene.gbuffer.shape)
@@ -302,20 +302,23 @@ def _problem(scene, images, lights, known, saturation):
         raise InputError("rd is the texture being fitted; it cannot be known", field="known")
     lights_on = _lights_per_image(lights, len(images), scene.num_lights)
     values, free = parse_known(known, scene.num_lights)
-    return _fit_data(scene, images, lights_on, values, free, None, saturation)
+    return _fit_data(scene, images, lights_on, values, free, None, saturation, model)
 
 
-def fit_textured(scene, images, *, lights=None, known=None, saturation: float | None = 1.0,
-                 gauge: bool = True, max_steps: int = 100) -> TexturedResult:
+def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong",
+                 saturation: float | None = 1.0, gauge: bool = True,
+                 max_steps: int = 100) -> TexturedResult:
     """Fit a per-pixel diffuse colour with the global Phong parameters.
 
     Takes the scene, two or more images with different lights on (`lights`, per image), the
-    known values (`rd` may not be among them), the saturation level and `gauge` (as in
-    `fit`: with no Ia or IL known, the documented gauges fix the scales). The start is the
+    known values (`rd` may not be among them), the model (one of `phongfit.MODELS`), the
+    saturation level and `gauge` (as in `fit`: with no Ia or IL known, the documented gauges
+    fix the scales). The start is the
     untextured linear start, refined by the textured fit on a pixel subsample (the one `fit`
     searches h on); the fit on every pixel then takes a few steps from there.
     """
-    data, start_data, counts, used = _problem(scene, images, lights, known, saturation)
+    data, start_data, counts, used = _problem(scene, images, lights, known, saturation,
+                                              model)
     rtol, atol = default_tolerances(data.observed.dtype)
     solver = make_solver("lm", rtol, atol)
     phi0 = _start(start_data, solver, max_steps)
@@ -358,7 +361,7 @@ def fit_textured(scene, images, *, lights=None, known=None, saturation: float | 
         params, _image(albedo, data, scene), _image(albedo_err, data, scene, np.inf),
         {n: float(e) for n, e, f in zip(names, errors, fitted) if f},
         float(np.sqrt(float(ssr) / max(used, 1))), bool(converged), int(steps), report,
-        tuple(warnings))
+        tuple(warnings), data.geometry.model)
 
 
 def _image(values, data: FitData, scene, fill: float = 0.0) -> np.ndarray:

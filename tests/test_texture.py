@@ -130,3 +130,22 @@ def test_cli_texture_writes_the_albedo_map(tmp_path):
     lit = mask & (pf.read_image(tmp_path / doc["texture"]["albedo_stderr"])[..., 0] >= 0)
     np.testing.assert_allclose(fitted[lit], albedo[lit], atol=1e-6)  # EXR stores float32
     assert main(["fit", str(data), "--texture", "--quiet", "--out", str(out)]) == 0
+
+
+def test_blinn_phong_texture_is_recovered_and_strauss_texture_is_refused(tmp_path, capsys):
+    from phongfit._cli import main
+
+    sc = scene()
+    albedo = checkerboard(sc.gbuffer.shape)
+    clean = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo, model="blinn-phong"))
+             for on in LIGHTS]
+    result = pf.fit_textured(sc, clean, lights=LIGHTS, known=KNOWN, model="blinn-phong")
+    assert result.ok and result.to_dict()["params"]["model"] == "blinn-phong"
+    np.testing.assert_allclose(float(result.params.h), 35.0, rtol=1e-8)
+    seen = np.isfinite(result.albedo_stderr).all(-1)
+    np.testing.assert_allclose(result.albedo[seen], albedo[seen], atol=1e-8)
+
+    data = pf.save_dataset(tmp_path / "d", sc, clean, lights=LIGHTS,
+                           files=[f"i{k}.npy" for k in range(len(LIGHTS))])
+    assert main(["fit", str(data), "--texture", "--model", "strauss", "--quiet"]) == 2
+    assert "--texture fits the Phong family only" in capsys.readouterr().err
