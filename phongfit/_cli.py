@@ -180,7 +180,9 @@ def run_fit(args) -> int:
             write_image(albedo.with_name(out.stem + "_albedo_stderr.exr"),
                         np.where(np.isfinite(result.albedo_stderr), result.albedo_stderr, -1))
             doc["texture"] = {"albedo": albedo.name, "albedo_stderr": albedo.stem + "_stderr.exr",
-                              "note": "linear EXR; stderr -1 where no light reaches a pixel"}
+                              "note": "linear EXR; stderr -1 where the albedo is not determined "
+                                      "(outside the mask, unlit, or a global parameter it "
+                                      "depends on is undetermined)"}
         atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
     if not args.quiet:
         print(_summary(result, dataset.truth))
