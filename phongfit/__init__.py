@@ -31,9 +31,9 @@ from ._select import select_model as select_model
 from ._srgb import srgb_decode as srgb_decode
 from ._srgb import srgb_encode as srgb_encode
 from ._strauss import StraussParams as StraussParams
-from ._strauss import StraussResult as StraussResult
-from ._strauss import fit_strauss as fit_strauss
 from ._strauss import render_strauss as render_strauss
+from ._strauss_fit import StraussResult as StraussResult
+from ._strauss_fit import fit_strauss as fit_strauss
 from ._texture import TexturedResult as TexturedResult
 from ._texture import fit_textured as fit_textured
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ._params import PhongParams, to_vector
 from ._render import render
 from ._strauss import StraussParams, render_strauss
-from ._strauss import _to_vector as strauss_vector
+from ._strauss import to_vector as strauss_vector
 
 
 def render_any(params, scene, *, lights=None, model: str = "phong"):

@@ -9,7 +9,7 @@ import numpy as np
 from ._dispatch import render_any
 from ._fit import FitResult, fit
 from ._models import MODELS
-from ._strauss import StraussResult, fit_strauss
+from ._strauss_fit import StraussResult, fit_strauss
 
 
 @dataclasses.dataclass(frozen=True)

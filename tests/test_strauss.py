@@ -8,7 +8,9 @@ from helpers import scene, single_pixel_scene
 from test_gradients import finite_difference
 
 import phongfit as pf
-from phongfit._strauss import _fresnel, _from_vector, _shadow, _to_vector
+from phongfit._strauss import _fresnel, _shadow
+from phongfit._strauss import from_vector as _from_vector
+from phongfit._strauss import to_vector as _to_vector
 
 KNOWN = {"Ia": 0.2, "IL": [1.0, None, None]}
 
@@ -108,19 +110,19 @@ def test_cli_fits_renders_and_chooses_strauss(tmp_path):
 def test_normal_equations_match_the_dense_jacobian_block_by_block(monkeypatch):
     """J^T J, J^T r and |r|^2 formed a block of pixels at a time (blocks forced small here)
     against jax.jacfwd of the whole weighted residual."""
-    from phongfit import _strauss
+    from phongfit import _strauss, _strauss_fit
     from phongfit._fit import _lights_per_image
 
-    monkeypatch.setattr(_strauss, "CHUNK", 64)
+    monkeypatch.setattr(_strauss_fit, "CHUNK", 64)
     sc = scene()
     lights = [[0], [1, 2]]
     images = [np.asarray(pf.render_strauss(metal(), sc, lights=on)) * 1.01 for on in lights]
-    values, free = _strauss._parse_known(KNOWN, 3)
-    data, _, _, _ = _strauss._strauss_data(sc, images, _lights_per_image(lights, 2, 3),
+    values, free = _strauss_fit._parse_known(KNOWN, 3)
+    data, _, _, _ = _strauss_fit._strauss_data(sc, images, _lights_per_image(lights, 2, 3),
                                            values, free, 1.0)
     assert data.observed.shape[1] // 64 > 4
     phi = _to_vector(pf.StraussParams([0.8, 0.5, 0.3], 0.7, 0.6, 0.1, 0.2, [1.0, 0.7, 0.4]))
-    jtj, jtr, ssr = _strauss.strauss_normal_equations(phi, data)
+    jtj, jtr, ssr = _strauss_fit.strauss_normal_equations(phi, data)
 
     def residual(v):
         model = _strauss.strauss_shade(_from_vector(v), data.geometry, data.lights_on)
