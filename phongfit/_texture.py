@@ -110,7 +110,6 @@ class TexturedData(eqx.Module):
         return self.lights_on.shape[1]
 
 
-@eqx.filter_jit
 def _textured_data(data: FitData) -> TexturedData:
     channel_major = lambda a: jnp.moveaxis(  # noqa: E731
         jnp.broadcast_to(a, data.observed.shape), -1, 0)
@@ -259,17 +258,14 @@ def _solve_textured(phi0, data: TexturedData, solver, max_steps: int):
 
 
 @eqx.filter_jit
-def _start(start_data: FitData, solver, max_steps: int):
-    """The untextured linear start on the start subsample, then the textured fit on it."""
-    phi, _, _ = _solve_textured(start(start_data), _textured_data(start_data), solver,
-                                max_steps)
-    return phi
-
-
-@eqx.filter_jit
-def _solve(phi0, data: TexturedData, solver, max_steps: int):
-    phi, result, steps = _solve_textured(phi0, data, solver, max_steps)
-    return phi, result == optx.RESULTS.successful, steps, _at(phi, data)
+def _solve(data: FitData, start_data: FitData, solver, max_steps: int):
+    """The untextured linear start on the start subsample, the textured fit there, then on
+    every pixel: `(phi, converged, steps, textured data, what `_at` gives at phi)`."""
+    phi0, _, _ = _solve_textured(start(start_data), _textured_data(start_data), solver,
+                                 max_steps)
+    textured = _textured_data(data)
+    phi, result, steps = _solve_textured(phi0, textured, solver, max_steps)
+    return phi, result == optx.RESULTS.successful, steps, textured, _at(phi, textured)
 
 
 @eqx.filter_jit
@@ -321,9 +317,7 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
                                               model)
     rtol, atol = default_tolerances(data.observed.dtype)
     solver = make_solver("lm", rtol, atol)
-    phi0 = _start(start_data, solver, max_steps)
-    textured = _textured_data(data)
-    phi, converged, steps, at_phi = _solve(phi0, textured, solver, max_steps)
+    phi, converged, steps, textured, at_phi = _solve(data, start_data, solver, max_steps)
     dtype = data.observed.dtype
     free = np.asarray(textured.free)
     lights_used = np.asarray(data.lights_on).any(axis=0)
