@@ -3,8 +3,9 @@
 A sphere with a checkerboard albedo, 3 point lights, 4 images (each light alone, then all),
 noise-free; Ia and IL[0] known. Times (second call, after compilation) `fit_textured` beside
 the untextured `fit` of the same images and beside rendering the 4 images, and records the
-largest albedo error and the process's peak resident memory after each stage (rendering,
-then the untextured fit, then the textured one: what each adds over the one before).
+largest albedo error, the memory XLA allocates for each compiled fit (arguments, outputs and
+temporaries: what a fit holds while it runs), and the process's peak resident memory after each
+stage (rendering, then the untextured fit, then the textured one), which adds compilation.
 
 Writes experiments/results/08_textured_diffuse.md.
 Run: `python experiments/08_textured_diffuse.py` (about half a minute).
@@ -49,6 +50,7 @@ def main() -> None:
     result = pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN)
     textured = median_time(lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN), 9)
     peaks.append(peak_mb())
+    textured_fit, plain_fit = compiled_fits(scene, images)
     seen = np.isfinite(result.albedo_stderr).all(-1) & np.asarray(scene.gbuffer.mask)
     error = float(np.abs(result.albedo - albedo)[seen].max())
     publish("08_textured_diffuse", [
@@ -60,9 +62,33 @@ def main() -> None:
         f"| `fit_textured` / 4 renders | {textured / renders:.0f} |",
         f"| solver steps on every pixel (after the start's on a subsample) | {result.steps} |",
         f"| largest albedo error on lit pixels | {error:.1e} |",
+        f"| XLA buffers of the textured fit (MB) | {xla_mb(textured_fit):.0f} |",
+        f"| XLA buffers of the untextured fit (MB) | {xla_mb(plain_fit):.0f} |",
         f"| peak resident memory after rendering (MB) | {peaks[0]:.0f} |",
         f"| ... after the untextured fit (MB) | {peaks[1]:.0f} |",
         f"| ... after the textured fit (MB) | {peaks[2]:.0f} |"])
+
+
+def compiled_fits(scene, images):
+    """The compiled textured and untextured fits of these images (as the API runs them)."""
+    from phongfit import _solve, _texture
+    from phongfit._fit import _fit_data, _lights_per_image
+    from phongfit._known import parse_known
+
+    solver = _solve.make_solver("lm", *_solve.default_tolerances(np.float64))
+    data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)
+    textured = _texture._solve.lower(data, start_data, solver, 100).compile()
+    values, free = parse_known(KNOWN, scene.num_lights)
+    data, start_data, _, _ = _fit_data(scene, images, _lights_per_image(LIGHTS, 4, 3), values,
+                                       free, None, 1.0)
+    plain = _solve.solve.lower(data, start_data, solver, max_steps=256).compile()
+    return textured, plain
+
+
+def xla_mb(compiled) -> float:
+    stats = compiled.compiled.memory_analysis()
+    return (stats.argument_size_in_bytes + stats.output_size_in_bytes
+            + stats.temp_size_in_bytes) / 2**20
 
 
 def peak_mb() -> float:
