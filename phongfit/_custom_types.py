@@ -15,4 +15,6 @@ PixelIndex = Int[Array, "pixels"]
 ImageHW = Float[Array, "height width 3"]
 Observed = Float[Array, "images pixels 3"]
 LightsOn = Float[Array, "images lights"]
+Weight = Float[Array, "images pixels channels"]  # channels may be 1: the same for all three
+ChannelMajor = Float[Array, "channels images pixels"]
 ParamVector = Float[Array, "params"]

@@ -16,9 +16,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
-from ._custom_types import LightsOn, Observed, ParamVector
+from ._custom_types import LightsOn, Observed, ParamVector, Weight
 from ._geometry import ShadingGeometry
 from ._params import H_INDEX, from_vector
 
@@ -37,7 +36,7 @@ class FitData(eqx.Module):
 
     geometry: ShadingGeometry
     observed: Observed
-    weight: Float[Array, "images pixels channels"]
+    weight: Weight
     lights_on: LightsOn
     known: ParamVector
     free: tuple[bool, ...] = eqx.field(static=True)

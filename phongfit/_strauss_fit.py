@@ -18,6 +18,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from ._custom_types import LightsOn, Observed, ParamVector, Weight
 from ._errors import InputError
 from ._fit import (
     _as_images,
@@ -61,10 +62,10 @@ class StraussData(eqx.Module):
     vector of known values and the static free pattern."""
 
     geometry: StraussGeometry
-    observed: jax.Array
-    weight: jax.Array
-    lights_on: jax.Array
-    known: jax.Array
+    observed: Observed
+    weight: Weight
+    lights_on: LightsOn
+    known: ParamVector
     free: tuple[bool, ...] = eqx.field(static=True)
 
 

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._custom_types import ChannelMajor, LightsOn, ParamVector
 from ._errors import InputError
 from ._fit import _as_images, _covariance, _fit_data, _left_out_notes, _lights_per_image
 from ._geometry import ShadingGeometry
@@ -99,10 +100,10 @@ class TexturedData(eqx.Module):
     the geometry, lights, known values and free pattern as in `FitData` (rd not free)."""
 
     geometry: ShadingGeometry
-    observed: jax.Array
-    weight: jax.Array
-    lights_on: jax.Array
-    known: jax.Array
+    observed: ChannelMajor
+    weight: ChannelMajor
+    lights_on: LightsOn
+    known: ParamVector
     free: tuple[bool, ...] = eqx.field(static=True)
 
     @property
