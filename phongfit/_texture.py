@@ -310,53 +310,53 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
     Takes the scene, two or more images with different lights on (`lights`, per image), the
     known values (`rd` may not be among them), the model (one of `phongfit.MODELS`), the
     saturation level and `gauge` (as in `fit`: with no Ia or IL known, the documented gauges
-    fix the scales). The start is the
-    untextured linear start, refined by the textured fit on a pixel subsample (the one `fit`
-    searches h on); the fit on every pixel then takes a few steps from there.
+    fix the scales). The start is the untextured linear start, refined by the textured fit
+    on a pixel subsample (the one `fit` searches h on); the fit on every pixel then takes a
+    few steps from there.
     """
     data, start_data, counts, used = _problem(scene, images, lights, known, saturation,
                                               model)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solver = make_solver("lm", rtol, atol)
+    solver = make_solver("lm", *default_tolerances(data.observed.dtype))
     phi, converged, steps, textured, at_phi = _solve(data, start_data, solver, max_steps)
-    dtype = data.observed.dtype
-    free = np.asarray(textured.free)
     lights_used = np.asarray(data.lights_on).any(axis=0)
-    tol = null_tolerance(dtype)
+    tol = null_tolerance(data.observed.dtype)
     phi = np.asarray(phi, dtype=float)
-    jtj, ssr, albedo, den, albedo_jac = at_phi
-    report, applied = analyse(np.asarray(jtj), phi, free, lights_used, tol=tol, gauge=gauge)
+    report, applied = analyse(np.asarray(at_phi[0]), phi, np.asarray(textured.free),
+                              lights_used, tol=tol, gauge=gauge)
     if applied:  # the same images in the gauge; the albedo follows the rd scale
         phi = apply_gauges(phi, applied, lights_used)
-        jtj, ssr, albedo, den, albedo_jac = _at(jnp.asarray(phi, dtype), textured)
-    fitted = free.copy()
+        at_phi = _at(jnp.asarray(phi, data.observed.dtype), textured)
+    fitted = np.asarray(textured.free).copy()
     fitted[gauge_fixed(applied, lights_used)] = False
-    den, albedo = np.asarray(den), np.asarray(albedo)
+    params, albedo, albedo_err, errors, rmse = _estimates(phi, at_phi, fitted, used, tol)
+    warnings = _left_out_notes(counts) + (["the solver did not converge"] if not converged
+                                          else []) + list(report.messages)
+    names = param_names(scene.num_lights)
+    return TexturedResult(
+        params, _image(albedo, data, scene), _image(albedo_err, data, scene, np.inf),
+        {n: float(e) for n, e, f in zip(names, errors, fitted) if f}, rmse, bool(converged),
+        int(steps), report, tuple(warnings), data.geometry.model)
+
+
+def _estimates(phi, at_phi, fitted, used: int, tol: float):
+    """`(params, albedo, albedo stderr, global stderr, rmse)` from what `_at` gave at `phi`."""
+    jtj, ssr, albedo, den, albedo_jac = at_phi
+    den, albedo, ssr = np.asarray(den), np.asarray(albedo), float(ssr)
     # Each albedo value some light reaches is one more fitted unknown.
-    unknowns = int(np.sum(den > 0))
-    cov_fitted, sigma2 = _covariance(np.asarray(jtj, dtype=float), float(ssr), used - unknowns,
-                                     phi, fitted, tol)
-    covariance = np.zeros((free.size, free.size))
+    cov_fitted, sigma2 = _covariance(np.asarray(jtj, dtype=float), ssr,
+                                     used - int(np.sum(den > 0)), phi, fitted, tol)
+    covariance = np.zeros((fitted.size, fitted.size))
     covariance[np.ix_(fitted, fitted)] = cov_fitted
     # The albedo's variance: its own (sigma^2 / den) plus the globals' through d albedo/d phi.
     # A pixel that no light reaches in any image says nothing of its albedo.
-    spread = np.asarray(_spread(albedo_jac, jnp.asarray(covariance, dtype)))
+    spread = np.asarray(_spread(albedo_jac, jnp.asarray(covariance, albedo_jac.dtype)))
     albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1) + spread), np.inf)
     # The summary rd is the inverse-variance weighted mean: barely lit pixels, whose albedo
     # is poorly known, would dominate a plain mean.
     mean_albedo = np.sum(den * albedo, axis=0) / np.maximum(np.sum(den, axis=0), 1e-300)
-    params = from_vector(jnp.asarray(phi, dtype).at[RD].set(mean_albedo))
-    warnings = _left_out_notes(counts)
-    if not converged:
-        warnings.append("the solver did not converge")
-    warnings.extend(report.messages)
-    names = param_names(scene.num_lights)
-    errors = np.sqrt(np.diag(covariance))
-    return TexturedResult(
-        params, _image(albedo, data, scene), _image(albedo_err, data, scene, np.inf),
-        {n: float(e) for n, e, f in zip(names, errors, fitted) if f},
-        float(np.sqrt(float(ssr) / max(used, 1))), bool(converged), int(steps), report,
-        tuple(warnings), data.geometry.model)
+    params = from_vector(jnp.asarray(phi, albedo_jac.dtype).at[RD].set(mean_albedo))
+    return (params, albedo, albedo_err, np.sqrt(np.diag(covariance)),
+            float(np.sqrt(ssr / max(used, 1))))
 
 
 def _image(values, data: FitData, scene, fill: float = 0.0) -> np.ndarray:
