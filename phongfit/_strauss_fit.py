@@ -330,8 +330,9 @@ def fit_strauss(scene: Scene, images, *, lights=None, known=None,
     `known` maps `c`, `s`, `m`, `t`, `Ia` and `IL` (a list, None where unknown) to values;
     the transparency `t` is 0 (opaque) unless given. Saturated and non-finite pixels are left
     out as in `fit`. The start: for fixed smoothness and metalness the model is linear in
-    (Ia c, IL c, IL), so a grid of them is solved linearly on a pixel subsample, the best few
-    are refined there, and the best of those is solved on every pixel.
+    (Ia c, IL c, IL). On a pixel subsample, for each metalness of a grid the smoothness of
+    least linear residual is found (grid, then golden section), and the factored solution is
+    refined by the nonlinear fit there; the best of those is solved on every pixel.
 
     No parameter combination is structurally unidentifiable: the white part of the specular
     colour separates IL from c, and the diffuse term separates c from Ia. So there are no
