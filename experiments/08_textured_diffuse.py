@@ -77,7 +77,7 @@ def compiled_fits(scene, images):
 
     solver = _solve.make_solver("lm", *_solve.default_tolerances(np.float64))
     data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)
-    textured = _texture._solve.lower(data, start_data, solver, 100).compile()
+    textured = _texture._solve.lower(data, start_data, solver, solver, 100).compile()
     values, free = parse_known(KNOWN, scene.num_lights)
     data, start_data, _, _ = _fit_data(scene, images, _lights_per_image(LIGHTS, 4, 3), values,
                                        free, None, 1.0)

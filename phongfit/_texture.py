@@ -259,10 +259,11 @@ def _solve_textured(phi0, data: TexturedData, solver, max_steps: int):
 
 
 @eqx.filter_jit
-def _solve(data: FitData, start_data: FitData, solver, max_steps: int):
-    """The untextured linear start on the start subsample, the textured fit there, then on
-    every pixel: `(phi, converged, steps, textured data, what `_at` gives at phi)`."""
-    phi0, _, _ = _solve_textured(start(start_data), _textured_data(start_data), solver,
+def _solve(data: FitData, start_data: FitData, solver, loose_solver, max_steps: int):
+    """The untextured linear start on the start subsample, the textured fit there (to the
+    looser tolerances of `loose_solver`: it only has to reach the basin), then on every
+    pixel: `(phi, converged, steps, textured data, what `_at` gives at phi)`."""
+    phi0, _, _ = _solve_textured(start(start_data), _textured_data(start_data), loose_solver,
                                  max_steps)
     textured = _textured_data(data)
     phi, result, steps = _solve_textured(phi0, textured, solver, max_steps)
@@ -316,8 +317,11 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
     """
     data, start_data, counts, used = _problem(scene, images, lights, known, saturation,
                                               model)
-    solver = make_solver("lm", *default_tolerances(data.observed.dtype))
-    phi, converged, steps, textured, at_phi = _solve(data, start_data, solver, max_steps)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solver, loose = make_solver("lm", rtol, atol), make_solver("lm", max(rtol, 1e-6),
+                                                               max(atol, 1e-8))
+    phi, converged, steps, textured, at_phi = _solve(data, start_data, solver, loose,
+                                                     max_steps)
     lights_used = np.asarray(data.lights_on).any(axis=0)
     tol = null_tolerance(data.observed.dtype)
     phi = np.asarray(phi, dtype=float)
