@@ -174,13 +174,6 @@ def _albedo(params: PhongParams, data: TexturedData, diffuse, specular):
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1), 0), den
 
 
-def albedo_map(phi, data: TexturedData):
-    """The albedo at `phi` and `den = sum_i w D^2`, each `(channels, pixels)`."""
-    params = from_vector(phi)
-    diffuse, specular, _, _ = _factors(params, data)
-    return _albedo(params, data, diffuse, specular)
-
-
 class _Terms(eqx.Module):
     """The pieces of the eliminated problem at one point (see `textured_normal_equations`)."""
 

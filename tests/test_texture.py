@@ -59,7 +59,7 @@ def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
     textured = _texture._textured_data(data)
     phi = jnp.asarray(to_vector(GLOBAL)) * (1 + 0.05 * jnp.sin(jnp.arange(22.0)))
     jtj, jtr, ssr = _texture.textured_normal_equations(phi, textured)
-    found, _ = _texture.albedo_map(phi, textured)
+    found = _texture._terms(phi, textured).albedo
 
     index = np.asarray(data.geometry.index)[np.asarray(data.geometry.valid)]
     observed = np.stack([im.reshape(-1, 3)[index] for im in images])
