@@ -25,6 +25,7 @@ import numpy as np
 import optimistix as optx
 
 from ._errors import InputError
+from ._linalg import eigh
 from ._params import H_INDEX
 from ._start import start
 from ._stats import FitData, model, normal_equations
@@ -97,7 +98,7 @@ def _compress(theta, data: FitData, normal_fn, bounds):
     diag = jnp.diagonal(jtj)
     diag = jnp.maximum(diag, 1e-10 * jnp.max(diag))
     norm = jnp.sqrt(jnp.where(diag > 0, diag, 1))
-    values, vectors = jnp.linalg.eigh(jtj / norm[:, None] / norm[None, :])
+    values, vectors = eigh(jtj / norm[:, None] / norm[None, :])
     keep = values > values[-1] * 100 * jnp.finfo(values.dtype).eps
     root = jnp.sqrt(jnp.where(keep, values, 1))
     reduced = jnp.where(keep, (vectors.T @ (jtr / norm)) / root, 0)

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._linalg import eigh
 from ._params import H_INDEX
 from ._stats import FitData, channel_grams
 
@@ -82,7 +83,7 @@ def _pinv(gram):
     diag = jnp.maximum(diag, 1e-6 * jnp.max(diag, axis=-1, keepdims=True))
     inv_root = jnp.where(diag > 0, 1 / jnp.sqrt(jnp.where(diag > 0, diag, 1)), 0)
     scaled = gram * inv_root[:, :, None] * inv_root[:, None, :]
-    values, vectors = jnp.linalg.eigh(scaled)
+    values, vectors = eigh(scaled)
     keep = values > values[..., -1:] * 1e3 * jnp.finfo(gram.dtype).eps
     inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
     pinv = jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)

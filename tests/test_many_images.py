@@ -1,0 +1,84 @@
+"""Fits of many images: no batched LAPACK call that can deadlock XLA's CPU pool, and a
+128-image fit that ends (run in a subprocess under a timeout, so a hang fails the test
+instead of stalling the suite)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+from helpers import scene, truth
+
+import phongfit as pf
+from phongfit import _linalg
+
+
+def _record_eigh_shapes(monkeypatch):
+    """Record the operand shape of every `eigh` primitive bound while tracing, batched ones
+    from `jax.vmap` included (they are bound by the batching rule with the batch axis)."""
+    primitive = jax._src.lax.linalg.eigh_p
+    shapes = []
+    bind = primitive.bind
+
+    def recording_bind(operand, **params):
+        shapes.append(tuple(operand.shape))
+        return bind(operand, **params)
+
+    monkeypatch.setattr(primitive, "bind", recording_bind)
+    jax.clear_caches()
+    return shapes
+
+
+def test_eigh_helper_matches_numpy_and_never_binds_a_batch(monkeypatch):
+    shapes = _record_eigh_shapes(monkeypatch)
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(2, 3, 5, 5))
+    a = a + np.swapaxes(a, -1, -2)
+    values, vectors = _linalg.eigh(a)
+    nested_values, _ = jax.vmap(jax.vmap(_linalg.eigh))(a)
+    np.testing.assert_allclose(values, np.linalg.eigh(a)[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(nested_values, values, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(vectors @ (values[..., None] * np.swapaxes(vectors, -1, -2)),
+                               a, atol=1e-10)
+    assert shapes and all(len(s) == 2 for s in shapes), shapes
+
+
+def test_no_fit_binds_a_batched_eigh(monkeypatch):
+    shapes = _record_eigh_shapes(monkeypatch)
+    sc = scene(size=16)
+    params = truth()
+    images = [pf.render(params, sc, lights=[k]) for k in range(3)]
+    lights = [[0], [1], [2]]
+    pf.fit(sc, images, lights=lights, known={"Ia": 0.3})
+    pf.fit_textured(sc, images, lights=lights, known={"Ia": 0.3})
+    pf.fit_strauss(sc, images, lights=lights)
+    assert shapes, "no eigh was traced: the recorder is not hooked in"
+    assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {sorted(set(shapes))}"
+
+
+_MANY_IMAGES = textwrap.dedent("""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import data_synth as ds, phongfit as pf
+    n = 128
+    sc = ds.make_scene("sphere", size=16, num_lights=n, light_kind="directional", seed=1)
+    truth = ds.make_params(ds.MATERIALS["satin"], n)
+    lights = [[k] for k in range(n)]
+    images = ds.render_images(sc, truth, lights, ds.Sensor(clip=False))
+    result = pf.fit(sc.phongfit_scene(), images, lights=lights,
+                    known={"Ia": truth.Ia.tolist()})
+    print("rmse", result.rmse, "converged", result.converged)
+""")
+
+
+def test_a_128_image_fit_ends():
+    """Before `phongfit._linalg`, this fit hung on a 2-core machine: two batched `eigh`s of
+    the start's golden-section pair ran at once and wedged XLA's intra-op pool."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    done = subprocess.run([sys.executable, "-c", _MANY_IMAGES], capture_output=True,
+                          text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    words = done.stdout.split()
+    assert words[0] == "rmse" and float(words[1]) < 1e-8 and words[3] == "True", done.stdout
