@@ -42,7 +42,11 @@ def _parse_known(pairs: list[str]) -> dict:
             raise InputError(f"the value of {key} is not JSON: {value!r}",
                              field="--known") from None
         if key.startswith("IL[") and key.endswith("]"):
-            known.setdefault("IL", {})[int(key[3:-1])] = parsed
+            index = key[3:-1].strip()
+            if not index.isdigit():
+                raise InputError(f"expected a light number in {key!r}, e.g. IL[0]=0.5",
+                                 field="--known")
+            known.setdefault("IL", {})[int(index)] = parsed
         else:
             known[key] = parsed
     return known
@@ -131,6 +135,7 @@ def run_fit(args) -> int:
     import phongfit
 
     from ._imageio import atomic_write_text, write_image
+    from ._known import merge_known
 
     dataset = phongfit.load_dataset(args.dataset)
     if not args.quiet:
@@ -152,11 +157,11 @@ def run_fit(args) -> int:
     elif args.texture:
         result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
                                        lights=[e.lights for e in dataset.images],
-                                       known={**dataset.known, **options["known"]},
+                                       known=merge_known(dataset.known, options["known"]),
                                        model=args.model, gauge=options["gauge"])
     elif args.model == "strauss":
         # Only the light intensities mean the same in both models.
-        known = {k: v for k, v in {**dataset.known, **options["known"]}.items()
+        known = {k: v for k, v in merge_known(dataset.known, options["known"]).items()
                  if k in ("Ia", "IL")}
         result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],
                                       lights=[e.lights for e in dataset.images], known=known)
@@ -244,12 +249,12 @@ def run_check(args) -> int:
 
     from ._fit import _fit_data, _lights_per_image
     from ._identify import analyse
-    from ._known import parse_known
+    from ._known import merge_known, parse_known
     from ._solve import start_normal_matrix
 
     dataset = phongfit.load_dataset(args.dataset)
     scene = dataset.scene
-    known = {**dataset.known, **_parse_known(args.known)}
+    known = merge_known(dataset.known, _parse_known(args.known))
     values, free = parse_known(known, scene.num_lights)
     lights_on = _lights_per_image([e.lights for e in dataset.images], len(dataset.images),
                                   scene.num_lights)

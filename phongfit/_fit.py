@@ -13,7 +13,7 @@ import optimistix as optx
 from ._errors import InputError
 from ._geometry import padded_size, shading_geometry, take_pixels
 from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
-from ._known import parse_known
+from ._known import merge_known, parse_known
 from ._params import PhongParams, from_vector, param_names, to_vector
 from ._render import lights_on_vector
 from ._robust import robust_scale, robust_weights
@@ -262,7 +262,7 @@ def fit(scene, images=None, *, lights=None, known=None, mask=None, model: str = 
         scene = dataset.scene
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
-        known = {**dataset.known, **(known or {})}
+        known = merge_known(dataset.known, known)
     if not isinstance(scene, Scene):
         raise InputError("expected a Scene or a Dataset", field="scene")
     num_lights = scene.num_lights

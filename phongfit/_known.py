@@ -55,6 +55,29 @@ def parse_known(known: Mapping | None, num_lights: int, *, source: str | None = 
     return values, np.isnan(values)
 
 
+def merge_known(base: Mapping | None, overrides: Mapping | None) -> dict:
+    """`base` with `overrides` on top, entry by entry: a key of `overrides` replaces the same
+    key of `base`, except that `IL` given as a mapping `{k: value}` replaces only the lights
+    it names (an `IL` list names every light, so it replaces the whole list)."""
+    merged = dict(base or {})
+    for key, value in (overrides or {}).items():
+        if key == "IL" and isinstance(value, Mapping):
+            merged["IL"] = {**_as_light_mapping(merged.get("IL")), **value}
+        else:
+            merged[key] = value
+    return merged
+
+
+def _as_light_mapping(entries) -> dict:
+    if entries is None:
+        return {}
+    if isinstance(entries, Mapping):
+        return dict(entries)
+    if isinstance(entries, list | tuple):
+        return {k: v for k, v in enumerate(entries) if v is not None}
+    return {}
+
+
 def _is_number(value) -> bool:
     return isinstance(value, int | float | np.number) and not isinstance(value, bool)
 

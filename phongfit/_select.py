@@ -8,6 +8,7 @@ import numpy as np
 
 from ._dispatch import render_any
 from ._fit import FitResult, fit
+from ._known import merge_known
 from ._models import MODELS
 from ._strauss_fit import StraussResult, fit_strauss
 
@@ -42,7 +43,7 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
         scene = dataset.scene
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
-        options["known"] = {**dataset.known, **(options.get("known") or {})}
+        options["known"] = merge_known(dataset.known, options.get("known"))
     if not isinstance(images, list | tuple):
         images = [images]
     lights = list(lights) if lights is not None else [None] * len(images)

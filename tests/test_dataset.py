@@ -85,6 +85,7 @@ def test_round_trip_synth_fit_render(dataset_dir):
 
 def test_cli_fit_writes_a_result_that_parses_back(dataset_dir, tmp_path, capsys):
     out = tmp_path / "result.json"
+    before = {p.name: p.read_bytes() for p in dataset_dir.iterdir()}
     code = main(["fit", str(dataset_dir), "--out", str(out), "--quiet"])
     assert code == 0
     doc = json.loads(out.read_text())
@@ -94,7 +95,7 @@ def test_cli_fit_writes_a_result_that_parses_back(dataset_dir, tmp_path, capsys)
     for key in ("stderr", "rmse", "converged", "steps", "identifiability", "pixels",
                 "warnings", "phongfit_version"):
         assert key in doc
-    assert list(dataset_dir.iterdir()) == list(dataset_dir.iterdir())  # dataset untouched
+    assert {p.name: p.read_bytes() for p in dataset_dir.iterdir()} == before  # untouched
     assert not (dataset_dir / "result.json").exists()
 
 
