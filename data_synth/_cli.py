@@ -13,29 +13,42 @@ from ._synth import LIGHT_PRESETS, MATERIALS, SHAPES
 
 def register_synth(commands) -> None:
     synth = commands.add_parser("synth", help="write a synthetic dataset with truth.json")
-    synth.add_argument("shape", choices=SHAPES)
-    synth.add_argument("--lights", type=int, default=3)
-    synth.add_argument("--size", type=int, default=256)
-    synth.add_argument("--noise", type=float, default=0.0)
-    synth.add_argument("--seed", type=int, default=0)
-    synth.add_argument("--material", choices=sorted(MATERIALS))
-    synth.add_argument("--capture", choices=["single", "stereo"], default="single")
-    synth.add_argument("--format", choices=["png", "tif", "exr", "npy"], default="png")
-    synth.add_argument("--bits", type=int, choices=[8, 16], default=16)
+    synth.add_argument("shape", choices=SHAPES, help="the object seen")
+    synth.add_argument("--lights", type=int, default=3,
+                       help="number of lights (default 3; any number >= 1)")
+    synth.add_argument("--size", type=int, default=256,
+                       help="image width and height in pixels, 8 to 4096 (default 256)")
+    synth.add_argument("--noise", type=float, default=0.0,
+                       help="Gaussian read-noise sigma on linear values (default 0)")
+    synth.add_argument("--seed", type=int, default=0,
+                       help="random seed of the lights, material and noise (default 0)")
+    synth.add_argument("--material", choices=sorted(MATERIALS),
+                       help="a preset material (default: a random one, seeded)")
+    synth.add_argument("--capture", choices=["single", "stereo"], default="single",
+                       help="single: one image with every light on; stereo: one image per "
+                            "light (default single)")
+    synth.add_argument("--format", choices=["png", "tif", "exr", "npy"], default="png",
+                       help="image files: png (integer), tif (integer at --bits), exr and npy "
+                            "(float, linear) (default png)")
+    synth.add_argument("--bits", type=int, choices=[8, 16], default=16,
+                       help="bit depth of png and tif images, sRGB-encoded (default 16)")
     synth.add_argument("--light-preset", choices=sorted(LIGHT_PRESETS),
                        help="named light placement (overrides --lights)")
-    synth.add_argument("--model", choices=list(MODELS), default="phong")
-    synth.add_argument("--shadows", action="store_true")
-    synth.add_argument("--overwrite", action="store_true")
-    synth.add_argument("--out", required=True)
+    synth.add_argument("--model", choices=list(MODELS), default="phong",
+                       help="reflectance model the images are rendered with (default phong)")
+    synth.add_argument("--shadows", action="store_true",
+                       help="cast shadows (analytic shapes only)")
+    synth.add_argument("--overwrite", action="store_true",
+                       help="replace OUT if it exists")
+    synth.add_argument("--out", required=True, help="dataset folder to write")
     synth.set_defaults(run=run_synth)
 
 
 def _check_ranges(args) -> None:
     from phongfit import InputError
 
-    if not 1 <= args.lights <= 16:
-        raise InputError("expected 1 to 16 lights", field="--lights")
+    if args.lights < 1:
+        raise InputError("expected at least 1 light", field="--lights")
     if not 8 <= args.size <= 4096:
         raise InputError("expected a size from 8 to 4096", field="--size")
     if args.noise < 0:

@@ -187,6 +187,12 @@ def load_dataset(path) -> Dataset:
     return Dataset(root, scene, tuple(images), known, truth, default_encoding)
 
 
+def _stored_as_integer(file: str, bits: int | None) -> bool:
+    """PNG is always integer; TIFF is integer when `bits` is given, else float."""
+    suffix = Path(file).suffix.lower()
+    return suffix == ".png" or (suffix in (".tif", ".tiff") and bits is not None)
+
+
 def _default_encoding(file: str) -> str:
     return "srgb" if Path(file).suffix.lower() == ".png" else "linear"
 
@@ -211,7 +217,8 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
 
     - `images`: linear `(H, W, 3)` arrays; `lights`: per image, the lights on (None: all).
     - `files`: file names (default `image_000.png`, ...); the suffix picks the format.
-    - `encoding`, `bits`: how integer files are stored (see `write_image`).
+    - `encoding`, `bits`: how integer files are stored (see `write_image`). PNG files are
+      integer; TIFF files are integer when `bits` is given, else float32 linear.
     - `known`, `truth`: known values and the true parameters (`PhongParams` or
       `StraussParams`), if any.
 
@@ -247,11 +254,11 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
         if g.visibility is not None:
             arrays["visibility"] = np.asarray(g.visibility)
         np.savez_compressed(tmp / "gbuffer.npz", **arrays)
-        for name, image in zip(files, images):
-            is_int = Path(name).suffix.lower() == ".png"
+        integer = [_stored_as_integer(name, bits) for name in files]
+        for name, image, is_int in zip(files, images, integer):
             write_image(tmp / name, image, encoding=encoding if is_int else "linear",
                         bits=bits if is_int else None)
-        if not any(Path(n).suffix.lower() == ".png" for n in files):
+        if not any(integer):
             doc.pop("encoding")
         (tmp / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
         if truth is not None:

@@ -130,3 +130,30 @@ def test_light_presets():
     scene = ds.make_scene("sphere", size=16, light_preset="key-fill-rim")
     assert [li["type"] for li in scene.lights] == ["point", "point", "directional"]
     assert len(ds.make_scene("sphere", size=16, light_preset="ring").lights) == 6
+
+
+def test_synth_tif_with_bits_writes_integer_tiff(tmp_path):
+    import tifffile
+
+    from phongfit._cli import main
+
+    out = tmp_path / "t"
+    assert main(["synth", "sphere", "--size", "16", "--format", "tif", "--bits", "16",
+                 "--material", "satin", "--out", str(out)]) == 0
+    stored = tifffile.imread(out / "image_000.tif")
+    assert stored.dtype == np.uint16
+    dataset = pf.load_dataset(out)
+    truth = np.asarray(pf.render(dataset.truth, dataset.scene))
+    mask = np.asarray(dataset.scene.gbuffer.mask)
+    # sRGB-encoded 16-bit: the decoded values are the truth to well under 1e-3.
+    assert np.abs(dataset.images[0].pixels - np.clip(truth, 0, 1))[mask].max() < 1e-3
+
+
+def test_synth_takes_more_than_sixteen_lights(tmp_path):
+    from phongfit._cli import main
+
+    out = tmp_path / "many"
+    assert main(["synth", "sphere", "--size", "16", "--lights", "20", "--capture", "stereo",
+                 "--out", str(out)]) == 0
+    assert len(pf.load_dataset(out).images) == 20
+    assert main(["synth", "sphere", "--lights", "0", "--out", str(tmp_path / "none")]) == 2
