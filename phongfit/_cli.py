@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -278,8 +279,30 @@ def run_check(args) -> int:
     return EXIT_OK if report.determined else EXIT_NOT_DETERMINED
 
 
+def _interruptible(run, args) -> int:
+    """`run(args)` on a worker thread while the main thread waits in short slices, so that
+    SIGINT and SIGTERM are handled within a fraction of a second even while the worker
+    waits inside XLA (Python runs signal handlers on the main thread only, and not while it
+    is blocked in native code)."""
+    outcome: dict = {}
+
+    def target():
+        try:
+            outcome["value"] = run(args)
+        except BaseException as error:  # re-raised on the main thread
+            outcome["error"] = error
+
+    worker = threading.Thread(target=target, name="phongfit-run", daemon=True)
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.1)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="phongfit", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="phongfit", description=" ".join(__doc__.split()))
     parser.add_argument("--float32", action="store_true",
                         help="compute in float32 (default: float64)")
     parser.add_argument("--version", action="store_true", help="print the version")
@@ -340,7 +363,7 @@ def main(argv=None) -> int:
     previous = {sig: signal.signal(sig, _Interrupts.handle)
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return args.run(args)
+        return _interruptible(args.run, args)
     except InputError as error:
         print(f"phongfit: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT

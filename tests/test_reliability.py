@@ -104,6 +104,44 @@ def test_interrupted_fit_leaves_no_partial_result(tmp_path):
                                                      "scene.json", "truth.json"]
 
 
+BLOCKED_IN_XLA = """
+import signal, sys
+import jax
+from phongfit._cli import _Interrupts, _interruptible
+
+for sig in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(sig, _Interrupts.handle)
+inner = lambda j, v: jax.lax.fori_loop(0, 10**9, lambda i, w: w * 0.5 + 1.0, v)
+spin = jax.jit(lambda x: jax.lax.fori_loop(0, 1000, inner, x))
+spin.lower(1.0).compile()
+
+def run(_):
+    print("inside XLA", flush=True)
+    return int(spin(1.0))  # an hour of native code, no Python in between
+
+sys.exit(_interruptible(run, None))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_the_run_within_a_second_while_xla_runs(sig):
+    """The CLI runs each command through `_interruptible`; here the command waits inside a
+    long XLA computation (as a fit does), where a handler on the main thread never ran."""
+    proc = subprocess.Popen([sys.executable, "-c", BLOCKED_IN_XLA], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "inside XLA"
+    time.sleep(1.0)
+    assert proc.poll() is None
+    sent = time.perf_counter()
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert time.perf_counter() - sent < 1.0
+    assert proc.returncode == 130 and "interrupted; no result was written" in err, err
+
+
 FLOAT32_SCRIPT = """
 import numpy as np, data_synth as ds, phongfit as pf
 sc = ds.make_scene("sphere", size=48, num_lights=2, seed=5).phongfit_scene()
