@@ -1,0 +1,30 @@
+"""Unit vectors at a list of pixels, shared by the models' `terms`."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .._scene import DistantCamera, PointLight, Scene
+
+
+def _normalize(v):
+    length = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    return v / jnp.where(length > 0, length, 1)
+
+
+def directions(scene: Scene, index):
+    """`(normal, view, light, visibility)` at the flat pixel `index`: N and V `(pixels, 3)`,
+    L toward each light `(pixels, lights, 3)` and the visibility `(pixels, lights)` (1 where
+    the G-buffer has none)."""
+    gbuffer = scene.gbuffer
+    flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
+    position, normal = flat(gbuffer.position), flat(gbuffer.normal)
+    camera = scene.camera
+    view = (jnp.broadcast_to(camera.view_dir, position.shape)
+            if isinstance(camera, DistantCamera) else _normalize(camera.eye - position))
+    light = jnp.stack([_normalize(li.position - position) if isinstance(li, PointLight)
+                       else jnp.broadcast_to(li.direction, position.shape)
+                       for li in scene.lights], axis=1)
+    visibility = (jnp.ones(light.shape[:2], position.dtype) if gbuffer.visibility is None
+                  else flat(gbuffer.visibility))
+    return normal, view, light, visibility

@@ -1,0 +1,171 @@
+"""GGX: the glTF 2.0 metallic-roughness model (glTF 2.0 specification, Appendix B), with the
+ambient term of the Phong family kept.
+
+    I = Ia ra + sum_k IL_k vis_k max(N.L_k, 0) (f_diffuse + f_specular)
+    c_diff = base_color (1 - metallic),   F0 = 0.04 (1 - metallic) + base_color metallic
+    alpha = roughness^2,   F = F0 + (1 - F0) (1 - V.H)^5
+    f_diffuse = (1 - F) c_diff / pi,   f_specular = F D Vis
+    D = alpha^2 / (pi ((N.H)^2 (alpha^2 - 1) + 1)^2)
+    Vis = 0.5 / (N.L sqrt((N.V)^2 (1 - alpha^2) + alpha^2)
+                 + N.V sqrt((N.L)^2 (1 - alpha^2) + alpha^2))
+
+H = normalize(L + V). A light contributes only where N.L > 0 and N.V > 0. Parameters:
+`base_color` (RGB in [0, 1]), `roughness` (in (0, 1]; glTF's, so alpha = roughness^2),
+`metallic` (in [0, 1]), `ra` (RGB >= 0), `Ia` (RGB >= 0) and `IL` (RGB >= 0 per light).
+Only `Ia ra` shows, so with both free the fit applies the gauge Ia = 1.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._custom_types import RGB, LightsRGB, PixelLights, PixelMask, Scalar
+from .._errors import InputError
+from .._params import _rgb
+from .._scene import Scene
+from ._base import POSITIVE, UNIT, AbstractReflectanceModel
+from ._directions import directions
+from ._linear_start import grid_starts
+
+DIELECTRIC_F0 = 0.04
+
+
+class GGXParams(eqx.Module):
+    """Parameters of the GGX (glTF metallic-roughness) model; grey numbers stand for RGB."""
+
+    SCALARS: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
+
+    base_color: RGB
+    roughness: Scalar
+    metallic: Scalar
+    ra: RGB
+    Ia: RGB
+    IL: LightsRGB
+
+    def __init__(self, base_color, roughness, metallic, ra, Ia, IL):
+        traced = any(isinstance(v, jax.core.Tracer)
+                     for v in (base_color, roughness, metallic, ra, Ia, IL))
+        dtype = None if traced else jnp.result_type(float)
+        rgb = (lambda v, name: v) if traced else _rgb  # noqa: E731
+        self.base_color = jnp.asarray(rgb(base_color, "base_color"), dtype)
+        self.roughness = jnp.asarray(roughness, dtype)
+        self.metallic = jnp.asarray(metallic, dtype)
+        self.ra, self.Ia = (jnp.asarray(rgb(v, n), dtype) for v, n in ((ra, "ra"), (Ia, "Ia")))
+        self.IL = (jnp.asarray(IL) if traced else
+                   jnp.asarray(np.stack([_rgb(v, f"IL[{k}]") for k, v in enumerate(IL)])
+                               .reshape(-1, 3), dtype))
+        if not any(isinstance(getattr(self, f), jax.core.Tracer) for f in
+                   ("base_color", "roughness", "metallic", "ra", "Ia", "IL")):
+            _check(self)
+
+    @property
+    def num_lights(self) -> int:
+        return self.IL.shape[0]
+
+
+def _check(params: GGXParams) -> None:
+    for name, low, high in (("base_color", 0, 1), ("roughness", 1e-6, 1), ("metallic", 0, 1),
+                            ("ra", 0, np.inf), ("Ia", 0, np.inf), ("IL", 0, np.inf)):
+        value = np.asarray(getattr(params, name))
+        if not np.all(np.isfinite(np.clip(value, None, 1e300))) or np.any(value < low) or \
+                np.any(value > high):
+            raise InputError(f"expected values in [{low:g}, {high:g}], got "
+                             f"{np.round(value, 6).tolist()}", field=name)
+
+
+class GGXTerms(eqx.Module):
+    """Per-pixel, per-light geometry of GGX: the clamped cosines, N.H and V.H, visibility,
+    and where a light contributes (N.L > 0, N.V > 0, a valid pixel)."""
+
+    n_dot_l: PixelLights
+    n_dot_v: jax.Array
+    n_dot_h: PixelLights
+    v_dot_h: PixelLights
+    visibility: PixelLights
+    lit: PixelMask
+
+
+class GGX(AbstractReflectanceModel):
+    """glTF 2.0 metallic-roughness (see the module docstring)."""
+
+    name: ClassVar[str] = "ggx"
+    params_type: ClassVar[type] = GGXParams
+    ranges: ClassVar[dict[str, str]] = {"base_color": UNIT, "roughness": UNIT,
+                                        "metallic": UNIT, "ra": POSITIVE, "Ia": POSITIVE,
+                                        "IL": POSITIVE}
+
+    def terms(self, scene: Scene, index, valid) -> GGXTerms:
+        normal, view, light, visibility = directions(scene, index)
+        n_dot_l = jnp.einsum("pkc,pc->pk", light, normal)
+        n_dot_v = jnp.sum(normal * view, axis=-1)
+        half = light + view[:, None, :]
+        length = jnp.linalg.norm(half, axis=-1, keepdims=True)
+        half = half / jnp.where(length > 0, length, 1)
+        lit = (n_dot_l > 0) & (n_dot_v > 0)[:, None] & valid[:, None]
+        clamp = lambda x: jnp.where(lit, jnp.clip(x, 0, 1), 0)  # noqa: E731
+        n_dot_h = jnp.einsum("pkc,pc->pk", half, normal)
+        v_dot_h = jnp.einsum("pkc,pc->pk", half, view)
+        return GGXTerms(clamp(n_dot_l), jnp.clip(n_dot_v, 0, 1), clamp(n_dot_h),
+                        clamp(v_dot_h), jnp.where(lit, visibility, 0), lit)
+
+    def shade(self, params: GGXParams, terms: GGXTerms, lights_on):
+        diffuse, specular, schlick = lobes(terms, params.roughness, params.metallic)
+        # f = (1 - F) c_diff / pi + F D Vis with F = F0 + (1 - F0) S, per channel.
+        f0 = DIELECTRIC_F0 * (1 - params.metallic) + params.base_color * params.metallic
+        c_diff = params.base_color * (1 - params.metallic)
+        fresnel = f0 + (1 - f0) * schlick[..., None]  # pixels, lights, 3
+        f = (1 - fresnel) * c_diff * diffuse[..., None] + fresnel * specular[..., None]
+        weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3
+        return params.Ia * params.ra + jnp.einsum("pkc,ikc->ipc", f, weights)
+
+    def starts(self, data):
+        return grid_starts(self, data, _start_features, colour="base_color",
+                           shape=("roughness", ROUGHNESS_GRID),
+                           second=("metallic", METALLIC_GRID))
+
+    def highlight(self, terms: GGXTerms):
+        return terms.lit.astype(terms.n_dot_h.dtype), jnp.log(jnp.where(terms.lit,
+                                                                         terms.n_dot_h, 1))
+
+    def gauges(self, free: dict) -> dict:
+        """Values fixed where the data cannot tell: Ia = 1 when Ia and ra are both free."""
+        return {"Ia": 1.0} if free["Ia"].all() and free["ra"].all() else {}
+
+
+def lobes(terms: GGXTerms, roughness, metallic):
+    """`(diffuse, specular, schlick)` per pixel and light, the radiance factor vis N.L
+    included: `diffuse` multiplies (1 - F) c_diff (that is vis N.L / pi), `specular`
+    multiplies F (vis N.L D Vis), and `schlick` is (1 - V.H)^5."""
+    a2 = roughness**4
+    lit = terms.lit
+    n_dot_l, n_dot_v = terms.n_dot_l, terms.n_dot_v[:, None]
+    d_den = terms.n_dot_h**2 * (a2 - 1) + 1
+    distribution = a2 / (jnp.pi * d_den**2)
+    vis_den = (n_dot_l * jnp.sqrt(n_dot_v**2 * (1 - a2) + a2)
+               + n_dot_v * jnp.sqrt(n_dot_l**2 * (1 - a2) + a2))
+    visibility = jnp.where(lit, 0.5 / jnp.where(lit, vis_den, 1), 0)
+    radiance = terms.visibility * n_dot_l
+    schlick = (1 - terms.v_dot_h) ** 5
+    return radiance / jnp.pi, radiance * distribution * visibility, schlick
+
+
+# The start. For fixed roughness and metallic the model is linear, per channel, in
+# x = [Ia ra, IL_k base_color, IL_k] (exactly for metallic 0 or 1; in between, the diffuse
+# term's base_color * F0 is taken at base_color = 1/2), with the features below.
+ROUGHNESS_GRID = (0.05, 0.08, 0.13, 0.2, 0.3, 0.45, 0.65, 0.9)
+METALLIC_GRID = (0.0, 0.35, 0.7, 1.0)
+
+
+def _start_features(terms: GGXTerms, roughness, metallic):
+    diffuse, specular, schlick = lobes(terms, roughness, metallic)
+    one_minus = 1 - schlick
+    f0_grey = DIELECTRIC_F0 * (1 - metallic)
+    tinted = (diffuse * one_minus * (1 - metallic) * (1 - f0_grey - metallic / 2)
+              + specular * metallic * one_minus)
+    white = specular * (f0_grey * one_minus + schlick)
+    return jnp.ones_like(tinted[:, :1]), tinted, white

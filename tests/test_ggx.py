@@ -1,0 +1,177 @@
+"""GGX (glTF 2.0 metallic-roughness) through the model protocol: shading pinned by the
+specification's formula written here in NumPy, gradients, the blockwise normal equations
+against a dense Jacobian, recovery, gauges, bounds and bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import scene, single_pixel_scene
+
+import phongfit as pf
+from phongfit import _model_fit
+from phongfit._model_fit import fit_model, render_model
+from phongfit.models import GGXParams, get_model
+
+GGX = get_model("ggx")
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def reference(n, light, v, base_color, roughness, metallic, ra, Ia, IL):
+    """Appendix B of the glTF 2.0 specification, with the ambient term, in NumPy."""
+    n, light, v = _unit(n), _unit(light), _unit(v)
+    base_color = np.asarray(base_color, float)
+    colour = np.asarray(ra, float) * np.asarray(Ia, float)
+    nl, nv = n @ light, n @ v
+    if nl <= 0 or nv <= 0:
+        return colour
+    h = _unit(light + v)
+    alpha = roughness**2
+    f0 = 0.04 * (1 - metallic) + base_color * metallic
+    fresnel = f0 + (1 - f0) * (1 - v @ h) ** 5
+    c_diff = base_color * (1 - metallic)
+    d = alpha**2 / (np.pi * ((n @ h) ** 2 * (alpha**2 - 1) + 1) ** 2)
+    vis = 0.5 / (nl * np.sqrt(nv**2 * (1 - alpha**2) + alpha**2)
+                 + nv * np.sqrt(nl**2 * (1 - alpha**2) + alpha**2))
+    return colour + np.asarray(IL, float) * nl * ((1 - fresnel) * c_diff / np.pi
+                                                  + fresnel * d * vis)
+
+
+POINTS = {  # (N, L, V, roughness, metallic)
+    "head-on, mirror direction": ((0, 0, 1), (0, 0, 1), (0, 0, 1), 0.3, 0.0),
+    "off the mirror direction": ((0, 0, 1), (0.3, 0.1, 1), (-0.5, 0.2, 1), 0.5, 0.4),
+    "grazing light": ((0, 0, 1), (1, 0, 0.05), (0, 0.2, 1), 0.2, 0.0),
+    "grazing view, metal": ((0, 0, 1), (0, 0.3, 1), (1, 0, 0.03), 0.6, 1.0),
+    "roughness 1": ((0, 1, 1), (1, 1, 1), (0, 0, 1), 1.0, 0.5),
+    "light behind": ((0, 0, 1), (0.2, 0, -1), (0, 0, 1), 0.4, 0.0),
+    "R.V <= 0": ((0, 0, 1), (1, 0, 0.5), (1, 0, 0.5), 0.25, 1.0),
+    "smooth metal at the peak": ((0, 0, 1), (0.2, 0, 1), (-0.2, 0, 1), 0.05, 1.0),
+}
+
+
+@pytest.mark.parametrize("point", POINTS)
+def test_shading_matches_the_specification(point):
+    n, light, v, roughness, metallic = POINTS[point]
+    values = dict(base_color=[0.8, 0.5, 0.2], roughness=roughness, metallic=metallic,
+                  ra=[0.1, 0.2, 0.3], Ia=[0.5, 0.5, 0.5], IL=[[0.9, 0.8, 0.7]])
+    sc = single_pixel_scene(_unit(n), _unit(v), [pf.DirectionalLight(_unit(light))])
+    shaded = np.asarray(render_model(GGXParams(**values), sc, model="ggx"))[0, 0]
+    expected = reference(n, light, v, **{k: (np.asarray(x)[0] if k == "IL" else x)
+                                     for k, x in values.items()})
+    # D's denominator 1 - (N.H)^2 (1 - alpha^2) cancels to about alpha^2 at the peak, so
+    # either form loses about log10(1 / alpha^2) digits there.
+    alpha = roughness**2
+    np.testing.assert_allclose(shaded, expected, rtol=1e-12 + 1e-15 / alpha**2, atol=1e-15)
+
+
+def _params(**changes):
+    values = dict(base_color=[0.6, 0.35, 0.2], roughness=0.35, metallic=0.3,
+                  ra=[0.2, 0.15, 0.1], Ia=[0.3, 0.3, 0.3],
+                  IL=[[0.7, 0.7, 0.7], [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]])
+    return GGXParams(**{**values, **changes})
+
+
+def test_gradients_match_finite_differences():
+    sc = scene(size=12)
+    terms = GGX.terms(sc, jnp.arange(144), jnp.asarray(np.asarray(sc.gbuffer.mask)).ravel())
+    on = jnp.ones((1, 3))
+    loss = lambda v: jnp.sum(jnp.sin(GGX.shade(GGX.from_vector(v, 3), terms, on)))  # noqa: E731
+    phi = GGX.to_vector(_params())
+    grad = jax.grad(loss)(phi)
+    step = 1e-6
+    for i in range(phi.size):
+        e = jnp.zeros_like(phi).at[i].set(step)
+        numeric = (loss(phi + e) - loss(phi - e)) / (2 * step)
+        assert abs(float(grad[i]) - float(numeric)) <= 1e-6 * max(1.0, abs(float(numeric))), i
+
+
+def test_blockwise_normal_equations_match_the_dense_jacobian(monkeypatch):
+    monkeypatch.setattr(_model_fit, "CHUNK", 128)  # several blocks at this size
+    sc = scene(size=24)
+    truth = _params()
+    lights = [[0], [1, 2]]
+    images = [render_model(truth, sc, model="ggx", lights=on) for on in lights]
+    rng = np.random.default_rng(0)
+    images = [np.asarray(im) + rng.normal(0, 0.01, im.shape) for im in images]
+    values, free = GGX.parse_known({"Ia": 0.3}, 3)
+    lights_on = np.array([[1, 0, 0], [0, 1, 1]], float)
+    data, _, _, _ = _model_fit._model_data(GGX, sc, images, lights_on, values, free, None)
+    assert data.observed.shape[1] > 2 * 128
+    phi = jnp.asarray(np.where(free, np.asarray(GGX.to_vector(truth)) * 1.05, values))
+    jtj, jtr, ssr = _model_fit.NormalEquations(GGX)(phi, data)
+
+    def residual(v):
+        shaded = GGX.shade(GGX.from_vector(v, 3), data.terms, data.lights_on)
+        return ((shaded - data.observed) * jnp.sqrt(data.weight)).ravel()
+
+    jac = jax.jacfwd(residual)(phi)[:, free]
+    r = residual(phi)
+    np.testing.assert_allclose(np.asarray(jtj)[np.ix_(free, free)], jac.T @ jac, rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(jtr)[free], jac.T @ r, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
+
+
+def _recover(truth, known, lights=None):
+    sc = scene()
+    per_image = lights or [None]
+    images = [render_model(truth, sc, model="ggx", lights=on) for on in per_image]
+    return fit_model(sc, images, model="ggx", lights=per_image, known=known)
+
+
+@pytest.mark.parametrize("metallic", [0.0, 0.3, 1.0])
+def test_noise_free_recovery(metallic):
+    truth = _params(metallic=metallic)
+    result = _recover(truth, {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
+    assert result.ok, result.warnings
+    fitted, true = (np.asarray(GGX.to_vector(p)) for p in (result.params, truth))
+    np.testing.assert_allclose(fitted, true, rtol=1e-6, atol=1e-9)
+    assert np.all(np.isfinite(list(result.stderr.values())))
+
+
+def test_ambient_gauge_with_nothing_known_but_one_light():
+    truth = _params()
+    result = _recover(truth, {"IL": [[0.7, 0.7, 0.7], None, None]})
+    assert result.ok and any(g.startswith("Ia = 1") for g in result.gauges), result.gauges
+    np.testing.assert_allclose(result.params.Ia, 1.0)
+    np.testing.assert_allclose(result.params.ra * result.params.Ia, truth.ra * truth.Ia,
+                               rtol=1e-6)
+    no_gauge = _recover(truth, {"IL": [[0.7, 0.7, 0.7], None, None]})
+    assert no_gauge.gauges  # the same pattern of known values: the same gauge
+
+
+def test_second_fit_of_the_same_shapes_does_not_compile_again():
+    truth = _params()
+    known = {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]}
+    _recover(truth, known)
+    compiles = []
+    listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        _recover(_params(roughness=0.5, base_color=[0.3, 0.3, 0.6]), known)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert not [e for e in compiles if "compil" in e and "backend" in e], compiles
+
+
+@pytest.mark.parametrize("known, field", [({"h": 3.0}, "known"),
+                                          ({"metallic": 1.5}, "known.metallic"),
+                                          ({"base_color": [0.2, 0.3]}, "known.base_color"),
+                                          ({"IL": [0.5]}, "known.IL")])
+def test_bad_known_values_are_input_errors(known, field):
+    with pytest.raises(pf.InputError) as error:
+        GGX.parse_known(known, 3)
+    assert error.value.field == field
+
+
+def test_parameter_json_round_trip():
+    truth = _params()
+    doc = GGX.to_dict(truth)
+    assert doc["model"] == "ggx" and doc["roughness"] == pytest.approx(0.35)
+    back = GGX.from_dict(doc)
+    np.testing.assert_array_equal(GGX.to_vector(back), GGX.to_vector(truth))
+    with pytest.raises(pf.InputError):
+        GGX.from_dict({k: v for k, v in doc.items() if k != "metallic"})
