@@ -210,8 +210,12 @@ def _covariance(jtj, ssr, values_used, phi, fitted, tol):
     sigma2 = ssr / max(values_used - int(keep.sum()), 1)
     inverse = (vectors[:, keep] / values[keep]) @ vectors[:, keep].T
     cov = sigma2 * inverse * scale[:, None] * scale[None, :]
+    # Any parameter with a part in a null direction has infinite variance; a part of 1% of
+    # the direction (weight 1e-4) is far above rounding. A looser cut left parameters that
+    # share a null direction with several others (Strauss's c, s and m without a highlight)
+    # with a pseudo-inverse variance of 1e-26 instead.
     null_weight = np.sum(vectors[:, ~keep] ** 2, axis=1)
-    undetermined = null_weight > 0.04
+    undetermined = null_weight > 1e-4
     cov[undetermined, :] = np.inf
     cov[:, undetermined] = np.inf
     return cov, sigma2
