@@ -15,6 +15,8 @@ from ._identify import Identifiability as Identifiability
 from ._imageio import read_image as read_image
 from ._imageio import write_image as write_image
 from ._information import cramer_rao_bound as cramer_rao_bound
+from ._model_fit import ModelResult as ModelResult
+from ._model_fit import fit_model as fit_model
 from ._models import MODELS as MODELS
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
@@ -36,6 +38,8 @@ from ._strauss_fit import StraussResult as StraussResult
 from ._strauss_fit import fit_strauss as fit_strauss
 from ._texture import TexturedResult as TexturedResult
 from ._texture import fit_textured as fit_textured
+from .models import GGXParams as GGXParams
+from .models import render_model as render_model
 
 try:
     __version__ = importlib.metadata.version("phongfit")

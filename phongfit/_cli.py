@@ -15,6 +15,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from ._models import MODELS
+from .models import MODELS as PROTOCOL_MODELS
 
 EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -148,7 +149,7 @@ def run_fit(args) -> int:
     watch = not args.quiet or args.plot
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     choice = None
-    if args.texture and args.model in ("auto", "strauss"):
+    if args.texture and args.model in ("auto", "strauss", *PROTOCOL_MODELS):
         raise phongfit.InputError(f"--texture fits the Phong family only (one of "
                                   f"{', '.join(MODELS)}), not --model {args.model}",
                                   field="--model")
@@ -160,6 +161,11 @@ def run_fit(args) -> int:
                                        lights=[e.lights for e in dataset.images],
                                        known=merge_known(dataset.known, options["known"]),
                                        model=args.model, gauge=options["gauge"])
+    elif args.model in PROTOCOL_MODELS:
+        result = phongfit.fit_model(dataset.scene, [e.pixels for e in dataset.images],
+                                    model=args.model, lights=[e.lights for e in dataset.images],
+                                    known=merge_known(dataset.known, options["known"]),
+                                    gauge=options["gauge"], solver=args.solver)
     elif args.model == "strauss":
         # Only the light intensities mean the same in both models.
         known = {k: v for k, v in merge_known(dataset.known, options["known"]).items()
@@ -312,7 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", help="result file (default: result.json)")
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
-    fit.add_argument("--model", default="phong", choices=[*MODELS, "strauss", "auto"],
+    fit.add_argument("--model", default="phong",
+                     choices=[*MODELS, "strauss", *PROTOCOL_MODELS, "auto"],
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--texture", action="store_true",
@@ -331,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("dataset")
     render.add_argument("--params", required=True, help="parameter JSON (or a result JSON)")
     render.add_argument("--out", required=True, help="output folder")
-    render.add_argument("--model", choices=[*MODELS, "strauss"],
+    render.add_argument("--model", choices=[*MODELS, "strauss", *PROTOCOL_MODELS],
                         help="reflectance model (default: the parameter file's, else phong)")
     render.add_argument("--format", choices=["png", "tif", "exr", "npy"])
     render.add_argument("--encoding", choices=["srgb", "linear"])

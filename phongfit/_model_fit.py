@@ -31,7 +31,6 @@ from ._fit import (
 )
 from ._geometry import padded_size
 from ._identify import null_tolerance
-from ._render import lights_on_vector
 from ._scene import Scene
 from ._solve import default_tolerances, make_solver, solve_from
 from .models import AbstractReflectanceModel, get_model
@@ -312,19 +311,3 @@ def _bound_notes(spec, phi, free, num_lights: int) -> list[str]:
                              "want a value beyond it (check the known values that constrain "
                              "it, such as absolute light intensities), or another model")
     return notes
-
-
-@eqx.filter_jit
-def _render(model, params, scene, lights_on):
-    height, width = scene.gbuffer.shape
-    valid = scene.gbuffer.mask.reshape(-1)
-    terms = model.terms(scene, jnp.arange(height * width), valid)
-    colour = model.shade(params, terms, lights_on[None])[0]
-    return jnp.where(valid[:, None], colour, 0).reshape(height, width, 3)
-
-
-def render_model(params, scene: Scene, *, model: str, lights=None):
-    """Render a protocol model over the scene's G-buffer: a linear `(H, W, 3)` image."""
-    spec = get_model(model)
-    on = lights_on_vector(lights, scene.num_lights)
-    return _render(spec, params, scene, jnp.asarray(on, params.IL.dtype))

@@ -10,8 +10,8 @@ from helpers import scene, single_pixel_scene
 
 import phongfit as pf
 from phongfit import _model_fit
-from phongfit._model_fit import fit_model, render_model
-from phongfit.models import GGXParams, get_model
+from phongfit._model_fit import fit_model
+from phongfit.models import GGXParams, get_model, render_model
 
 GGX = get_model("ggx")
 
@@ -175,3 +175,29 @@ def test_parameter_json_round_trip():
     np.testing.assert_array_equal(GGX.to_vector(back), GGX.to_vector(truth))
     with pytest.raises(pf.InputError):
         GGX.from_dict({k: v for k, v in doc.items() if k != "metallic"})
+
+
+def test_cli_fits_and_renders_ggx(tmp_path):
+    import json
+
+    from phongfit._cli import main
+    from phongfit._dispatch import params_from_dict
+
+    sc, truth = scene(size=24), _params()
+    lights = [[0], [1], [2]]
+    images = [np.asarray(render_model(truth, sc, model="ggx", lights=on)) for on in lights]
+    path = pf.save_dataset(tmp_path / "d", sc, images, lights=lights, files=[
+        f"image_{i}.exr" for i in range(3)], known={"Ia": 0.3, "IL": [[0.7] * 3, None, None]},
+                           truth=truth)
+    assert pf.load_dataset(path).truth.to_dict() == truth.to_dict()
+    out = tmp_path / "r.json"
+    assert main(["fit", str(path), "--model", "ggx", "--quiet", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["params"]["model"] == "ggx" and doc["converged"]
+    fitted = params_from_dict(doc["params"])
+    np.testing.assert_allclose(GGX.to_vector(fitted), GGX.to_vector(truth), rtol=1e-6)
+    assert main(["render", str(path), "--params", str(out), "--out", str(tmp_path / "r"),
+                 "--quiet"]) == 0
+    rendered = pf.read_image(tmp_path / "r" / "image_1.exr")
+    np.testing.assert_allclose(rendered, images[1], atol=1e-5)  # EXR stores float32
+    assert main(["fit", str(path), "--model", "ggx", "--texture", "--quiet"]) == 2

@@ -5,6 +5,7 @@ from .._errors import InputError
 from ._base import AbstractReflectanceModel as AbstractReflectanceModel
 from ._ggx import GGX as GGX
 from ._ggx import GGXParams as GGXParams
+from ._render import render_model as render_model
 
 _TABLE = {model.name: model for model in (GGX(),)}
 MODELS = tuple(_TABLE)
@@ -16,3 +17,8 @@ def get_model(name: str) -> AbstractReflectanceModel:
         raise InputError(f"unknown model {name!r}; choose one of {', '.join(MODELS)}",
                          field="model")
     return _TABLE[name]
+
+
+def model_of(params) -> AbstractReflectanceModel | None:
+    """The protocol model whose parameter type `params` is, or None."""
+    return next((m for m in _TABLE.values() if isinstance(params, m.params_type)), None)

@@ -67,6 +67,10 @@ class GGXParams(eqx.Module):
     def num_lights(self) -> int:
         return self.IL.shape[0]
 
+    def to_dict(self) -> dict:
+        """The parameter JSON, `"model": "ggx"` included."""
+        return GGX().to_dict(self)
+
 
 def _check(params: GGXParams) -> None:
     for name, low, high in (("base_color", 0, 1), ("roughness", 1e-6, 1), ("metallic", 0, 1),
