@@ -249,15 +249,21 @@ def fit_model(scene: Scene, images, *, model: str, lights=None, known=None,
                             for i, n in zip(np.flatnonzero(at_bound),
                                             np.asarray(spec.names(num_lights))[at_bound]))
     covariance = np.zeros((free.size, free.size))
-    covariance[np.ix_(free, free)], _ = _covariance(np.asarray(jtj, dtype=float), ssr, used,
-                                                    phi, free,
-                                                    null_tolerance(data.observed.dtype))
+    jtj = np.asarray(jtj, dtype=float)
+    finite = bool(np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj)) and np.isfinite(ssr))
+    if finite:
+        covariance[np.ix_(free, free)], _ = _covariance(jtj, ssr, used, phi, free,
+                                                        null_tolerance(data.observed.dtype))
+    else:  # reported, not raised: nothing about the parameters is known then
+        covariance[np.ix_(free, free)] = np.inf
     names = spec.names(num_lights)
     err = np.sqrt(np.clip(np.diag(covariance), 0, None))
     err[np.diag(covariance) == np.inf] = np.inf
     undetermined = tuple(n for n, e in zip(names, err) if not np.isfinite(e))
-    converged = bool(result == optx.RESULTS.successful)
+    converged = bool(result == optx.RESULTS.successful) and finite
     warnings = _left_out_notes(counts) + _bound_notes(spec, phi, free, num_lights)
+    if not finite:
+        warnings.append("the solver produced non-finite values: the fit failed")
     if not converged:
         warnings.append(f"the solver did not converge ({_result_message(result)})")
     if undetermined:
