@@ -76,8 +76,7 @@ def _check(params: GGXParams) -> None:
     for name, low, high in (("base_color", 0, 1), ("roughness", 1e-6, 1), ("metallic", 0, 1),
                             ("ra", 0, np.inf), ("Ia", 0, np.inf), ("IL", 0, np.inf)):
         value = np.asarray(getattr(params, name))
-        if not np.all(np.isfinite(np.clip(value, None, 1e300))) or np.any(value < low) or \
-                np.any(value > high):
+        if not np.all(np.isfinite(value)) or np.any(value < low) or np.any(value > high):
             raise InputError(f"expected values in [{low:g}, {high:g}], got "
                              f"{np.round(value, 6).tolist()}", field=name)
 
