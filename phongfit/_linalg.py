@@ -5,7 +5,7 @@ jaxlib's LAPACK kernels split a *batched* decomposition across XLA's intra-op th
 many batched decompositions run at once as the pool has threads (two independent
 `eigh` calls on a 2-core machine, as in the golden-section start), every worker waits on
 work that only a worker could run, and the process hangs with all threads idle in
-`BlockingCounter::Wait` (seen with jax 0.10.2; gdb stacks in experiments/README.md). One
+`BlockingCounter::Wait` (jax 0.10.2; the stacks: experiments/09_batched_eigh_hang.py). One
 matrix per call never enters that path, so `eigh` here decomposes a batch one matrix after
 another, also when it is batched by `jax.vmap`.
 """
