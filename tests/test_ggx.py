@@ -139,8 +139,11 @@ def test_ambient_gauge_with_nothing_known_but_one_light():
     np.testing.assert_allclose(result.params.Ia, 1.0)
     np.testing.assert_allclose(result.params.ra * result.params.Ia, truth.ra * truth.Ia,
                                rtol=1e-6)
-    no_gauge = _recover(truth, {"IL": [[0.7, 0.7, 0.7], None, None]})
-    assert no_gauge.gauges  # the same pattern of known values: the same gauge
+    sc = scene()
+    no_gauge = fit_model(sc, render_model(truth, sc, model="ggx"), model="ggx", gauge=False,
+                         known={"IL": [[0.7, 0.7, 0.7], None, None]})
+    assert not no_gauge.gauges and not no_gauge.ok
+    assert {"Ia.r", "ra.r"} <= set(no_gauge.undetermined), no_gauge.undetermined
 
 
 def test_second_fit_of_the_same_shapes_does_not_compile_again():
