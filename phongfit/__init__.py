@@ -1,7 +1,10 @@
-"""phongfit: recover Phong material and lighting parameters from images of known geometry."""
+"""phongfit: recover material and lighting parameters (Phong, Strauss, GGX, ...) from images of
+known geometry."""
 
 import importlib.metadata
 
+from ._check import CheckReport as CheckReport
+from ._check import check as check
 from ._dataset import Dataset as Dataset
 from ._dataset import ImageEntry as ImageEntry
 from ._dataset import load_dataset as load_dataset
@@ -15,13 +18,9 @@ from ._identify import Identifiability as Identifiability
 from ._imageio import read_image as read_image
 from ._imageio import write_image as write_image
 from ._information import cramer_rao_bound as cramer_rao_bound
-from ._model_fit import ModelResult as ModelResult
-from ._model_fit import fit_model as fit_model
-from ._models import MODELS as MODELS
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
 from ._render import render as render
-from ._render import shade as shade
 from ._scene import DirectionalLight as DirectionalLight
 from ._scene import DistantCamera as DistantCamera
 from ._scene import EyeCamera as EyeCamera
@@ -33,13 +32,13 @@ from ._select import select_model as select_model
 from ._srgb import srgb_decode as srgb_decode
 from ._srgb import srgb_encode as srgb_encode
 from ._strauss import StraussParams as StraussParams
-from ._strauss import render_strauss as render_strauss
-from ._strauss_fit import StraussResult as StraussResult
-from ._strauss_fit import fit_strauss as fit_strauss
 from ._texture import TexturedResult as TexturedResult
 from ._texture import fit_textured as fit_textured
+from .models import MODELS as MODELS
+from .models import AbstractReflectanceModel as AbstractReflectanceModel
 from .models import GGXParams as GGXParams
-from .models import render_model as render_model
+from .models import get_model as get_model
+from .models._phong import shade as shade
 
 try:
     __version__ = importlib.metadata.version("phongfit")

@@ -14,8 +14,7 @@ import time
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from ._models import MODELS
-from .models import MODELS as PROTOCOL_MODELS
+from .models import MODELS, get_model
 
 EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -106,11 +105,9 @@ class _Progress:
 def _summary(result, truth=None) -> str:
     import numpy as np
 
-    from ._dispatch import params_vector
-
     rows = result.table()
     same_kind = truth is not None and type(truth) is type(result.params)
-    true = np.asarray(params_vector(truth)) if same_kind else None
+    true = np.asarray(get_model(result.model).to_vector(truth)) if same_kind else None
     lines = [f"{'parameter':<10} {'estimate':>12} {'± stderr':>12}"
              + (f" {'truth':>12}" if true is not None else "")]
     for i, (name, value, err) in enumerate(rows):
@@ -149,29 +146,19 @@ def run_fit(args) -> int:
     watch = not args.quiet or args.plot
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     choice = None
-    if args.texture and args.model in ("auto", "strauss", *PROTOCOL_MODELS):
-        raise phongfit.InputError(f"--texture fits the Phong family only (one of "
-                                  f"{', '.join(MODELS)}), not --model {args.model}",
+    if args.texture and (args.model == "auto" or get_model(args.model).linear_diffuse is None):
+        textured = [m for m in MODELS if get_model(m).linear_diffuse is not None]
+        raise phongfit.InputError(f"--texture needs a model whose diffuse term is linear in one "
+                                  f"colour ({', '.join(textured)}), not --model {args.model}",
                                   field="--model")
     if args.model == "auto":
-        choice = phongfit.select_model(dataset, candidates=(*MODELS, "strauss"), **options)
+        choice = phongfit.select_model(dataset, **options)
         result = choice.best
     elif args.texture:
         result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
                                        lights=[e.lights for e in dataset.images],
                                        known=merge_known(dataset.known, options["known"]),
                                        model=args.model, gauge=options["gauge"])
-    elif args.model in PROTOCOL_MODELS:
-        result = phongfit.fit_model(dataset.scene, [e.pixels for e in dataset.images],
-                                    model=args.model, lights=[e.lights for e in dataset.images],
-                                    known=merge_known(dataset.known, options["known"]),
-                                    gauge=options["gauge"], solver=args.solver)
-    elif args.model == "strauss":
-        # Only the light intensities mean the same in both models.
-        known = {k: v for k, v in merge_known(dataset.known, options["known"]).items()
-                 if k in ("Ia", "IL")}
-        result = phongfit.fit_strauss(dataset.scene, [e.pixels for e in dataset.images],
-                                      lights=[e.lights for e in dataset.images], known=known)
     else:
         result = phongfit.fit(dataset, model=args.model, callback=progress if watch else None,
                               **options)
@@ -210,8 +197,8 @@ def run_fit(args) -> int:
 def run_render(args) -> int:
     import phongfit
 
-    from ._dispatch import params_from_dict, render_any
     from ._imageio import write_image
+    from .models import params_from_dict
 
     dataset = phongfit.load_dataset(args.dataset)
     params_path = Path(args.params)
@@ -223,13 +210,13 @@ def run_render(args) -> int:
         raise phongfit.InputError(f"not valid JSON ({error})", file=str(params_path)) from None
     values = doc.get("params", doc) if isinstance(doc, dict) else doc
     params = params_from_dict(values, source=str(params_path))
-    model = args.model or (values.get("model") if isinstance(values, dict) else None) or "phong"
+    model = args.model or get_model(values.get("model", "phong")).name
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
-        image = render_any(params, dataset.scene, lights=entry.lights, model=model)
+        image = phongfit.render(params, dataset.scene, lights=entry.lights, model=model)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
@@ -249,33 +236,20 @@ def _source_bits(path: Path):
 
 
 def run_check(args) -> int:
-    import jax.numpy as jnp
     import numpy as np
 
     import phongfit
 
-    from ._fit import _fit_data, _lights_per_image
-    from ._identify import analyse
-    from ._known import merge_known, parse_known
-    from ._solve import start_normal_matrix
-
     dataset = phongfit.load_dataset(args.dataset)
     scene = dataset.scene
-    known = merge_known(dataset.known, _parse_known(args.known))
-    values, free = parse_known(known, scene.num_lights)
-    lights_on = _lights_per_image([e.lights for e in dataset.images], len(dataset.images),
-                                  scene.num_lights)
-    data, start_data, counts, _ = _fit_data(scene, [e.pixels for e in dataset.images],
-                                            lights_on, values, free, None, 1.0)
-    phi0, jtj = start_normal_matrix(data, start_data)
-    tol = 1e-7 if data.observed.dtype == jnp.float64 else 1e-3
-    report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free, lights_on.any(0), tol=tol,
-                        gauge=True)
+    checked = phongfit.check(dataset, model=args.model, known=_parse_known(args.known))
+    counts = checked.pixels
     print(f"dataset {dataset.path}: {len(dataset.images)} image(s), {scene.num_lights} "
           f"light(s), {int(np.asarray(scene.gbuffer.mask).sum())} masked pixels "
           f"({counts['saturated']} saturated, {counts['nonfinite']} non-finite)")
-    fitted = [n for n, f in zip(phongfit.param_names(scene.num_lights), free) if f]
-    print(f"to fit: {len(fitted)} values; known: {sorted(known) or 'nothing'}")
+    print(f"model {checked.model}: to fit: {len(checked.fitted)} values; known: "
+          f"{list(checked.known) or 'nothing'}")
+    report = checked.identifiability
     for gauge in report.gauges:
         print(f"gauge needed: {gauge}")
     for message in report.messages:
@@ -319,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
     fit.add_argument("--model", default="phong",
-                     choices=[*MODELS, "strauss", *PROTOCOL_MODELS, "auto"],
+                     choices=[*MODELS, "auto"],
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--texture", action="store_true",
@@ -338,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("dataset")
     render.add_argument("--params", required=True, help="parameter JSON (or a result JSON)")
     render.add_argument("--out", required=True, help="output folder")
-    render.add_argument("--model", choices=[*MODELS, "strauss", *PROTOCOL_MODELS],
+    render.add_argument("--model", choices=list(MODELS),
                         help="reflectance model (default: the parameter file's, else phong)")
     render.add_argument("--format", choices=["png", "tif", "exr", "npy"])
     render.add_argument("--encoding", choices=["srgb", "linear"])
@@ -346,7 +320,10 @@ def build_parser() -> argparse.ArgumentParser:
     render.set_defaults(run=run_render)
     check = commands.add_parser("check", help="validate a dataset; say what it determines")
     check.add_argument("dataset")
-    check.add_argument("--known", action="append", metavar="KEY=VALUE")
+    check.add_argument("--known", action="append", metavar="KEY=VALUE",
+                       help="a known value, as for fit")
+    check.add_argument("--model", default="phong", choices=list(MODELS),
+                       help="reflectance model to check for (default: phong)")
     check.set_defaults(run=run_check)
     for plugin in entry_points(group="phongfit.commands"):
         plugin.load()(commands)

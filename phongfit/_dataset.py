@@ -11,13 +11,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ._dispatch import params_from_dict
 from ._errors import InputError
 from ._imageio import FORMATS, read_image, write_image
 from ._known import parse_known
 from ._params import PhongParams
-from ._render import lights_on_vector
-from ._scene import DirectionalLight, DistantCamera, EyeCamera, GBuffer, PointLight, Scene
+from ._scene import (
+    DirectionalLight,
+    DistantCamera,
+    EyeCamera,
+    GBuffer,
+    PointLight,
+    Scene,
+    lights_on_vector,
+)
+from .models import params_from_dict
 
 SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
               "model"}

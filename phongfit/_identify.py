@@ -1,13 +1,14 @@
 """What the data can tell: null directions of the Jacobian at the solution, and gauges.
 
 The singular values of J D (D: each parameter's scale) say which combinations of parameters
-the images do not constrain. Two such directions are structural and have a documented gauge:
+the images do not constrain. Some are structural, and the model names them with a gauge
+(`AbstractReflectanceModel.gauge_candidates`), for example:
 
 - `Ia * ra`: only the product of ambient intensity and coefficient shows, per channel.
   Gauge: Ia = 1 (ra then reports Ia * ra).
-- `IL * (rd, rs)`: with no light intensity known, scaling every IL by beta per channel and
-  rd, rs by 1 / beta changes nothing. Gauge: IL of the first light that is on = 1 (rd, rs
-  and the other IL then report values relative to it).
+- Phong's `IL * (rd, rs)`: with no light intensity known, scaling every IL by beta per
+  channel and rd, rs by 1 / beta changes nothing. Gauge: IL of the first light that is on = 1
+  (rd, rs and the other IL then report values relative to it).
 
 Any other null direction (a highlight that no pixel sees leaves rs and h free; a light that
 is on in no image leaves its IL free) has no gauge: its parameters are reported undetermined,
@@ -20,15 +21,13 @@ import dataclasses
 
 import numpy as np
 
-from ._params import CHANNELS, param_names
-
 _SCALE_FLOOR = 1e-3
+_COMPONENT = 0.2
 
 
 def null_tolerance(dtype) -> float:
     """Singular values below this fraction of the largest count as zero, by precision."""
     return 1e-7 if np.dtype(dtype) == np.float64 else 1e-3
-_COMPONENT = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,56 +65,31 @@ def _null_space(jtj: np.ndarray, phi: np.ndarray, free: np.ndarray, tol: float):
     return singular, vectors[:, null], scaled
 
 
-def _gauge_candidates(free: np.ndarray, lights_used: np.ndarray):
-    """Structural null directions (in log-parameter coordinates) with their gauges."""
-    num_lights = lights_used.size
-    candidates = []
-    for c, channel in enumerate(CHANNELS):
-        ia, ra = 10 + c, c
-        if free[ia] and free[ra]:
-            direction = np.zeros(free.size)
-            direction[ia], direction[ra] = 1, -1
-            candidates.append(("ambient", c, direction,
-                               f"Ia.{channel} = 1: only Ia*ra is determined in channel "
-                               f"{channel}; ra.{channel} reports Ia*ra (make Ia or ra known "
-                               f"to separate them)"))
-        lights = [13 + 3 * k + c for k in range(num_lights) if lights_used[k]]
-        if lights and all(free[i] for i in lights) and (free[3 + c] or free[6 + c]):
-            direction = np.zeros(free.size)
-            direction[lights] = 1
-            direction[[i for i in (3 + c, 6 + c) if free[i]]] = -1
-            first = int(np.argmax(lights_used))
-            candidates.append(("lights", c, direction,
-                               f"IL[{first}].{channel} = 1: no light intensity is known, so "
-                               f"only IL*rd and IL*rs are determined in channel {channel}; "
-                               f"rd, rs and IL report values relative to IL[{first}] "
-                               f"(make one IL known to fix the scale)"))
-    return candidates
-
-
-def analyse(jtj, phi, free, lights_used, *, tol: float, gauge: bool):
-    """`(identifiability, gauges)`: the report, and the gauges to apply as
-    `(kind, channel)` pairs."""
+def analyse(jtj, phi, free, *, names, candidates, lights_used, highlight_fields=(),
+            tol: float, gauge: bool):
+    """`(identifiability, gauges)`: the report, and the model's gauge candidates
+    (`phongfit.models.Gauge`) that are null directions here, to apply."""
     jtj, phi, free = np.asarray(jtj, float), np.asarray(phi, float), np.asarray(free)
     lights_used = np.asarray(lights_used, bool)
-    names = np.asarray(param_names(lights_used.size))
+    names = np.asarray(names)
     singular, null, scaled = _null_space(jtj, phi, free, tol)
     free_index = np.flatnonzero(free)
     threshold = tol * max(singular[0], np.finfo(float).tiny)
     applied, sentences, gauge_vectors = [], [], []
-    for kind, channel, direction, sentence in _gauge_candidates(free, lights_used):
-        vector = direction[free_index]
+    for candidate in candidates:
+        vector = candidate.direction[free_index].astype(float)
         vector /= np.linalg.norm(vector)
         if np.sqrt(max(vector @ scaled @ vector, 0)) <= threshold:
             gauge_vectors.append(vector)
             if gauge:
-                applied.append((kind, channel))
-                sentences.append(sentence)
+                applied.append(candidate)
+                sentences.append(candidate.sentence)
     remaining = null
     if gauge and gauge_vectors:
         basis, _ = np.linalg.qr(np.stack(gauge_vectors, axis=1))
         remaining = null - basis @ (basis.T @ null)
-    undetermined, messages = _describe(remaining, names[free_index], lights_used)
+    undetermined, messages = _describe(remaining, names[free_index], lights_used,
+                                       highlight_fields)
     if not gauge:
         for vector in gauge_vectors:
             involved = [str(n) for n, v in zip(names[free_index], vector) if abs(v) > 1e-9]
@@ -127,7 +101,7 @@ def analyse(jtj, phi, free, lights_used, *, tol: float, gauge: bool):
     return report, applied
 
 
-def _describe(null: np.ndarray, names: np.ndarray, lights_used):
+def _describe(null: np.ndarray, names: np.ndarray, lights_used, highlight_fields):
     if null.size == 0:
         return [], []
     u, s, _ = np.linalg.svd(null, full_matrices=False)
@@ -141,33 +115,29 @@ def _describe(null: np.ndarray, names: np.ndarray, lights_used):
     if unused:
         messages.append(f"light(s) {unused} are on in no image: their IL cannot be "
                         "determined (make them known, or add an image with them on)")
-    if any(n.startswith(("rs", "h")) for n in involved):
-        messages.append("rs and h are not determined: no pixel shows a highlight (make rs "
-                        "and h known, or add a view or light that shows one)")
+    shape = " and ".join(highlight_fields)
+    if highlight_fields and any(n.split(".")[0] in highlight_fields for n in involved):
+        messages.append(f"{shape} are not determined: they show mostly in the highlight, "
+                        f"and no pixel shows one (make {shape} known, or add a view or "
+                        "light that shows one)")
     if not messages:
         messages.append("not determined by the data: " + ", ".join(involved)
                         + "; make one of them known")
     return involved, messages
 
 
-def apply_gauges(phi: np.ndarray, applied, lights_used) -> np.ndarray:
-    """The same rendered images, in the gauge: see the module docstring."""
+def apply_gauges(phi: np.ndarray, applied) -> np.ndarray:
+    """The same rendered images, in the gauge: each applied `Gauge` moves `phi` along its
+    direction (in log coordinates) until its entry is 1."""
     phi = np.array(phi, dtype=float)
-    first = int(np.argmax(lights_used))
-    for kind, c in applied:
-        if kind == "ambient":
-            phi[c] *= phi[10 + c]
-            phi[10 + c] = 1.0
-        else:
-            beta = phi[13 + 3 * first + c]
-            phi[13 + c :: 3] /= beta
-            phi[3 + c] *= beta
-            phi[6 + c] *= beta
+    for gauge in applied:
+        if phi[gauge.fixes] > 0:
+            t = -np.log(phi[gauge.fixes]) / gauge.direction[gauge.fixes]
+            phi = phi * np.exp(t * gauge.direction)
+            phi[gauge.fixes] = 1.0
     return phi
 
 
-def gauge_fixed(applied, lights_used) -> list[int]:
+def gauge_fixed(applied) -> list[int]:
     """Indices of the parameters that the gauges fix."""
-    first = int(np.argmax(lights_used))
-    return [10 + c if kind == "ambient" else 13 + 3 * first + c for kind, c in applied]
-
+    return [gauge.fixes for gauge in applied]

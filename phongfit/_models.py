@@ -17,12 +17,12 @@ import jax.numpy as jnp
 
 from ._errors import InputError
 
-MODELS = ("phong", "blinn-phong", "normalized-phong")
+LOBES = ("phong", "blinn-phong", "normalized-phong")
 
 
 def check_model(name: str) -> str:
-    if name not in MODELS:
-        raise InputError(f"unknown model {name!r}; choose one of {', '.join(MODELS)}",
+    if name not in LOBES:
+        raise InputError(f"unknown model {name!r}; choose one of {', '.join(LOBES)}",
                          field="model")
     return name
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -52,6 +54,8 @@ class PhongParams(eqx.Module):
     - `Ia`: the ambient RGB intensity (>= 0), or a grey number.
     - `IL`: one RGB intensity (>= 0) per light, shape `(M, 3)`; entries may be grey numbers.
     """
+
+    SCALARS: ClassVar[tuple[str, ...]] = ("h",)
 
     ra: RGB
     rd: RGB

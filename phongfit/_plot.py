@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._dispatch import render_any
 from ._imageio import _atomic_write
+from ._render import render
 from ._srgb import srgb_encode
 
 
@@ -22,8 +22,9 @@ def fit_figure(dataset, result, losses, path) -> None:
     fig, axes = plt.subplots(rows + 1, 3, figsize=(9, 3 * (rows + 1)), squeeze=False)
     mask = np.asarray(dataset.scene.gbuffer.mask)
     for i, entry in enumerate(dataset.images):
-        fitted = np.asarray(render_any(result.params, dataset.scene, lights=entry.lights,
-                                       model=result.model))
+        # A textured fit is drawn with its albedo: the global rd is only its mean.
+        fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights,
+                                   model=result.model, albedo=getattr(result, "albedo", None)))
         residual = np.where(mask[..., None], entry.pixels - fitted, 0).mean(-1)
         limit = max(np.abs(residual).max(), 1e-12)
         for ax, image, title in ((axes[i, 0], srgb_encode(np.clip(entry.pixels, 0, 1)),

@@ -200,3 +200,17 @@ class Scene(eqx.Module):
     @property
     def num_lights(self) -> int:
         return len(self.lights)
+
+
+def lights_on_vector(lights, num_lights: int) -> np.ndarray:
+    """A 0/1 vector of the lights that are on, from indices (None: all)."""
+    on = np.zeros(num_lights)
+    if lights is None:
+        on[:] = 1
+        return on
+    for k in lights:
+        if not isinstance(k, int | np.integer) or isinstance(k, bool) or not 0 <= k < num_lights:
+            raise InputError(f"light index {k!r} is out of range: the scene has {num_lights} "
+                             f"lights (0 to {num_lights - 1})", field="lights")
+        on[k] = 1
+    return on

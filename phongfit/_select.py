@@ -6,18 +6,17 @@ import dataclasses
 
 import numpy as np
 
-from ._dispatch import render_any
 from ._fit import FitResult, fit
 from ._known import merge_known
-from ._models import MODELS
-from ._strauss_fit import StraussResult, fit_strauss
+from ._render import render
+from .models import MODELS, get_model
 
 
 @dataclasses.dataclass(frozen=True)
 class ModelChoice:
     """The outcome of `select_model`.
 
-    - `best`: the chosen model's `FitResult` (or `StraussResult`), fitted on every image.
+    - `best`: the chosen model's `FitResult`, fitted on every image.
     - `criterion`: `"held-out rmse"` (several images: each candidate is fitted without the last
       image and scored on it) or `"bic"` (one image: n log(SSR/n) + p log n).
     - `scores`: per candidate, `{"model", "score", "rmse", "converged"}`, best first.
@@ -35,9 +34,11 @@ class ModelChoice:
 def select_model(scene, images=None, *, lights=None, candidates=MODELS, **options) -> ModelChoice:
     """Fit each of `candidates` and choose by held-out error, or BIC with one image.
 
-    Takes the arguments of `fit` (a `Scene` with images, or a `Dataset`); `candidates` may also
-    name `"strauss"` (fitted by `fit_strauss`, with the known Ia and IL). Ties keep the earlier
-    candidate (Phong and normalised Phong are the same family up to rs's scale, so they tie)."""
+    Takes the arguments of `fit` (a `Scene` with images, or a `Dataset`); `candidates` are
+    names from `phongfit.MODELS` (default: all). Each is given the known values that are its
+    own parameters (the light intensities mean the same in every model; a Phong `rd` says
+    nothing of a GGX `base_color`). Ties keep the earlier candidate (Phong and normalised
+    Phong are the same family up to rs's scale, so they tie)."""
     if images is None and hasattr(scene, "images"):
         dataset = scene
         scene = dataset.scene
@@ -55,8 +56,8 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
         full = _fit(model, scene, images, lights, options)
         if len(images) > 1:
             train = _fit(model, scene, images[:-1], lights[:-1], options)
-            predicted = np.asarray(render_any(train.params, scene, lights=lights[-1],
-                                              model=model))
+            predicted = np.asarray(render(train.params, scene, lights=lights[-1],
+                                          model=model))
             observed = np.asarray(images[-1])
             usable = mask & np.all(np.isfinite(observed) & (observed < 1), axis=-1)
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
@@ -73,17 +74,14 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
 
 
 def _fit(model, scene, images, lights, options):
-    if model == "strauss":
-        known = {k: v for k, v in (options.get("known") or {}).items() if k in ("Ia", "IL")}
-        return fit_strauss(scene, images, lights=lights, known=known)
-    return fit(scene, images, lights=lights, model=model, **options)
+    fields = get_model(model).fields()
+    known = {k: v for k, v in (options.get("known") or {}).items() if k in fields}
+    return fit(scene, images, lights=lights, model=model, **{**options, "known": known})
 
 
 def _counts(result) -> tuple[int, int]:
     """(values used, parameters fitted) of a fit."""
-    if isinstance(result, StraussResult):
-        return result.values_used, result.fitted
-    return result.pixels["used"] * 3, int(np.sum(np.diag(result.covariance) > 0))
+    return result.pixels["values_used"], int(np.sum(np.diag(result.covariance) > 0))
 
 
 def _rounded(score: float) -> float:

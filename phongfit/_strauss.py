@@ -24,6 +24,8 @@ The `min(1, .)` of rj is kept as Strauss wrote it; its kink is met only when rj 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -32,16 +34,16 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 from ._params import _check_range, _rgb
-from ._render import lights_on_vector
 from ._scene import DistantCamera, PointLight, Scene
 
 KF, KS, KJ = 1.12, 1.01, 0.1
-NAMES = ("c.r", "c.g", "c.b", "s", "m", "t", "Ia.r", "Ia.g", "Ia.b")
 
 
 class StraussParams(eqx.Module):
     """Strauss's surface colour `c` (RGB in [0, 1]), smoothness `s` in [0, 1), metalness `m`
     and transparency `t` in [0, 1], with the ambient `Ia` and per-light `IL` intensities."""
+
+    SCALARS: ClassVar[tuple[str, ...]] = ("s", "m", "t")
 
     c: RGB
     s: Scalar
@@ -70,23 +72,10 @@ class StraussParams(eqx.Module):
         self.s, self.m, self.t = (jnp.asarray(float(v), dtype) for v in (s, m, t))
 
     def to_dict(self) -> dict:
-        floats = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
-        return {"model": "strauss", "c": floats(self.c), "s": float(self.s),
-                "m": float(self.m), "t": float(self.t), "Ia": floats(self.Ia),
-                "IL": [floats(row) for row in self.IL]}
+        """The parameter JSON, `"model": "strauss"` included."""
+        from .models import get_model
 
-    @classmethod
-    def from_dict(cls, data: dict, *, source: str | None = None) -> StraussParams:
-        """Strauss parameters from their JSON (what `to_dict` writes)."""
-        missing = [k for k in ("c", "s", "m", "t", "Ia", "IL") if k not in data]
-        if missing:
-            raise InputError(f"missing {', '.join(missing)} for the Strauss model",
-                             file=source)
-        try:
-            return cls(data["c"], data["s"], data["m"], data["t"], data["Ia"],
-                                 data["IL"])
-        except InputError as error:
-            raise InputError(error.message, file=source, field=error.field) from None
+        return get_model("strauss").to_dict(self)
 
 
 def _fresnel(x):
@@ -160,30 +149,3 @@ def strauss_shade(params: StraussParams, geometry: StraussGeometry, lights_on):
     diffuse = jnp.einsum("pk,ikc->ipc", geometry.n_dot_l, weights) * d * rd * params.c
     specular = jnp.einsum("pk,pkc,ikc->ipc", lobe, spec_colour, weights)
     return params.Ia * rd * params.c + diffuse + specular
-
-
-@eqx.filter_jit
-def _render_strauss(params, scene, lights_on):
-    height, width = scene.gbuffer.shape
-    geometry = strauss_geometry(scene, jnp.arange(height * width),
-                                scene.gbuffer.mask.reshape(-1))
-    colour = strauss_shade(params, geometry, lights_on[None])[0]
-    return jnp.where(geometry.valid[:, None], colour, 0).reshape(height, width, 3)
-
-
-def render_strauss(params: StraussParams, scene: Scene, *, lights=None):
-    """Render the Strauss model over the scene's G-buffer: a linear `(H, W, 3)` image."""
-    on = lights_on_vector(lights, scene.num_lights)
-    return _render_strauss(params, scene, jnp.asarray(on, params.IL.dtype))
-
-
-def names(num_lights: int) -> tuple[str, ...]:
-    return NAMES + tuple(f"IL[{k}].{c}" for k in range(num_lights) for c in "rgb")
-
-
-def to_vector(p: StraussParams):
-    return jnp.concatenate([p.c, p.s[None], p.m[None], p.t[None], p.Ia, p.IL.reshape(-1)])
-
-
-def from_vector(v) -> StraussParams:
-    return StraussParams(v[0:3], v[3], v[4], v[5], v[6:9], v[9:].reshape(-1, 3))

@@ -32,14 +32,16 @@ import optimistix as optx
 
 from ._custom_types import ChannelMajor, LightsOn, ParamVector
 from ._errors import InputError
-from ._fit import _as_images, _covariance, _fit_data, _left_out_notes, _lights_per_image
 from ._geometry import ShadingGeometry
 from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
-from ._known import parse_known
+from ._observe import as_images, lights_per_image, phong_data
 from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
+from ._report import covariance as covariance_of
+from ._report import left_out_notes
 from ._solve import default_tolerances, make_solver, solve_from
 from ._start import start
 from ._stats import FitData
+from .models import get_model
 
 RD = slice(3, 6)
 
@@ -282,18 +284,22 @@ def _spread(albedo_jac, covariance):
 
 
 def _problem(scene, images, lights, known, saturation, model="phong"):
-    """`(data, start_data, counts, values_used)` as `_fit_data` gives them (rd free), after
+    """`(data, start_data, counts, values_used)` as `phong_data` gives them (rd free), after
     checking what a textured fit needs."""
-    images = _as_images(images, scene.gbuffer.shape)
+    images = as_images(images, scene.gbuffer.shape)
     if len(images) < 2:
         raise InputError("a textured fit needs two or more images with different lights on: "
                          "with one, each pixel's rd absorbs the ambient term", field="images")
     known = dict(known or {})
     if known.get("rd") is not None:
         raise InputError("rd is the texture being fitted; it cannot be known", field="known")
-    lights_on = _lights_per_image(lights, len(images), scene.num_lights)
-    values, free = parse_known(known, scene.num_lights)
-    return _fit_data(scene, images, lights_on, values, free, None, saturation, model)
+    lights_on = lights_per_image(lights, len(images), scene.num_lights)
+    spec = get_model(model)
+    if spec.linear_diffuse != "rd":
+        raise InputError(f"a texture replaces a diffuse colour the model is linear in; the "
+                         f"{model} model has none that this fit can eliminate", field="model")
+    values, free = spec.parse_known(known, scene.num_lights)
+    return phong_data(scene, images, lights_on, values, free, None, saturation, model)
 
 
 def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong",
@@ -318,15 +324,18 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
     lights_used = np.asarray(data.lights_on).any(axis=0)
     tol = null_tolerance(data.observed.dtype)
     phi = np.asarray(phi, dtype=float)
-    report, applied = analyse(np.asarray(at_phi[0]), phi, np.asarray(textured.free),
-                              lights_used, tol=tol, gauge=gauge)
+    spec, free = get_model(model), np.asarray(textured.free)
+    report, applied = analyse(
+        np.asarray(at_phi[0]), phi, free, names=spec.names(scene.num_lights),
+        candidates=spec.gauge_candidates(free, scene.num_lights, lights_used),
+        lights_used=lights_used, highlight_fields=spec.highlight_fields, tol=tol, gauge=gauge)
     if applied:  # the same images in the gauge; the albedo follows the rd scale
-        phi = apply_gauges(phi, applied, lights_used)
+        phi = apply_gauges(phi, applied)
         at_phi = _at(jnp.asarray(phi, data.observed.dtype), textured)
-    fitted = np.asarray(textured.free).copy()
-    fitted[gauge_fixed(applied, lights_used)] = False
+    fitted = free.copy()
+    fitted[gauge_fixed(applied)] = False
     params, albedo, albedo_err, errors, rmse = _estimates(phi, at_phi, fitted, used, tol)
-    warnings = _left_out_notes(counts) + (["the solver did not converge"] if not converged
+    warnings = left_out_notes(counts) + (["the solver did not converge"] if not converged
                                           else []) + list(report.messages)
     names = param_names(scene.num_lights)
     return TexturedResult(
@@ -340,7 +349,7 @@ def _estimates(phi, at_phi, fitted, used: int, tol: float):
     jtj, ssr, albedo, den, albedo_jac = at_phi
     den, albedo, ssr = np.asarray(den), np.asarray(albedo), float(ssr)
     # Each albedo value some light reaches is one more fitted unknown.
-    cov_fitted, sigma2 = _covariance(np.asarray(jtj, dtype=float), ssr,
+    cov_fitted, sigma2 = covariance_of(np.asarray(jtj, dtype=float), ssr,
                                      used - int(np.sum(den > 0)), phi, fitted, tol)
     covariance = np.zeros((fitted.size, fitted.size))
     covariance[np.ix_(fitted, fitted)] = cov_fitted

@@ -46,3 +46,24 @@ def single_pixel_scene(normal, view_dir, lights, visibility=None):
 def relative_error(fitted, true):
     a, b = (np.asarray(pf._params.to_vector(p)) for p in (fitted, true))
     return np.abs(a - b) / np.abs(b)
+
+
+# One problem per model of the protocol (optimistix's helpers.py pattern): the truth, the
+# known values that leave every other parameter determined, and the lights on per image.
+# Every test of test_protocol.py runs over this table, so a new model gets them all by one
+# entry here.
+def _phong_case(name):
+    return (name, truth(), {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
+
+
+MODEL_CASES = (
+    _phong_case("phong"),
+    _phong_case("blinn-phong"),
+    _phong_case("normalized-phong"),
+    ("strauss", pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.0, 0.2, [1.0, 0.6, 0.5]),
+     {"Ia": 0.2, "IL": [1.0, None, None]}),
+    ("ggx", pf.GGXParams([0.8, 0.5, 0.3], 0.35, 0.4, [0.2, 0.15, 0.1], 0.3,
+                         [[0.7, 0.7, 0.7], [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]]),
+     {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]}),
+)
+MODEL_LIGHTS = ([0], [1, 2], [0, 1, 2])

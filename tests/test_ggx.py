@@ -1,6 +1,7 @@
-"""GGX (glTF 2.0 metallic-roughness) through the model protocol: shading pinned by the
-specification's formula written here in NumPy, gradients, the blockwise normal equations
-against a dense Jacobian, recovery, gauges, bounds and bad input."""
+"""GGX (glTF 2.0 metallic-roughness): shading pinned by the specification's formula written
+here in NumPy, recovery across metalness, the ambient gauge, bad input and the CLI. What every
+model shares (gradients, normal equations, no recompilation, float32) is in
+test_protocol.py."""
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +10,7 @@ import pytest
 from helpers import scene, single_pixel_scene
 
 import phongfit as pf
-from phongfit import _model_fit
-from phongfit._model_fit import fit_model
-from phongfit.models import GGXParams, get_model, render_model
+from phongfit.models import GGXParams, get_model, params_from_dict
 
 GGX = get_model("ggx")
 
@@ -59,7 +58,7 @@ def test_shading_matches_the_specification(point):
     values = dict(base_color=[0.8, 0.5, 0.2], roughness=roughness, metallic=metallic,
                   ra=[0.1, 0.2, 0.3], Ia=[0.5, 0.5, 0.5], IL=[[0.9, 0.8, 0.7]])
     sc = single_pixel_scene(_unit(n), _unit(v), [pf.DirectionalLight(_unit(light))])
-    shaded = np.asarray(render_model(GGXParams(**values), sc, model="ggx"))[0, 0]
+    shaded = np.asarray(pf.render(GGXParams(**values), sc))[0, 0]
     expected = reference(n, light, v, **{k: (np.asarray(x)[0] if k == "IL" else x)
                                      for k, x in values.items()})
     # D's denominator 1 - (N.H)^2 (1 - alpha^2) cancels to about alpha^2 at the peak, so
@@ -75,51 +74,11 @@ def _params(**changes):
     return GGXParams(**{**values, **changes})
 
 
-def test_gradients_match_finite_differences():
-    sc = scene(size=12)
-    terms = GGX.terms(sc, jnp.arange(144), jnp.asarray(np.asarray(sc.gbuffer.mask)).ravel())
-    on = jnp.ones((1, 3))
-    loss = lambda v: jnp.sum(jnp.sin(GGX.shade(GGX.from_vector(v, 3), terms, on)))  # noqa: E731
-    phi = GGX.to_vector(_params())
-    grad = jax.grad(loss)(phi)
-    step = 1e-6
-    for i in range(phi.size):
-        e = jnp.zeros_like(phi).at[i].set(step)
-        numeric = (loss(phi + e) - loss(phi - e)) / (2 * step)
-        assert abs(float(grad[i]) - float(numeric)) <= 1e-6 * max(1.0, abs(float(numeric))), i
-
-
-def test_blockwise_normal_equations_match_the_dense_jacobian(monkeypatch):
-    monkeypatch.setattr(_model_fit, "CHUNK", 128)  # several blocks at this size
-    sc = scene(size=24)
-    truth = _params()
-    lights = [[0], [1, 2]]
-    images = [render_model(truth, sc, model="ggx", lights=on) for on in lights]
-    rng = np.random.default_rng(0)
-    images = [np.asarray(im) + rng.normal(0, 0.01, im.shape) for im in images]
-    values, free = GGX.parse_known({"Ia": 0.3}, 3)
-    lights_on = np.array([[1, 0, 0], [0, 1, 1]], float)
-    data, _, _, _ = _model_fit._model_data(GGX, sc, images, lights_on, values, free, None)
-    assert data.observed.shape[1] > 2 * 128
-    phi = jnp.asarray(np.where(free, np.asarray(GGX.to_vector(truth)) * 1.05, values))
-    jtj, jtr, ssr = _model_fit.NormalEquations(GGX)(phi, data)
-
-    def residual(v):
-        shaded = GGX.shade(GGX.from_vector(v, 3), data.terms, data.lights_on)
-        return ((shaded - data.observed) * jnp.sqrt(data.weight)).ravel()
-
-    jac = jax.jacfwd(residual)(phi)[:, free]
-    r = residual(phi)
-    np.testing.assert_allclose(np.asarray(jtj)[np.ix_(free, free)], jac.T @ jac, rtol=1e-10)
-    np.testing.assert_allclose(np.asarray(jtr)[free], jac.T @ r, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
-
-
 def _recover(truth, known, lights=None):
     sc = scene()
     per_image = lights or [None]
-    images = [render_model(truth, sc, model="ggx", lights=on) for on in per_image]
-    return fit_model(sc, images, model="ggx", lights=per_image, known=known)
+    images = [pf.render(truth, sc, lights=on) for on in per_image]
+    return pf.fit(sc, images, model="ggx", lights=per_image, known=known)
 
 
 @pytest.mark.parametrize("metallic", [0.0, 0.3, 1.0])
@@ -129,35 +88,23 @@ def test_noise_free_recovery(metallic):
     assert result.ok, result.warnings
     fitted, true = (np.asarray(GGX.to_vector(p)) for p in (result.params, truth))
     np.testing.assert_allclose(fitted, true, rtol=1e-6, atol=1e-9)
-    assert np.all(np.isfinite(list(result.stderr.values())))
+    fitted_err = np.sqrt(np.diag(result.covariance))[np.diag(result.covariance) > 0]
+    assert fitted_err.size and np.all(np.isfinite(fitted_err))
 
 
 def test_ambient_gauge_with_nothing_known_but_one_light():
     truth = _params()
     result = _recover(truth, {"IL": [[0.7, 0.7, 0.7], None, None]})
-    assert result.ok and any(g.startswith("Ia = 1") for g in result.gauges), result.gauges
+    gauges = result.identifiability.gauges
+    assert result.ok and [g[:8] for g in gauges] == ["Ia.r = 1", "Ia.g = 1", "Ia.b = 1"], gauges
     np.testing.assert_allclose(result.params.Ia, 1.0)
     np.testing.assert_allclose(result.params.ra * result.params.Ia, truth.ra * truth.Ia,
                                rtol=1e-6)
     sc = scene()
-    no_gauge = fit_model(sc, render_model(truth, sc, model="ggx"), model="ggx", gauge=False,
-                         known={"IL": [[0.7, 0.7, 0.7], None, None]})
-    assert not no_gauge.gauges and not no_gauge.ok
+    no_gauge = pf.fit(sc, pf.render(truth, sc), model="ggx", gauge=False,
+                      known={"IL": [[0.7, 0.7, 0.7], None, None]})
+    assert not no_gauge.identifiability.gauges and not no_gauge.ok
     assert {"Ia.r", "ra.r"} <= set(no_gauge.undetermined), no_gauge.undetermined
-
-
-def test_second_fit_of_the_same_shapes_does_not_compile_again():
-    truth = _params()
-    known = {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]}
-    _recover(truth, known)
-    compiles = []
-    listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        _recover(_params(roughness=0.5, base_color=[0.3, 0.3, 0.6]), known)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    assert not [e for e in compiles if "compil" in e and "backend" in e], compiles
 
 
 @pytest.mark.parametrize("known, field", [({"h": 3.0}, "known"),
@@ -184,11 +131,10 @@ def test_cli_fits_and_renders_ggx(tmp_path):
     import json
 
     from phongfit._cli import main
-    from phongfit._dispatch import params_from_dict
 
     sc, truth = scene(size=24), _params()
     lights = [[0], [1], [2]]
-    images = [np.asarray(render_model(truth, sc, model="ggx", lights=on)) for on in lights]
+    images = [np.asarray(pf.render(truth, sc, lights=on)) for on in lights]
     path = pf.save_dataset(tmp_path / "d", sc, images, lights=lights, files=[
         f"image_{i}.exr" for i in range(3)], known={"Ia": 0.3, "IL": [[0.7] * 3, None, None]},
                            truth=truth)

@@ -51,9 +51,10 @@ def test_no_fit_binds_a_batched_eigh(monkeypatch):
     params = truth()
     images = [pf.render(params, sc, lights=[k]) for k in range(3)]
     lights = [[0], [1], [2]]
-    pf.fit(sc, images, lights=lights, known={"Ia": 0.3})
+    for model in pf.MODELS:
+        pf.fit(sc, images, lights=lights, model=model,
+               known={"Ia": 0.3} if model != "strauss" else None)
     pf.fit_textured(sc, images, lights=lights, known={"Ia": 0.3})
-    pf.fit_strauss(sc, images, lights=lights)
     assert shapes, "no eigh was traced: the recorder is not hooked in"
     assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {sorted(set(shapes))}"
 

@@ -254,8 +254,8 @@ import numpy as np
 import data_synth as ds, phongfit as pf
 sc = ds.make_scene("sphere", size=32, num_lights=3, seed=1).phongfit_scene()
 truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0, 0.6, 0.5])
-r = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)),
-                   known={"Ia": 0.2, "IL": [1.0, None, None]})
+r = pf.fit(sc, np.asarray(pf.render(truth, sc)), model="strauss",
+         known={"Ia": 0.2, "IL": [1.0, None, None]})
 assert str(r.params.c.dtype) == "float32" and r.ok
 print(float(r.params.s), float(r.params.m))
 lights = [[0], [1], [2], [0, 1, 2]]

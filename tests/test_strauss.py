@@ -9,8 +9,9 @@ from test_gradients import finite_difference
 
 import phongfit as pf
 from phongfit._strauss import _fresnel, _shadow
-from phongfit._strauss import from_vector as _from_vector
-from phongfit._strauss import to_vector as _to_vector
+
+STRAUSS = pf.get_model("strauss")
+_to_vector = STRAUSS.to_vector
 
 KNOWN = {"Ia": 0.2, "IL": [1.0, None, None]}
 
@@ -30,7 +31,7 @@ def test_rough_dielectric_at_normal_incidence_is_lambertian():
     # s = m = t = 0: rd = 1, d = 1, rn = 0 and F(0) = 0, so rj = 0: ambient + diffuse only.
     p = pf.StraussParams([0.5, 0.4, 0.3], 0.0, 0.0, 0.0, 0.2, [[0.8, 0.8, 0.8]])
     sc = single_pixel_scene([0, 0, 1], [0, 0, 1], [pf.DirectionalLight([0, 0, 1])])
-    out = np.asarray(pf.render_strauss(p, sc))[0, 0]
+    out = np.asarray(pf.render(p, sc))[0, 0]
     np.testing.assert_allclose(out, np.multiply([0.5, 0.4, 0.3], 0.2 + 0.8), rtol=1e-12)
 
 
@@ -42,7 +43,7 @@ def test_metal_highlight_takes_the_surface_colour_plastic_stays_white():
 
     def specular(m):
         lit = pf.StraussParams(colour, 0.7, m, 0.0, 0.0, [[1.0, 1.0, 1.0]])
-        out = np.asarray(pf.render_strauss(lit, sc))[0, 0]
+        out = np.asarray(pf.render(lit, sc))[0, 0]
         diffuse = (1 - 0.7**3) * (1 - 0.7 * m) * np.cos(theta) * np.asarray(colour)
         return out - diffuse
 
@@ -59,7 +60,7 @@ def test_gradients_match_finite_differences():
                                 dtype=jnp.float64)
 
     def loss(v):
-        return jnp.sum(weights * pf.render_strauss(_from_vector(v), sc))
+        return jnp.sum(weights * pf.render(STRAUSS.from_vector(v, 3), sc))
 
     exact = np.asarray(jax.grad(loss)(base))
     numeric = np.asarray(finite_difference(loss, base, step=1e-7))
@@ -70,14 +71,14 @@ def test_gradients_match_finite_differences():
 def test_noise_free_recovery_and_phong_cannot_make_a_metal():
     sc = scene()
     truth = metal()
-    image = np.asarray(pf.render_strauss(truth, sc))
-    result = pf.fit_strauss(sc, image, known=KNOWN)
+    image = np.asarray(pf.render(truth, sc))
+    result = pf.fit(sc, image, model="strauss", known=KNOWN)
     assert result.converged and not result.undetermined
     np.testing.assert_allclose(np.asarray(_to_vector(result.params)),
                                np.asarray(_to_vector(truth)), rtol=1e-6, atol=1e-9)
     noisy = image + np.asarray(sc.gbuffer.mask)[..., None] * np.random.default_rng(0).normal(
         0, 1e-4, image.shape)
-    strauss = pf.fit_strauss(sc, noisy, known=KNOWN)
+    strauss = pf.fit(sc, noisy, model="strauss", known=KNOWN)
     phong = pf.fit(sc, noisy, known=KNOWN)
     assert phong.rmse > 3 * strauss.rmse
     choice = pf.select_model(sc, noisy, known=KNOWN, candidates=("phong", "strauss"))
@@ -91,7 +92,7 @@ def test_cli_fits_renders_and_chooses_strauss(tmp_path):
 
     sc = scene()
     truth = metal()
-    image = np.asarray(pf.render_strauss(truth, sc))
+    image = np.asarray(pf.render(truth, sc))
     data = pf.save_dataset(tmp_path / "d", sc, [image], files=["metal.npy"],
                            known={"Ia": [0.2] * 3, "IL": [[1.0] * 3, None, None]}, truth=truth)
     assert pf.load_dataset(data).truth.to_dict()["model"] == "strauss"
@@ -107,43 +108,12 @@ def test_cli_fits_renders_and_chooses_strauss(tmp_path):
     assert json.loads(auto.read_text())["model_selection"]["chosen"] == "strauss"
 
 
-def test_normal_equations_match_the_dense_jacobian_block_by_block(monkeypatch):
-    """J^T J, J^T r and |r|^2 formed a block of pixels at a time (blocks forced small here)
-    against jax.jacfwd of the whole weighted residual."""
-    from phongfit import _strauss, _strauss_fit
-    from phongfit._fit import _lights_per_image
-
-    monkeypatch.setattr(_strauss_fit, "CHUNK", 64)
-    sc = scene()
-    lights = [[0], [1, 2]]
-    images = [np.asarray(pf.render_strauss(metal(), sc, lights=on)) * 1.01 for on in lights]
-    values, free = _strauss_fit._parse_known(KNOWN, 3)
-    data, _, _, _ = _strauss_fit._strauss_data(sc, images, _lights_per_image(lights, 2, 3),
-                                           values, free, 1.0)
-    assert data.observed.shape[1] // 64 > 4
-    phi = _to_vector(pf.StraussParams([0.8, 0.5, 0.3], 0.7, 0.6, 0.1, 0.2, [1.0, 0.7, 0.4]))
-    jtj, jtr, ssr = _strauss_fit.strauss_normal_equations(phi, data)
-
-    def residual(v):
-        model = _strauss.strauss_shade(_from_vector(v), data.geometry, data.lights_on)
-        return (jnp.sqrt(data.weight) * (model - data.observed)).reshape(-1)
-
-    r = residual(phi)
-    jac = jax.jacfwd(residual)(phi)[:, np.asarray(free)]
-    f = np.flatnonzero(free)
-    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(jtr)[f], jac.T @ r, rtol=1e-10, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(jtj)[np.ix_(f, f)], jac.T @ jac, rtol=1e-10,
-                               atol=1e-12)
-    assert not np.any(np.asarray(jtj)[~np.asarray(free)])
-
-
 def test_with_nothing_known_every_parameter_is_recovered():
     # No gauge is needed: the white part of the specular colour separates IL from c.
     sc = scene()
     truth = metal()
-    result = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)))
-    assert result.ok and result.fitted == 17
+    result = pf.fit(sc, np.asarray(pf.render(truth, sc)), model="strauss")
+    assert result.ok and int(np.sum(np.diag(result.covariance) > 0)) == 17
     np.testing.assert_allclose(np.asarray(_to_vector(result.params)),
                                np.asarray(_to_vector(truth)), rtol=1e-7, atol=1e-9)
 
@@ -157,8 +127,8 @@ def test_without_a_highlight_smoothness_and_metalness_are_reported_undetermined(
     sc = pf.Scene(pf.DistantCamera([0, 0, 1]), [light],
                   pf.GBuffer(np.zeros((4, 4, 3)), normals, np.ones((4, 4), bool)))
     truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0])
-    result = pf.fit_strauss(sc, np.asarray(pf.render_strauss(truth, sc)),
+    result = pf.fit(sc, np.asarray(pf.render(truth, sc)), model="strauss",
                             known={"Ia": 0.2, "IL": [1.0]})
     assert not result.ok and {"s", "m"} <= set(result.undetermined)
-    assert not np.isfinite(result.stderr["s"])
-    assert any("highlight" in message for message in result.messages)
+    assert result.stderr["s"] is None
+    assert any("highlight" in message for message in result.identifiability.messages)

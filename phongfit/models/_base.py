@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from collections.abc import Mapping
 from typing import ClassVar
 
 import equinox as eqx
@@ -23,8 +24,12 @@ from .._errors import InputError
 from .._known import _known_rgb, _light_entries
 from .._scene import Scene
 from .._solve import Bounds
+from ._normal import blockwise_normal_equations
 
-UNIT, POSITIVE = "unit", "positive"  # (0, 1) by the logistic map; [0, inf) by softplus
+# The maps the solver fits through: (0, 1) by the logistic function; [0, inf) and [1, inf)
+# by softplus.
+UNIT, POSITIVE, AT_LEAST_ONE = "unit", "positive", "at least one"
+_LOWER = {UNIT: 0.0, POSITIVE: 0.0, AT_LEAST_ONE: 1.0}
 
 
 class AbstractReflectanceModel(eqx.Module):
@@ -37,11 +42,20 @@ class AbstractReflectanceModel(eqx.Module):
       per fit; a pytree whose leaves all have the pixel axis first.
     - `shade(params, terms, lights_on)`: colours `(images, pixels, 3)`.
     - `starts(data)`: data-driven starting parameter vectors `(starts, params)`.
+
+    Optional: `normal_equations` (a faster exact path than the default forward-mode blocks),
+    `defaults` (values known unless the user frees them, e.g. Strauss's opaque t = 0),
+    `gauge_candidates` (structural null directions with the value that fixes each),
+    `highlight` (for the start's pixel subsample) and `highlight_fields` (what a missing
+    highlight leaves undetermined).
     """
 
     name: ClassVar[str]
     params_type: ClassVar[type]
     ranges: ClassVar[dict[str, str]]
+    defaults: ClassVar[dict] = {}
+    highlight_fields: ClassVar[tuple[str, ...]] = ()
+    linear_diffuse: ClassVar[str | None] = None
 
     @abc.abstractmethod
     def terms(self, scene: Scene, index, valid):
@@ -61,10 +75,12 @@ class AbstractReflectanceModel(eqx.Module):
         return tuple(f.name for f in dataclasses.fields(self.params_type))
 
     def example(self, num_lights: int):
-        """Parameters of the right shapes (every value 1/2), for laying out the flat
-        vector."""
-        return self.params_type(**{field: np.full(self._shape(field, num_lights), 0.5)
-                                   for field in self.fields()})
+        """Parameters of the right shapes (every value 1/2, or 2 where the range starts at
+        1), for laying out the flat vector."""
+        return self.params_type(**{
+            field: np.full(self._shape(field, num_lights),
+                           2.0 if self.ranges[field] == AT_LEAST_ONE else 0.5)
+            for field in self.fields()})
 
     def _shape(self, field: str, num_lights: int) -> tuple[int, ...]:
         return ((num_lights, 3) if field == "IL" else () if field in self.params_type.SCALARS
@@ -86,10 +102,34 @@ class AbstractReflectanceModel(eqx.Module):
         None: an even sample."""
         return None
 
-    def gauges(self, free: dict) -> dict:
-        """Values to fix where the data cannot tell them apart, `{field: value}`, given the
-        free pattern by field; none by default."""
-        return {}
+    def normal_equations(self, phi, data):
+        """`(J^T J, J^T r, |r|^2)` of the weighted residual at the physical vector `phi`; by
+        default by forward-mode differentiation of `shade`, a block of pixels at a time."""
+        return blockwise_normal_equations(self, phi, data)
+
+    def gauge_candidates(self, free, num_lights: int, lights_used) -> list:
+        """Structural null directions, as `Gauge`s: along each the rendered images do not
+        change, and the gauge fixes one entry to 1. None by default."""
+        return []
+
+    def ambient_gauges(self, free, num_lights: int, partner: str = "ra") -> list:
+        """`Ia * partner` per channel: only the product shows."""
+        out = []
+        for c, channel in enumerate("rgb"):
+            ia, other = self.index("Ia", num_lights)[c], self.index(partner, num_lights)[c]
+            if free[ia] and free[other]:
+                direction = np.zeros(free.size)
+                direction[ia], direction[other] = 1, -1
+                out.append(Gauge(direction, int(ia),
+                                 f"Ia.{channel} = 1: only Ia*{partner} is determined in "
+                                 f"channel {channel}; {partner}.{channel} reports "
+                                 f"Ia*{partner} (make Ia or {partner} known to separate "
+                                 "them)"))
+        return out
+
+    def index(self, field: str, num_lights: int) -> np.ndarray:
+        """The flat-vector indices of `field`, shaped as the field."""
+        return self.split(np.arange(self.size(num_lights)), num_lights)[field]
 
     def to_vector(self, params):
         """The flat vector: the fields in declaration order, each flattened (the order of
@@ -118,9 +158,9 @@ class AbstractReflectanceModel(eqx.Module):
 
     def bounds(self, num_lights: int) -> Bounds:
         """The solver's maps, per entry of the flat vector."""
-        unit = [self.ranges[f] == UNIT for f in self.fields()
-                for _ in range(int(np.prod(self._shape(f, num_lights))))]
-        return Bounds((0.0,) * len(unit), tuple(unit))
+        ranges = [self.ranges[f] for f in self.fields()
+                  for _ in range(int(np.prod(self._shape(f, num_lights))))]
+        return Bounds(tuple(_LOWER[r] for r in ranges), tuple(r == UNIT for r in ranges))
 
     def size(self, num_lights: int) -> int:
         return sum(int(np.prod(self._shape(f, num_lights))) for f in self.fields())
@@ -129,7 +169,10 @@ class AbstractReflectanceModel(eqx.Module):
         """`(values, free)` over the flat vector: known values (NaN where free) and the mask
         of the entries to fit. Keys are the parameter fields; `IL` is a list (None where
         unknown) or a mapping `{k: value}`; RGB fields take a triple or a grey number."""
-        known = dict(known or {})
+        if known is not None and not isinstance(known, Mapping):
+            raise InputError(f"expected an object of known values, got {known!r}",
+                             field="known")
+        known = {**self.defaults, **(known or {})}
         unknown = sorted(set(known) - set(self.fields()))
         if unknown:
             raise InputError(f"unknown keys {unknown} for the {self.name} model; known values "
@@ -154,6 +197,12 @@ class AbstractReflectanceModel(eqx.Module):
         if self.ranges[field] == UNIT and np.any((array < 0) | (array > 1)):
             raise InputError(f"expected values in [0, 1], got {array.tolist()}",
                              field=f"known.{field}")
+        if np.any(~np.isfinite(array)) or np.any(array < 0):
+            raise InputError(f"expected finite values >= 0, got {array.tolist()}",
+                             field=f"known.{field}")
+        if self.ranges[field] == AT_LEAST_ONE and np.any(array < 1):
+            raise InputError(f"expected one number >= 1, got {array.tolist()}",
+                             field=f"known.{field}")
         return value
 
     def to_dict(self, params) -> dict:
@@ -171,12 +220,32 @@ class AbstractReflectanceModel(eqx.Module):
         if missing:
             raise InputError(f"missing {', '.join(missing)} for the {self.name} model",
                              file=source)
-        num_lights = len(data["IL"]) if isinstance(data["IL"], list) else 0
-        values, free = self.parse_known({k: data[k] for k in fields}, num_lights)
+        unknown = sorted(set(data) - {*fields, "model"})
+        if unknown:
+            raise InputError(f"unknown keys {unknown} for the {self.name} model",
+                             file=source)
+        if not isinstance(data["IL"], list) or not data["IL"]:
+            raise InputError("expected a list with one intensity per light", file=source,
+                             field="IL")
+        try:
+            values, free = self.parse_known({k: data[k] for k in fields}, len(data["IL"]))
+        except InputError as error:
+            raise InputError(error.message, file=source, field=error.field) from None
         if free.any():
             raise InputError(f"every value of the {self.name} parameters must be given",
                              file=source)
-        return self.from_vector(jnp.asarray(values, jnp.result_type(float)), num_lights)
+        return self.from_vector(jnp.asarray(values, jnp.result_type(float)), len(data["IL"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Gauge:
+    """A structural null direction of a model: moving the parameters by
+    `phi * exp(t * direction)` leaves every rendered value unchanged; the gauge chooses the t
+    that puts entry `fixes` at 1. `sentence` tells the user."""
+
+    direction: np.ndarray
+    fixes: int
+    sentence: str
 
 
 def _scalar(value, field: str) -> float:

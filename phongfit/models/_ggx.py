@@ -101,6 +101,7 @@ class GGX(AbstractReflectanceModel):
     ranges: ClassVar[dict[str, str]] = {"base_color": UNIT, "roughness": UNIT,
                                         "metallic": UNIT, "ra": POSITIVE, "Ia": POSITIVE,
                                         "IL": POSITIVE}
+    highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
 
     def terms(self, scene: Scene, index, valid) -> GGXTerms:
         normal, view, light, visibility = directions(scene, index)
@@ -135,9 +136,9 @@ class GGX(AbstractReflectanceModel):
         return terms.lit.astype(terms.n_dot_h.dtype), jnp.log(jnp.where(terms.lit,
                                                                          terms.n_dot_h, 1))
 
-    def gauges(self, free: dict) -> dict:
-        """Values fixed where the data cannot tell: Ia = 1 when Ia and ra are both free."""
-        return {"Ia": 1.0} if free["Ia"].all() and free["ra"].all() else {}
+    def gauge_candidates(self, free, num_lights: int, lights_used) -> list:
+        """Ia * ra per channel: only the product shows."""
+        return self.ambient_gauges(free, num_lights)
 
 
 def lobes(terms: GGXTerms, roughness, metallic):

@@ -1,0 +1,183 @@
+"""From images to what a fit reads: the observed values at the masked pixels, which of them
+are usable (saturated and non-finite pixels are left out), the lights on in each image, and
+the pixel subsample the start searches on."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import InputError
+from ._geometry import padded_size, shading_geometry, take_pixels
+from ._render import lights_on_vector
+from ._stats import FitData
+from .models import ModelData
+from .models._normal import CHUNK
+
+
+def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:
+    if isinstance(images, np.ndarray | jnp.ndarray) and np.ndim(images) in (2, 3):
+        images = [images]
+    out = []
+    for i, image in enumerate(images):
+        array = np.asarray(image, dtype=np.float64)
+        if array.ndim == 2:
+            array = np.repeat(array[..., None], 3, axis=-1)
+        if array.ndim != 3 or array.shape[:2] != shape or array.shape[2] not in (1, 3, 4):
+            raise InputError(f"image {i} has shape {array.shape}; the G-buffer is "
+                             f"{shape[0]}x{shape[1]}, so expected ({shape[0]}, {shape[1]}, 3)",
+                             field=f"images[{i}]")
+        if array.shape[2] == 1:
+            array = np.repeat(array, 3, axis=-1)
+        out.append(array[..., :3])
+    if not out:
+        raise InputError("no observed image given", field="images")
+    return out
+
+
+def lights_per_image(lights, count: int, num_lights: int) -> np.ndarray:
+    if lights is None:
+        entries = [None] * count
+    elif count == 1 and all(isinstance(k, int | np.integer) for k in lights):
+        entries = [list(lights)]
+    else:
+        entries = list(lights)
+    if len(entries) != count:
+        raise InputError(f"expected one list of lights per image ({count}), got "
+                         f"{len(entries)}", field="lights")
+    rows = []
+    for i, entry in enumerate(entries):
+        try:
+            rows.append(lights_on_vector(entry, num_lights))
+        except InputError as error:
+            raise InputError(error.message, field=f"images[{i}].lights") from None
+    return np.stack(rows)
+
+
+START_PIXELS = 8192
+START_HIGHLIGHT_PIXELS = 2048
+
+
+def phong_data(scene, images, lights_on, known_values, free, usable, saturation,
+              model="phong"):
+    """`(data, start_data, counts, values_used)`: the fit's data over every usable pixel, and
+    the subsample the start searches h on."""
+    geometry = shading_geometry(scene, model=model)
+    observed, weight, counts = observations(images, np.asarray(geometry.index),
+                                            np.asarray(geometry.valid), usable, saturation)
+    dtype = jnp.result_type(float)
+    data = FitData(geometry, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
+                   jnp.asarray(lights_on, dtype),
+                   jnp.asarray(np.nan_to_num(known_values), dtype),
+                   tuple(bool(f) for f in free))
+    return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
+
+
+def observations(images, index, valid, usable, saturation):
+    """`(observed, weight, counts)` at the pixels `index` (`valid` False on padding):
+    the values `(images, pixels, 3)` (0 where not finite), which pixels of which image are
+    used, and how many were left out and why. A pixel with any channel saturated or
+    non-finite is left out whole."""
+    observed = np.stack([im.reshape(-1, 3)[index] for im in images])
+    inside = valid[None, :] & np.ones(observed.shape[:2], bool)
+    if usable is not None:
+        inside &= np.asarray(usable).reshape(len(images) if np.ndim(usable) == 3 else 1,
+                                             -1)[:, index]
+    finite = np.all(np.isfinite(observed), axis=-1)
+    saturated = (np.any(np.where(np.isfinite(observed), observed, 0) >= saturation, axis=-1)
+                 if saturation is not None else np.zeros_like(finite))
+    weight = inside & finite & ~saturated
+    counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
+              "nonfinite": int((~finite & inside).sum()),
+              "masked_out": int((valid[None] & ~inside).sum())}
+    if not weight.any():
+        raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
+                         "masked out", field="images")
+    return np.where(np.isfinite(observed), observed, 0), weight, counts
+
+
+def _start_data(data: FitData, used: np.ndarray) -> FitData:
+    """The pixels the start searches h on: every pixel when there are few, else the
+    brightest-highlight pixels (largest R.V) and an even sample of the rest."""
+    geometry = data.geometry
+    chosen = start_rows(used, geometry.spec_weight, geometry.log_base)
+    if chosen is None:
+        return data
+    take, valid = chosen
+    return _take(data, jnp.asarray(take), jnp.asarray(valid))
+
+
+def start_rows(used: np.ndarray, spec_weight, log_base):
+    """`(take, valid)`, rows of a pixel subsample padded to a bucketed size, or None where
+    there are few pixels: the `START_HIGHLIGHT_PIXELS` of the highest lobe cosine
+    (`log_base`, where `spec_weight` > 0) and an even sample of the rest."""
+    rows = np.flatnonzero(used)
+    if rows.size <= START_PIXELS:
+        return None
+    spec_weight, log_base = np.asarray(spec_weight), np.asarray(log_base)
+    base = np.max(np.where(spec_weight > 0, log_base, -np.inf), axis=1)[rows]
+    top = np.argpartition(-base, START_HIGHLIGHT_PIXELS)[:START_HIGHLIGHT_PIXELS]
+    rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
+    stride = -(-rest.size // (START_PIXELS - START_HIGHLIGHT_PIXELS))
+    chosen = np.sort(rows[np.concatenate([top, rest[::stride]])])
+    size = padded_size(chosen.size)
+    take = np.zeros(size, dtype=np.int32)
+    take[: chosen.size] = chosen
+    return take, np.arange(size) < chosen.size
+
+
+@eqx.filter_jit
+def _take(data: FitData, take, valid) -> FitData:
+    keep = valid.astype(data.weight.dtype)[None, :, None]
+    return FitData(take_pixels(data.geometry, take, valid), data.observed[:, take],
+                   data.weight[:, take] * keep, data.lights_on, data.known, data.free)
+
+
+
+def pixel_count(count: int) -> int:
+    """The padded length of a list of `count` pixels: bucketed (`padded_size`), and whole
+    blocks of at most `CHUNK` for the blockwise normal equations."""
+    size = padded_size(count)
+    if size > CHUNK:
+        blocks = -(-size // CHUNK)
+        size = blocks * (-(-size // (64 * blocks)) * 64)
+    return size
+
+
+@eqx.filter_jit
+def _terms(model, scene, take, valid):
+    return model.terms(scene, take, valid)
+
+
+@eqx.filter_jit
+def _take_rows(data: ModelData, take, valid) -> ModelData:
+    pick = lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],  # noqa: E731
+                               jnp.zeros((), a.dtype))
+    keep = valid.astype(data.weight.dtype)[None, :, None]
+    return ModelData(jax.tree_util.tree_map(pick, data.terms), data.observed[:, take],
+                     data.weight[:, take] * keep, data.lights_on, data.known, data.free)
+
+
+def model_data(model, scene, images, lights_on, values, free, usable, saturation):
+    """`(data, start_data, counts, values_used)` for `model`: its terms and the observations
+    at every masked pixel, and the subsample its start searches on (every highlight pixel
+    the model names, and an even sample of the rest)."""
+    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
+    size = pixel_count(index.size)
+    take = np.zeros(size, np.int32)
+    take[: index.size] = index
+    valid = np.arange(size) < index.size
+    observed, weight, counts = observations(images, take, valid, usable, saturation)
+    terms = _terms(model, scene, jnp.asarray(take), jnp.asarray(valid))
+    dtype = jnp.result_type(float)
+    data = ModelData(terms, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
+                     jnp.asarray(lights_on, dtype), jnp.asarray(np.nan_to_num(values), dtype),
+                     tuple(bool(f) for f in free))
+    highlight = model.highlight(terms)
+    used = weight.any(axis=0)
+    chosen = (start_rows(used, *map(np.asarray, highlight)) if highlight is not None
+              else start_rows(used, np.zeros((size, 1)), np.zeros((size, 1))))
+    start_data = data if chosen is None else _take_rows(data, *map(jnp.asarray, chosen))
+    return data, start_data, counts, int(weight.sum()) * 3

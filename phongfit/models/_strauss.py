@@ -1,0 +1,120 @@
+"""Strauss (1990) through the protocol: the model that can make metals. The shading and its
+constants are in `phongfit._strauss`; this module says how to fit it.
+
+The start uses what is linear: for fixed smoothness s, metalness m and transparency t the
+model is linear, per channel, in x = [Ia c, IL_k c, IL_k] with features
+u = [rd, N.L d rd + lobe rj m (1 - F), lobe rj (1 - m (1 - F))] per pixel and light, the
+structure of the Phong start, so the same per-channel linear solve applies.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._scene import Scene
+from .._start import golden_section, solve_per_channel
+from .._stats import channel_grams
+from .._strauss import (
+    StraussGeometry,
+    StraussParams,
+    reflectivity,
+    strauss_geometry,
+    strauss_shade,
+)
+from ._base import POSITIVE, UNIT, AbstractReflectanceModel
+from ._normal import ModelData
+
+GRID_S = (0.2, 0.45, 0.65, 0.78, 0.86, 0.91, 0.95)  # exponents 3.75 to 60
+GRID_M = (0.0, 0.3, 0.6, 0.9)
+GOLDEN_S_STEPS = 12
+
+
+class Strauss(AbstractReflectanceModel):
+    """Strauss's colour c, smoothness s, metalness m and transparency t (0, opaque, unless
+    freed), with Ia and IL. No combination is structurally unidentifiable: the white part of
+    the specular colour separates IL from c, and the diffuse term c from Ia."""
+
+    name: ClassVar[str] = "strauss"
+    params_type: ClassVar[type] = StraussParams
+    ranges: ClassVar[dict[str, str]] = {"c": UNIT, "s": UNIT, "m": UNIT, "t": UNIT,
+                                        "Ia": POSITIVE, "IL": POSITIVE}
+    defaults: ClassVar[dict] = {"t": 0.0}
+    highlight_fields: ClassVar[tuple[str, ...]] = ("s", "m")
+
+    def terms(self, scene: Scene, index, valid) -> StraussGeometry:
+        return strauss_geometry(scene, index, valid)
+
+    def shade(self, params: StraussParams, terms: StraussGeometry, lights_on):
+        return strauss_shade(params, terms, lights_on)
+
+    def highlight(self, terms: StraussGeometry):
+        return terms.spec_weight, terms.log_rv
+
+    def starts(self, data: ModelData):
+        """One start per metalness of the grid: the smoothness of least linear-fit residual
+        (grid, then golden section in the log of the exponent 3 / (1 - s)), factored. The
+        linear fit tells s well (it sets the lobe's width) but m hardly (the IL, free per
+        channel, absorb most of the highlight's colour), so every m is kept as a start."""
+        num_lights = data.num_lights
+        free = self.split(np.asarray(data.free), num_lights)
+        known = self.split(data.known, num_lights)
+        t = jnp.where(free["t"], 0.05, known["t"])
+        grid = jnp.asarray(GRID_S, data.known.dtype)
+
+        def for_metalness(m):
+            if free["s"]:
+                ssr = jax.lax.map(lambda s: _linear_fit(data, s, m, t)[1], grid)
+                best = jnp.argmin(ssr)
+                low = _log_exponent(grid[jnp.maximum(best - 1, 0)])
+                high = _log_exponent(grid[jnp.minimum(best + 1, grid.size - 1)])
+                cost = lambda e: _linear_fit(data, _smoothness(e), m, t)[1]  # noqa: E731
+                s = _smoothness(golden_section(cost, low, high, GOLDEN_S_STEPS)[0])
+            else:
+                s = known["s"]
+            return self._factor(_linear_fit(data, s, m, t)[0], s, m, t, data, free, known)
+
+        metalness = GRID_M if free["m"] else (known["m"],)
+        return jax.lax.map(for_metalness, jnp.asarray(metalness, data.known.dtype))
+
+    def _factor(self, x, s, m, t, data: ModelData, free: dict, known: dict):
+        """The physical vector from the linear solution `x` (3, 1 + 2M) at (s, m, t)."""
+        num_lights = data.num_lights
+        floor = 1e-3 * jnp.max(jnp.abs(x))
+        lights = jnp.where(jnp.asarray(free["IL"]), jnp.maximum(x[:, 1 + num_lights:].T, floor),
+                           known["IL"])
+        used = jnp.any(data.lights_on > 0, axis=0)[:, None].astype(x.dtype)
+        tinted = x[:, 1: 1 + num_lights].T  # IL_k c
+        colour = (jnp.sum(used * tinted * lights, 0)
+                  / jnp.maximum(jnp.sum(used * lights**2, 0), floor**2))
+        colour = jnp.where(jnp.asarray(free["c"]), jnp.clip(colour, 0.02, 0.98), known["c"])
+        ambient = jnp.where(jnp.asarray(free["Ia"]), jnp.maximum(x[:, 0] / colour, floor),
+                            known["Ia"])
+        return jnp.concatenate([colour, jnp.stack([s, m, t]), ambient, lights.reshape(-1)])
+
+
+def _linear_features(terms: StraussGeometry, s, m, t):
+    rd, d, fresnel, lobe = reflectivity(terms, s, m, t)
+    metal = m * (1 - fresnel)
+    tinted = terms.n_dot_l * d * rd + lobe * metal
+    return jnp.concatenate([jnp.broadcast_to(rd, tinted[:, :1].shape), tinted,
+                            lobe * (1 - metal)], axis=1)
+
+
+def _linear_fit(data: ModelData, s, m, t):
+    u = _linear_features(data.terms, s, m, t)
+    weighted = data.weight * data.observed
+    return solve_per_channel(channel_grams(data.weight, u),
+                             jnp.einsum("ipc,pa->ica", weighted, u),
+                             jnp.sum(weighted * data.observed, axis=1), data.lights_on)
+
+
+def _log_exponent(s):
+    return jnp.log(3 / (1 - s))
+
+
+def _smoothness(log_exponent):
+    return 1 - 3 / jnp.exp(log_exponent)

@@ -1,0 +1,183 @@
+"""Every model of the protocol, from one table (`helpers.MODEL_CASES`): finite-difference
+gradients, its normal equations (its own path and the default blockwise one) against a dense
+Jacobian, noise-free recovery from the default start, no recompilation, float32, the
+identifiability report, and left-out pixels."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import MODEL_CASES, MODEL_LIGHTS, scene
+
+import phongfit as pf
+from phongfit import _observe
+from phongfit.models import _normal
+from phongfit.models._normal import blockwise_normal_equations
+
+IDS = [case[0] for case in MODEL_CASES]
+SIZE = 20
+
+
+def _images(name, params, sc, lights=MODEL_LIGHTS):
+    return [np.array(pf.render(params, sc, model=name, lights=on)) for on in lights]
+
+
+def _relative(fitted, true, name):
+    spec = pf.get_model(name)
+    a, b = (np.asarray(spec.to_vector(p)) for p in (fitted, true))
+    return np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3))
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_gradients_match_finite_differences(case):
+    name, params, _ = case
+    spec = pf.get_model(name)
+    sc = scene(size=12)
+    terms = spec.terms(sc, jnp.arange(144), jnp.asarray(np.asarray(sc.gbuffer.mask)).ravel())
+    on = jnp.asarray([[1.0, 0, 0], [0, 1, 1]])
+    weights = jax.random.normal(jax.random.PRNGKey(1), (2, 144, 3), jnp.float64)
+    loss = lambda v: jnp.sum(weights * spec.shade(spec.from_vector(v, 3), terms, on))  # noqa: E731
+    phi = spec.to_vector(params)
+    grad = np.asarray(jax.grad(loss)(phi))
+    for i, label in enumerate(spec.names(3)):
+        step = 1e-6 * max(1.0, abs(float(phi[i])))
+        e = jnp.zeros_like(phi).at[i].set(step)
+        numeric = float((loss(phi + e) - loss(phi - e)) / (2 * step))
+        assert abs(grad[i] - numeric) <= 1e-6 * max(1.0, abs(numeric)), (label, grad[i],
+                                                                        numeric)
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_normal_equations_match_the_dense_jacobian(case, monkeypatch):
+    """The model's own path (the Phong family's sufficient statistics) and the default
+    forward-mode blocks (forced small here, so that several are summed) against
+    `jax.jacfwd` of the whole weighted residual, away from the solution."""
+    monkeypatch.setattr(_normal, "CHUNK", 128)
+    monkeypatch.setattr(_observe, "CHUNK", 128)
+    name, params, known = case
+    spec = pf.get_model(name)
+    sc = scene(size=24)
+    rng = np.random.default_rng(0)
+    images = [im + rng.normal(0, 0.01, im.shape) for im in _images(name, params, sc)]
+    values, free = spec.parse_known(known, 3)
+    lights_on = np.array([[1, 0, 0], [0, 1, 1], [1, 1, 1]], float)
+    data, _, _, _ = _observe.model_data(spec, sc, images, lights_on, values, free, None, None)
+    assert data.observed.shape[1] >= 3 * 128
+    truth = np.asarray(spec.to_vector(params))
+    phi = jnp.asarray(np.where(free, truth * np.where(spec.bounds(3).unit, 0.9, 1.1),
+                               values))
+
+    def residual(v):
+        shaded = spec.shade(spec.from_vector(v, 3), data.terms, data.lights_on)
+        return ((shaded - data.observed) * jnp.sqrt(data.weight)).ravel()
+
+    jac = np.asarray(jax.jacfwd(residual)(phi))[:, free]
+    r = np.asarray(residual(phi))
+    blockwise = lambda p, d: blockwise_normal_equations(spec, p, d)  # noqa: E731
+    for path in (spec.normal_equations, blockwise):
+        jtj, jtr, ssr = map(np.asarray, path(phi, data))
+        np.testing.assert_allclose(jtj[np.ix_(free, free)], jac.T @ jac, rtol=1e-9,
+                                   atol=1e-12 * np.abs(jac.T @ jac).max())
+        np.testing.assert_allclose(jtr[free], jac.T @ r, rtol=1e-9,
+                                   atol=1e-12 * np.abs(jac.T @ r).max())
+        np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
+    # The blocks differentiate only along the free entries (the sufficient statistics form
+    # every entry; the solver reads only the free ones).
+    assert not np.any(jtj[~free]) and not np.any(jtr[~free])
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_noise_free_recovery_from_the_default_start(case):
+    name, params, known = case
+    sc = scene(size=SIZE)
+    result = pf.fit(sc, _images(name, params, sc), model=name, lights=list(MODEL_LIGHTS),
+                    known=known)
+    assert result.ok and result.model == name, result.warnings
+    assert _relative(result.params, params, name) < 1e-6
+    assert result.rmse < 1e-9
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_a_second_fit_of_the_same_shapes_does_not_compile_again(case):
+    name, params, known = case
+    sc = scene(size=SIZE)
+    lights = list(MODEL_LIGHTS)
+    pf.fit(sc, _images(name, params, sc), model=name, lights=lights, known=known)
+    other = pf.get_model(name).from_vector(pf.get_model(name).to_vector(params) * 0.9, 3)
+    images = _images(name, other, sc)
+    compiles = []
+    listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        pf.fit(sc, images, model=name, lights=lights, known=known)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert not [e for e in compiles if "compil" in e and "backend" in e], compiles
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_saturated_and_non_finite_pixels_are_left_out(case):
+    name, params, known = case
+    sc = scene(size=SIZE)
+    images = _images(name, params, sc)
+    rows, cols = np.nonzero(np.asarray(sc.gbuffer.mask))
+    images[0][rows[:5], cols[:5]] = np.nan
+    images[1][rows[5:12], cols[5:12], 1] = 1.5  # one channel over the saturation level
+    result = pf.fit(sc, images, model=name, lights=list(MODEL_LIGHTS), known=known)
+    assert result.pixels["nonfinite"] == 5 and result.pixels["saturated"] == 7
+    assert result.ok and _relative(result.params, params, name) < 1e-6
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_identifiability_report_names_what_one_image_with_nothing_known_leaves_open(case):
+    """With nothing known, the model's structural gauges are applied (and named), or with
+    gauge=False their parameters are reported undetermined; a light that no image turns on
+    leaves its IL undetermined, with the reason."""
+    name, params, _ = case
+    spec = pf.get_model(name)
+    sc = scene(size=SIZE)
+    lights = [[0], [1]]  # light 2 is never on
+    images = _images(name, params, sc, lights)
+    gauged = pf.fit(sc, images, model=name, lights=lights)
+    candidates = spec.gauge_candidates(np.ones(spec.size(3), bool), 3, np.array([1, 1, 0]))
+    assert len(gauged.identifiability.gauges) == len(candidates)
+    assert {"IL[2].r", "IL[2].g", "IL[2].b"} <= set(gauged.undetermined)
+    assert any("light(s) [2]" in m for m in gauged.identifiability.messages)
+    free = pf.fit(sc, images, model=name, lights=lights, gauge=False)
+    names = np.asarray(spec.names(3))
+    fixed = {str(names[c.fixes]) for c in candidates}
+    assert fixed <= set(free.undetermined), (fixed, free.undetermined)
+    assert not free.identifiability.gauges
+
+
+FLOAT32_SCRIPT = """
+import sys
+sys.path.insert(0, "tests")
+import numpy as np
+import phongfit as pf
+from helpers import MODEL_CASES, MODEL_LIGHTS, scene
+sc = scene(size=20)
+for name, params, known in MODEL_CASES:
+    params = pf.get_model(name).from_dict(pf.get_model(name).to_dict(params))
+    images = [np.asarray(pf.render(params, sc, model=name, lights=on)) for on in MODEL_LIGHTS]
+    r = pf.fit(sc, images, model=name, lights=list(MODEL_LIGHTS), known=known)
+    spec = pf.get_model(name)
+    a, b = (np.asarray(spec.to_vector(p), float) for p in (r.params, params))
+    print(name, str(r.params.IL.dtype), r.ok, np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3)))
+"""
+
+
+def test_float32_fits_of_every_model_recover_the_truth():
+    env = {**os.environ, "JAX_ENABLE_X64": "0"}
+    proc = subprocess.run([sys.executable, "-c", FLOAT32_SCRIPT], capture_output=True,
+                          text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [line.split() for line in proc.stdout.strip().splitlines()]
+    assert [row[0] for row in rows] == IDS
+    for name, dtype, ok, error in rows:
+        assert dtype == "float32" and ok == "True", (name, ok)
+        assert float(error) < 2e-3, (name, error)
