@@ -127,8 +127,12 @@ def test_saturated_and_non_finite_pixels_are_left_out(case):
     rows, cols = np.nonzero(np.asarray(sc.gbuffer.mask))
     images[0][rows[:5], cols[:5]] = np.nan
     images[1][rows[5:12], cols[5:12], 1] = 1.5  # one channel over the saturation level
+    mask = np.asarray(sc.gbuffer.mask)
+    saturated = sum(int(np.sum(mask & np.any(np.nan_to_num(im) >= 1, axis=-1)))
+                    for im in images)
+    assert saturated >= 7
     result = pf.fit(sc, images, model=name, lights=list(MODEL_LIGHTS), known=known)
-    assert result.pixels["nonfinite"] == 5 and result.pixels["saturated"] == 7
+    assert result.pixels["nonfinite"] == 5 and result.pixels["saturated"] == saturated
     assert result.ok and _relative(result.params, params, name) < 1e-6
 
 
