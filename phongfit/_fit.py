@@ -14,12 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import InputError
-from ._identify import Identifiability
+from ._identify import Identifiability, null_tolerance
 from ._known import merge_known
 from ._observe import as_images, lights_per_image, model_data
 from ._report import (
     at_bound,
     bound_notes,
+    covariance,
     json_float,
     left_out_notes,
     report,
@@ -240,9 +241,16 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     """Free unit-range parameters heading for a bound of their map (c = 1, metallic = 0) are
     fixed there and the rest solved again; that is kept if it fits as well, and said.
     `(solved, data, gauge sentences, warnings)`."""
-    phi = np.asarray(solved.phi, dtype=float)
+    phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
     free = np.asarray(data.free)
-    hit = at_bound(model, phi, free, data.num_lights) if np.all(np.isfinite(phi)) else free & False
+    if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
+        return solved, data, (), []
+    hit = at_bound(model, phi, free, data.num_lights)
+    if hit.any():  # a parameter the data leaves undetermined is reported so, not fixed
+        variance = np.full(free.size, np.inf)
+        variance[free] = np.diag(covariance(jtj, 1.0, free.sum() + 1, phi, free,
+                                            null_tolerance(data.observed.dtype))[0])
+        hit &= np.isfinite(variance)
     if not hit.any():
         return solved, data, (), []
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)

@@ -22,7 +22,7 @@ import dataclasses
 import numpy as np
 
 _SCALE_FLOOR = 1e-3
-_COMPONENT = 0.2
+_COMPONENT = 0.01  # a weight of 1e-4 in a null direction: the cut `covariance` uses
 
 
 def null_tolerance(dtype) -> float:

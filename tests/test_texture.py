@@ -148,4 +148,4 @@ def test_blinn_phong_texture_is_recovered_and_strauss_texture_is_refused(tmp_pat
     data = pf.save_dataset(tmp_path / "d", sc, clean, lights=LIGHTS,
                            files=[f"i{k}.npy" for k in range(len(LIGHTS))])
     assert main(["fit", str(data), "--texture", "--model", "strauss", "--quiet"]) == 2
-    assert "--texture fits the Phong family only" in capsys.readouterr().err
+    assert "--texture needs a model whose diffuse term is linear" in capsys.readouterr().err
