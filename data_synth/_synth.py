@@ -182,6 +182,30 @@ def make_params(material: dict, num_lights: int, rng=None, *, intensity=(0.1, 2.
                                 Ia, IL)
 
 
+def random_params(model: str, num_lights: int, rng, *, intensity=(0.1, 2.0)):
+    """Random parameters of any model of `phongfit.MODELS`, drawn by each field's range: unit
+    fields (colours, smoothness, roughness, metalness) uniform in [0.1, 0.9], ambient
+    coefficients in [0.05, 0.3], exponents log-uniform in [5, 80], intensities uniform in
+    `intensity`; the model's defaults (Strauss's t = 0) as they are."""
+    spec = phongfit.get_model(model)
+    values = {}
+    for field in spec.fields():
+        shape = (num_lights, 3) if field == "IL" else () if field in spec.params_type.SCALARS \
+            else (3,)
+        kind = spec.ranges[field]
+        if field in spec.defaults:
+            values[field] = spec.defaults[field]
+        elif field in ("Ia", "IL"):
+            values[field] = rng.uniform(*intensity, shape)
+        elif kind == "unit":
+            values[field] = rng.uniform(0.1, 0.9, shape)
+        elif kind == "at least one":
+            values[field] = np.exp(rng.uniform(np.log(5.0), np.log(80.0), shape))
+        else:
+            values[field] = rng.uniform(0.05, 0.3, shape)
+    return spec.params_type(**values)
+
+
 @dataclasses.dataclass(frozen=True)
 class Sensor:
     """Sensor effects, applied in this order: exposure, shot noise (variance value / gain),

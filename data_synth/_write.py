@@ -8,7 +8,15 @@ import numpy as np
 
 import phongfit
 
-from ._synth import MATERIALS, Sensor, make_params, make_scene, random_material, render_images
+from ._synth import (
+    MATERIALS,
+    Sensor,
+    make_params,
+    make_scene,
+    random_material,
+    random_params,
+    render_images,
+)
 
 
 def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed=0,
@@ -32,9 +40,17 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     scene = make_scene(shape, size=size, num_lights=num_lights, seed=seed, camera=camera,
                        shadows=shadows, light_kind=light_kind, light_preset=light_preset)
     num_lights = len(scene.lights)
-    preset = MATERIALS[material] if material else random_material(rng, coefficient=(0.1, 0.9),
-                                                                   h=(5.0, 80.0))
-    truth = make_params(preset, num_lights, rng, intensity=intensity)
+    spec = phongfit.get_model(model)
+    if spec.params_type is phongfit.PhongParams:
+        preset = MATERIALS[material] if material else random_material(
+            rng, coefficient=(0.1, 0.9), h=(5.0, 80.0))
+        truth = make_params(preset, num_lights, rng, intensity=intensity)
+    elif material:
+        raise phongfit.InputError(f"the material presets are Phong materials; the {model} "
+                                  "model takes a random material (leave --material out)",
+                                  field="--material")
+    else:
+        truth = random_params(model, num_lights, rng, intensity=intensity)
     lights = [None] if capture == "single" else [[k] for k in range(num_lights)]
     integer = file_format in ("png",) or (file_format in ("tif", "tiff") and bits)
     sensor = Sensor(read_noise=noise, bits=bits if integer else None,
@@ -49,7 +65,7 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     path = phongfit.save_dataset(out, scene.phongfit_scene(), images, lights=lights,
                                  files=files, bits=bits if integer else None,
                                  known=known_values, truth=truth, overwrite=overwrite)
-    if model != "phong":
-        doc = {"model": model, **truth.to_dict()}
+    if model != "phong":  # truth.json names the model (the format's default is phong)
+        doc = spec.to_dict(truth)
         (path / "truth.json").write_text(json.dumps(doc, indent=2) + "\n")
     return path

@@ -7,7 +7,7 @@ Ia and IL[0] known. Each is fitted with Phong and with Strauss, and `select_mode
 image) chooses. The table gives RMS residuals and the choice; the figure shows the residual
 images (Phong's is structured around the coloured highlight).
 
-A second table times `fit_strauss` (second call, after compilation) against the Phong `fit` of
+A second table times the Strauss `fit` (second call, after compilation) against the Phong `fit` of
 the same noise-free metal image at 64^2, 128^2 and 256^2.
 
 Writes experiments/results/07_strauss_vs_phong.md and .png.
@@ -41,10 +41,10 @@ def main() -> None:
              for label, metalness in (("metal", 0.95), ("plastic", 0.05))]
     for label, metalness, sigma in cases:
         truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, metalness, 0.0, 0.2, [1.0, 0.6, 0.5])
-        clean = np.asarray(pf.render_strauss(truth, scene))
+        clean = np.asarray(pf.render(truth, scene))
         image = clean + mask[..., None] * rng.normal(0, sigma, clean.shape)
         phong = pf.fit(scene, image, known=KNOWN)
-        strauss = pf.fit_strauss(scene, image, known=KNOWN)
+        strauss = pf.fit(scene, image, model="strauss", known=KNOWN)
         choice = pf.select_model(scene, image, known=KNOWN, candidates=("phong", "strauss"))
         rows.append((label, metalness, sigma, phong.rmse, strauss.rmse,
                      phong.rmse / strauss.rmse, choice.best.model, float(strauss.params.m)))
@@ -52,7 +52,7 @@ def main() -> None:
             continue
         residuals[label] = {
             "Phong": (image - np.asarray(pf.render(phong.params, scene))).mean(-1) * mask,
-            "Strauss": (image - np.asarray(pf.render_strauss(strauss.params, scene))).mean(-1)
+            "Strauss": (image - np.asarray(pf.render(strauss.params, scene))).mean(-1)
             * mask}
     lines = ["# Experiment 7: Strauss vs Phong (64x64 sphere, 3 point lights; figure at "
              f"noise {SIGMAS[0]})", "",
@@ -60,15 +60,15 @@ def main() -> None:
              "chosen (BIC) | fitted metalness |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | {b} | {n:g} | {c:.2e} | {d:.2e} | {e:.1f} | {f} | {g:.3f} |"
               for a, b, n, c, d, e, f, g in rows]
-    lines += ["", "| size | fit_strauss (s) | Phong fit (s) | Strauss / Phong | Strauss steps "
+    lines += ["", "| size | Strauss fit (s) | Phong fit (s) | Strauss / Phong | Strauss steps "
               "on every pixel (after the starts on a subsample) |",
               "|---|---|---|---|---|"]
     for size in (64, 128, 256):
         timed = ds.make_scene("sphere", size=size, num_lights=3, seed=1).phongfit_scene()
         truth = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.95, 0.0, 0.2, [1.0, 0.6, 0.5])
-        image = np.asarray(pf.render_strauss(truth, timed))
-        result = pf.fit_strauss(timed, image, known=KNOWN)
-        strauss = median_time(lambda: pf.fit_strauss(timed, image, known=KNOWN), 7)
+        image = np.asarray(pf.render(truth, timed))
+        result = pf.fit(timed, image, model="strauss", known=KNOWN)
+        strauss = median_time(lambda: pf.fit(timed, image, model="strauss", known=KNOWN), 7)
         pf.fit(timed, image, known=KNOWN)  # compile first
         phong = median_time(lambda: pf.fit(timed, image, known=KNOWN), 7)
         lines.append(f"| {size}^2 | {strauss:.2f} | {phong:.3f} | {strauss / phong:.0f} | "

@@ -72,13 +72,12 @@ def main() -> None:
 def compiled_fits(scene, images):
     """The compiled textured and untextured fits of these images (as the API runs them)."""
     from phongfit import _solve, _texture
-    from phongfit._fit import phong_data, lights_per_image
-    from phongfit._known import parse_known
+    from phongfit._observe import lights_per_image, phong_data
 
     solver = _solve.make_solver("lm", *_solve.default_tolerances(np.float64))
     data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)
     textured = _texture._solve.lower(data, start_data, solver, solver, 100).compile()
-    values, free = parse_known(KNOWN, scene.num_lights)
+    values, free = pf.get_model("phong").parse_known(KNOWN, scene.num_lights)
     data, start_data, _, _ = phong_data(scene, images, lights_per_image(LIGHTS, 4, 3), values,
                                        free, None, 1.0)
     plain = _solve.solve.lower(data, start_data, solver, max_steps=256).compile()

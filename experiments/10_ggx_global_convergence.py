@@ -46,7 +46,7 @@ def problem(seed: int):
     truth = pf.GGXParams(rng.uniform(0.02, 1, 3), float(rng.uniform(0.05, 1)), metallic,
                          rng.uniform(0.05, 1, 3), rng.uniform(0.1, 2, 3),
                          rng.uniform(0.1, 2, (num_lights, 3)))
-    image = np.asarray(pf.render_model(truth, scene, model="ggx"))
+    image = np.asarray(pf.render(truth, scene))
     known = {"Ia": np.asarray(truth.Ia).tolist(),
              "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
     return scene, image, known, truth
@@ -64,7 +64,7 @@ def main(count: int) -> None:
         scene, image, known, truth = problem(seed)
         mask = np.asarray(scene.gbuffer.mask)
         data_rms = float(np.sqrt(np.mean(image[mask] ** 2)))
-        result = pf.fit_model(scene, image, model="ggx", known=known, saturation=None)
+        result = pf.fit(scene, image, model="ggx", known=known, saturation=None)
         if result.rmse < 1e-6 * data_rms:
             solved += 1
         else:

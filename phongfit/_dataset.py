@@ -13,7 +13,6 @@ import numpy as np
 
 from ._errors import InputError
 from ._imageio import FORMATS, read_image, write_image
-from ._known import parse_known
 from ._params import PhongParams
 from ._scene import (
     DirectionalLight,
@@ -24,7 +23,7 @@ from ._scene import (
     Scene,
     lights_on_vector,
 )
-from .models import params_from_dict
+from .models import MODELS, get_model, params_from_dict
 
 SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
               "model"}
@@ -185,7 +184,7 @@ def load_dataset(path) -> Dataset:
         images.append(ImageEntry(entry["file"], None if lights_on is None else tuple(lights_on),
                                  encoding or _default_encoding(entry["file"]), pixels))
     known = data.get("known")
-    parse_known(known, len(lights), source=file)
+    _check_known(known, len(lights), file)
     known = known or {}
     truth = None
     if (root / "truth.json").is_file():
@@ -277,3 +276,16 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return root
+
+
+def _check_known(known, num_lights: int, file: str) -> None:
+    """The scene's known values must be parameters of some model (v1: the Phong family's);
+    the model's own check says what is wrong with them."""
+    errors = []
+    for name in MODELS:
+        try:
+            get_model(name).parse_known(known, num_lights)
+            return
+        except InputError as error:
+            errors.append(error)
+    raise InputError(errors[0].message, file=file, field=errors[0].field)

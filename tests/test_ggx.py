@@ -3,8 +3,6 @@ here in NumPy, recovery across metalness, the ambient gauge, bad input and the C
 model shares (gradients, normal equations, no recompilation, float32) is in
 test_protocol.py."""
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import scene, single_pixel_scene
