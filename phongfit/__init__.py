@@ -10,6 +10,8 @@ from ._dataset import ImageEntry as ImageEntry
 from ._dataset import load_dataset as load_dataset
 from ._dataset import save_dataset as save_dataset
 from ._errors import InputError as InputError
+from ._export import export_material as export_material
+from ._export import read_gltf_material as read_gltf_material
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
 from ._geometry import ShadingGeometry as ShadingGeometry

@@ -259,6 +259,37 @@ def run_check(args) -> int:
     return EXIT_OK if report.determined else EXIT_NOT_DETERMINED
 
 
+def run_export(args) -> int:
+    import phongfit
+
+    from ._export import export_material
+    from ._imageio import atomic_write_text
+    from .models import params_from_dict
+
+    path = Path(args.result)
+    if not path.is_file():
+        raise phongfit.InputError("the result file does not exist", file=str(path))
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise phongfit.InputError(f"not valid JSON ({error})", file=str(path)) from None
+    values = doc.get("params", doc) if isinstance(doc, dict) else doc
+    params = params_from_dict(values, source=str(path))
+    model = get_model(values.get("model", "phong")).name
+    material = export_material(params, model, args.to, name=path.stem)
+    if args.to == "gltf":  # a minimal glTF 2.0 document holding the one material
+        text = json.dumps({"asset": {"version": "2.0", "generator": "phongfit"},
+                           "materials": [material]}, indent=2) + "\n"
+    else:
+        text = material
+    out = Path(args.out or path.with_suffix(".gltf" if args.to == "gltf" else ".xml"))
+    with _Interrupts.writing_outputs():
+        atomic_write_text(out, text)
+    if not args.quiet:
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
 def _interruptible(run, args) -> int:
     """`run(args)` on a worker thread while the main thread waits in short slices, so that
     SIGINT and SIGTERM are handled within a fraction of a second even while the worker
@@ -325,6 +356,16 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--model", default="phong", choices=list(MODELS),
                        help="reflectance model to check for (default: phong)")
     check.set_defaults(run=run_check)
+    export = commands.add_parser("export", help="write a fitted material as glTF 2.0 or "
+                                                "Mitsuba 3")
+    export.add_argument("result", help="a result JSON (or a parameter JSON)")
+    export.add_argument("--to", required=True, choices=["gltf", "mitsuba"],
+                        help="gltf: a glTF 2.0 document with one pbrMetallicRoughness "
+                             "material; mitsuba: a principled BSDF snippet (non-GGX models "
+                             "are matched to GGX by least squares first)")
+    export.add_argument("--out", help="output file (default: RESULT.gltf or RESULT.xml)")
+    export.add_argument("--quiet", action="store_true")
+    export.set_defaults(run=run_export)
     for plugin in entry_points(group="phongfit.commands"):
         plugin.load()(commands)
     return parser
