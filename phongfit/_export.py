@@ -57,7 +57,8 @@ def as_ggx(params, model: str, *, match: bool | None = None) -> tuple[GGXParams,
     lights = [[k] for k in range(count)]
     images = [np.asarray(render(source, scene, model=model, lights=on)) for on in lights]
     known = {"ra": 0.0, "Ia": 0.0, "IL": [1.0] * count}
-    result = fit(scene, images, model="ggx", lights=lights, known=known, saturation=None)
+    result = fit(scene, images, model="ggx", lights=lights, known=known, saturation=None,
+                 compare=False)
     mask = np.asarray(scene.gbuffer.mask)
     scale = np.sqrt(np.mean(np.concatenate([im[mask] for im in images]) ** 2))
     matched = GGXParams(result.params.base_color, result.params.roughness,

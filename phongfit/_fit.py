@@ -98,7 +98,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         solver: str = "lm", gauge: bool = True, saturation: float | None = 1.0,
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 256,
         rtol: float | None = None, atol: float | None = None,
-        callback: Callable[[float], None] | None = None) -> FitResult:
+        callback: Callable[[float], None] | None = None, compare: bool = True) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -123,6 +123,9 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       (default: from the data, 1.4826 * MAD).
     - `max_steps`, `rtol`, `atol`: solver limits and tolerances (defaults by precision).
     - `callback`: called with the sum of squared residuals at each solver evaluation.
+    - `compare`: for a model that names a simpler one (Strauss and GGX: Phong), fit that too
+      when the residual is not negligible, and warn when this fit's residual is far above
+      it (a poor optimum, or a known value or bound that constrains the fit).
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
@@ -151,6 +154,11 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                                                     max_steps)
     notes = left_out_notes(counts) + notes + bound
     out = report(spec, solved, data, used, gauge=gauge, notes=notes, bound_sentences=sentences)
+    warnings = out.warnings
+    if compare and spec.simpler is not None:
+        warnings += _against_simpler(spec, out.rmse, data, dict(
+            scene=scene, images=images, lights=lights, known=known, mask=mask,
+            saturation=saturation, max_steps=max_steps))
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
     dtype = data.observed.dtype
@@ -160,8 +168,30 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         param_names=spec.names(num_lights), rmse=out.rmse, steps=int(solved.steps),
         converged=out.converged, result=result_message(solved.result),
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
-        warnings=out.warnings,
+        warnings=warnings,
         start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights))
+
+
+SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
+
+
+def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...]:
+    """A warning when the simpler model fits the same data much better."""
+    weight = np.broadcast_to(np.asarray(data.weight), data.observed.shape)
+    scale = float(np.sqrt(np.sum(weight * np.asarray(data.observed) ** 2)
+                          / max(weight.sum(), 1)))
+    if not rmse > 1e-6 * scale:  # (nearly) exact: nothing fits better
+        return ()
+    fields = get_model(spec.simpler).fields()
+    known = {k: v for k, v in (arguments.pop("known") or {}).items() if k in fields}
+    simpler = fit(model=spec.simpler, known=known, compare=False, **arguments)
+    if not rmse > SIMPLER_RATIO * simpler.rmse:
+        return ()
+    return (f"the residual (rmse {rmse:.3g}) is {rmse / simpler.rmse:.1f}x that of the "
+            f"simpler {spec.simpler} model on the same data ({simpler.rmse:.3g}): this fit may "
+            "have stopped at a poor optimum, or a known value or a bound of a range (such as "
+            f"absolute light intensities with c <= 1) constrains it; compare --model "
+            f"{spec.simpler}",)
 
 
 def _unpack(scene, images, lights, known):

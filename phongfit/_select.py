@@ -76,7 +76,8 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
 def _fit(model, scene, images, lights, options):
     fields = get_model(model).fields()
     known = {k: v for k, v in (options.get("known") or {}).items() if k in fields}
-    return fit(scene, images, lights=lights, model=model, **{**options, "known": known})
+    return fit(scene, images, lights=lights, model=model, **{**options, "known": known},
+               compare=False)
 
 
 def _counts(result) -> tuple[int, int]:

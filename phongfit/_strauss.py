@@ -128,6 +128,10 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
         jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0), valid)
 
 
+def _EPS(s):
+    return jnp.finfo(jnp.result_type(s)).eps
+
+
 def reflectivity(geometry: StraussGeometry, s, m, t):
     """Strauss's `(rd, d, F(alpha), lobe)`: the diffuse reflectivity and scale, and per pixel
     and light the Fresnel factor and the specular lobe `(R.V)^h rj`."""
@@ -137,7 +141,10 @@ def reflectivity(geometry: StraussGeometry, s, m, t):
     fresnel = _fresnel(geometry.incidence)  # pixels, lights
     j = fresnel * _shadow(geometry.incidence) * _shadow(geometry.view_angle)[:, None]
     rj = jnp.minimum(1.0, rn + (rn + KJ) * j)
-    lobe = geometry.spec_weight * jnp.exp(geometry.log_rv * 3 / (1 - s)) * rj
+    # s comes through the logistic map, which rounds to exactly 1 in float32 long before the
+    # fit is done: 1 - s is floored at the precision's epsilon so that h and its derivative
+    # stay finite (h is 3e7 there in float32, a lobe no pixel resolves).
+    lobe = geometry.spec_weight * jnp.exp(geometry.log_rv * 3 / jnp.maximum(1 - s, _EPS(s))) * rj
     return rd, d, fresnel, lobe
 
 

@@ -132,3 +132,22 @@ def test_without_a_highlight_smoothness_and_metalness_are_reported_undetermined(
     assert not result.ok and {"s", "m"} <= set(result.undetermined)
     assert result.stderr["s"] is None
     assert any("highlight" in message for message in result.identifiability.messages)
+
+
+def test_a_fit_pinned_by_known_intensities_says_a_simpler_model_fits_far_better():
+    """A bright plastic given with absolute intensities half their true value: Phong's rd
+    doubles to match, but Strauss's c and rd are at most 1, so its colour ends at the bound
+    c = 1 with a large residual; the result says both, and names the cause."""
+    sc = scene(size=24)
+    plastic = pf.PhongParams(0.1, [0.9, 0.8, 0.7], 0.3, 20.0, 0.3, [1.0, 1.0, 1.0])
+    image = np.asarray(pf.render(plastic, sc))
+    known = {"Ia": 0.3, "IL": [0.5, 0.5, 0.5]}
+    phong = pf.fit(sc, image, known=known)
+    assert phong.rmse < 1e-9
+    result = pf.fit(sc, image, model="strauss", known=known)
+    assert result.rmse > 1e-3
+    assert any("ended at the bound 1" in w or "c.r = 1" in g for w in result.warnings
+               for g in (*result.identifiability.gauges, ""))
+    assert any("simpler phong model" in w and "known value" in w for w in result.warnings)
+    quiet = pf.fit(sc, image, model="strauss", known=known, compare=False)
+    assert not any("simpler" in w for w in quiet.warnings)

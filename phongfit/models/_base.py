@@ -56,6 +56,7 @@ class AbstractReflectanceModel(eqx.Module):
     defaults: ClassVar[dict] = {}
     highlight_fields: ClassVar[tuple[str, ...]] = ()
     linear_diffuse: ClassVar[str | None] = None
+    simpler: ClassVar[str | None] = None
 
     @abc.abstractmethod
     def terms(self, scene: Scene, index, valid):

@@ -101,6 +101,7 @@ class GGX(AbstractReflectanceModel):
     ranges: ClassVar[dict[str, str]] = {"base_color": UNIT, "roughness": UNIT,
                                         "metallic": UNIT, "ra": POSITIVE, "Ia": POSITIVE,
                                         "IL": POSITIVE}
+    simpler: ClassVar[str | None] = "phong"
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
 
     def terms(self, scene: Scene, index, valid) -> GGXTerms:

@@ -43,6 +43,7 @@ class Strauss(AbstractReflectanceModel):
     ranges: ClassVar[dict[str, str]] = {"c": UNIT, "s": UNIT, "m": UNIT, "t": UNIT,
                                         "Ia": POSITIVE, "IL": POSITIVE}
     defaults: ClassVar[dict] = {"t": 0.0}
+    simpler: ClassVar[str | None] = "phong"
     highlight_fields: ClassVar[tuple[str, ...]] = ("s", "m")
 
     def terms(self, scene: Scene, index, valid) -> StraussGeometry:
