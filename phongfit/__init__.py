@@ -34,7 +34,6 @@ from ._select import select_model as select_model
 from ._srgb import srgb_decode as srgb_decode
 from ._srgb import srgb_encode as srgb_encode
 from ._strauss import StraussParams as StraussParams
-from ._texture import TexturedResult as TexturedResult
 from ._texture import fit_textured as fit_textured
 from .models import MODELS as MODELS
 from .models import AbstractReflectanceModel as AbstractReflectanceModel

@@ -134,7 +134,6 @@ def run_fit(args) -> int:
     import phongfit
 
     from ._imageio import atomic_write_text, write_image
-    from ._known import merge_known
 
     dataset = phongfit.load_dataset(args.dataset)
     if not args.quiet:
@@ -154,14 +153,9 @@ def run_fit(args) -> int:
     if args.model == "auto":
         choice = phongfit.select_model(dataset, **options)
         result = choice.best
-    elif args.texture:
-        result = phongfit.fit_textured(dataset.scene, [e.pixels for e in dataset.images],
-                                       lights=[e.lights for e in dataset.images],
-                                       known=merge_known(dataset.known, options["known"]),
-                                       model=args.model, gauge=options["gauge"])
     else:
-        result = phongfit.fit(dataset, model=args.model, callback=progress if watch else None,
-                              **options)
+        result = phongfit.fit(dataset, model=args.model, texture=args.texture,
+                              callback=progress if watch else None, **options)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
            **result.to_dict(), "loss_history": progress.losses}
     if choice is not None:

@@ -52,6 +52,10 @@ class FitResult:
       channel, non-finite, masked out), and the values used.
     - `warnings`: anything the user should know about this fit.
     - `start`: the data-driven starting parameters (the best of the model's starts).
+    - `albedo`, `albedo_stderr`: with `texture=True`, the per-pixel diffuse colour `(H, W,
+      3)` and its standard errors, which include the global parameters' uncertainty (`inf`
+      outside the mask, where no light reaches a pixel, or where a global parameter it
+      depends on is undetermined); `params` then holds its inverse-variance weighted mean.
     """
 
     params: object
@@ -67,6 +71,8 @@ class FitResult:
     pixels: dict
     warnings: tuple[str, ...]
     start: object
+    albedo: np.ndarray | None = None
+    albedo_stderr: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -77,16 +83,29 @@ class FitResult:
     def undetermined(self) -> tuple[str, ...]:
         return self.identifiability.undetermined
 
+    def stderr_of(self, name: str) -> float:
+        """The standard error of the entry `name` of `param_names` (`"h"`, `"IL[2].b"`): 0
+        for known and gauge-fixed values, `inf` for undetermined ones, NaN for a textured
+        fit's rd (the albedo map has its own)."""
+        if name not in self.param_names:
+            raise KeyError(f"{name!r} is not one of {self.param_names}")
+        i = self.param_names.index(name)
+        if self.albedo is not None and name.split(".")[0] == get_model(self.model).linear_diffuse:
+            return float("nan")
+        return float(np.sqrt(self.covariance[i, i]))
+
     def table(self) -> list[tuple[str, float, float]]:
         """`(name, value, stderr)` per parameter (stderr 0 for known values)."""
         values = np.asarray(get_model(self.model).to_vector(self.params))
-        errors = np.sqrt(np.diag(self.covariance))
-        return [(n, float(v), float(e)) for n, v, e in zip(self.param_names, values, errors)]
+        return [(n, float(v), self.stderr_of(n)) for n, v in zip(self.param_names, values)]
 
     def to_dict(self) -> dict:
         """The result JSON: `params` in the parameter format (with `"model"`), `stderr`
         alike, and the rest of the report."""
-        return {"params": get_model(self.model).to_dict(self.params),
+        texture = ({} if self.albedo is None else
+                   {"texture": {get_model(self.model).linear_diffuse:
+                                "per-pixel albedo map; params holds its mean"}})
+        return {"params": get_model(self.model).to_dict(self.params), **texture,
                 "stderr": self.stderr, "rmse": self.rmse,
                 "converged": self.converged, "steps": self.steps, "result": self.result,
                 "identifiability": self.identifiability.to_dict(), "pixels": self.pixels,
@@ -98,7 +117,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         solver: str = "lm", gauge: bool = True, saturation: float | None = 1.0,
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 256,
         rtol: float | None = None, atol: float | None = None,
-        callback: Callable[[float], None] | None = None, compare: bool = True) -> FitResult:
+        callback: Callable[[float], None] | None = None, compare: bool = True,
+        texture: bool = False) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -126,11 +146,25 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     - `compare`: for a model that names a simpler one (Strauss and GGX: Phong), fit that too
       when the residual is not negligible, and warn when this fit's residual is far above
       it (a poor optimum, or a known value or bound that constrains the fit).
+    - `texture`: fit a per-pixel diffuse colour with the global parameters (models whose
+      diffuse term is linear in one colour; two or more images with different lights;
+      `phongfit.fit_textured`, which takes `gauge`, `saturation` and `max_steps` only).
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
     """
     scene, images, lights, known = _unpack(scene, images, lights, known)
+    if texture:
+        from ._texture import fit_textured
+
+        for option, value, default in (("solver", solver, "lm"), ("loss", loss, "linear"),
+                                       ("mask", mask, None)):
+            if value != default if default is not None else value is not None:
+                raise InputError(f"a textured fit takes no {option} option (it uses "
+                                 "Levenberg-Marquardt on every pixel of the G-buffer's mask)",
+                                 field=option)
+        return fit_textured(scene, images, lights=lights, known=known, model=model,
+                            saturation=saturation, gauge=gauge, max_steps=min(max_steps, 100))
     spec = get_model(model)
     num_lights = scene.num_lights
     images = as_images([] if images is None else images, scene.gbuffer.shape)

@@ -20,7 +20,6 @@ needs images with different lights.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import operator
 
@@ -32,68 +31,19 @@ import optimistix as optx
 
 from ._custom_types import ChannelMajor, LightsOn, ParamVector
 from ._errors import InputError
+from ._fit import FitResult
 from ._geometry import ShadingGeometry
-from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
+from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._observe import as_images, lights_per_image, phong_data
-from ._params import H_INDEX, PhongParams, from_vector, param_names, to_vector
+from ._params import H_INDEX, PhongParams, from_vector
 from ._report import covariance as covariance_of
-from ._report import left_out_notes
+from ._report import left_out_notes, stderr_by_field
 from ._solve import default_tolerances, make_solver, solve_from
 from ._start import start
 from ._stats import FitData
 from .models import get_model
 
 RD = slice(3, 6)
-
-
-@dataclasses.dataclass(frozen=True)
-class TexturedResult:
-    """A textured fit.
-
-    - `params`: the global parameters (gauges applied); `params.rd` holds the albedo's
-      inverse-variance weighted mean.
-    - `albedo`, `albedo_stderr`: the albedo map `(H, W, 3)` and its standard errors, which
-      include the global parameters' uncertainty (`inf` outside the mask, where no light
-      reaches a pixel, or where a global parameter it depends on is undetermined).
-    - `stderr`: the fitted global parameters' standard errors by name (`inf`: undetermined).
-    - `rmse`, `converged`, `steps`: as in `FitResult`.
-    - `identifiability`: what the data determines and the gauges applied (as in `fit`).
-    - `warnings`: pixels left out, non-convergence, undetermined parameters.
-    - `model`: the reflectance model (one of `phongfit.MODELS`).
-    """
-
-    params: PhongParams
-    albedo: np.ndarray
-    albedo_stderr: np.ndarray
-    stderr: dict
-    rmse: float
-    converged: bool
-    steps: int
-    identifiability: Identifiability
-    warnings: tuple[str, ...] = ()
-    model: str = "phong"
-
-    @property
-    def ok(self) -> bool:
-        """Converged, and every global parameter is determined (or gauged)."""
-        return self.converged and self.identifiability.determined
-
-    def table(self) -> list[tuple[str, float, float]]:
-        """`(name, value, stderr)` of the global parameters (rd: the mean albedo, its stderr
-        not given; 0 for known and gauge-fixed values)."""
-        values = np.asarray(to_vector(self.params))
-        names = param_names(self.params.num_lights)
-        return [(n, float(v), self.stderr.get(n, 0.0 if not n.startswith("rd") else np.nan))
-                for n, v in zip(names, values)]
-
-    def to_dict(self) -> dict:
-        finite = lambda v: v if np.isfinite(v) else None  # noqa: E731
-        return {"params": {"model": self.model, **self.params.to_dict()},
-                "texture": {"rd": "per-pixel albedo map; params.rd is its mean"},
-                "stderr": {n: finite(e) for n, e in self.stderr.items()},
-                "rmse": self.rmse, "converged": self.converged, "steps": self.steps,
-                "identifiability": self.identifiability.to_dict(),
-                "warnings": list(self.warnings)}
 
 
 class TexturedData(eqx.Module):
@@ -258,11 +208,12 @@ def _solve(data: FitData, start_data: FitData, solver, loose_solver, max_steps: 
     """The untextured linear start on the start subsample, the textured fit there (to the
     looser tolerances of `loose_solver`: it only has to reach the basin), then on every
     pixel: `(phi, converged, steps, textured data, what `_at` gives at phi)`."""
-    phi0, _, _ = _solve_textured(start(start_data), _textured_data(start_data), loose_solver,
-                                 max_steps)
+    first = start(start_data)
+    phi0, _, _ = _solve_textured(first, _textured_data(start_data), loose_solver, max_steps)
     textured = _textured_data(data)
     phi, result, steps = _solve_textured(phi0, textured, solver, max_steps)
-    return phi, result == optx.RESULTS.successful, steps, textured, _at(phi, textured)
+    return (phi, result == optx.RESULTS.successful, steps, textured, _at(phi, textured),
+            first)
 
 
 @eqx.filter_jit
@@ -304,7 +255,7 @@ def _problem(scene, images, lights, known, saturation, model="phong"):
 
 def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong",
                  saturation: float | None = 1.0, gauge: bool = True,
-                 max_steps: int = 100) -> TexturedResult:
+                 max_steps: int = 100):
     """Fit a per-pixel diffuse colour with the global Phong parameters.
 
     Takes the scene, two or more images with different lights on (`lights`, per image), the
@@ -319,8 +270,9 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
     rtol, atol = default_tolerances(data.observed.dtype)
     solver, loose = make_solver("lm", rtol, atol), make_solver("lm", max(rtol, 1e-6),
                                                                max(atol, 1e-8))
-    phi, converged, steps, textured, at_phi = _solve(data, start_data, solver, loose,
-                                                     max_steps)
+    phi, converged, steps, textured, at_phi, phi0 = _solve(data, start_data, solver, loose,
+                                                           max_steps)
+    start_params = from_vector(jnp.asarray(phi0, data.observed.dtype))
     lights_used = np.asarray(data.lights_on).any(axis=0)
     tol = null_tolerance(data.observed.dtype)
     phi = np.asarray(phi, dtype=float)
@@ -334,14 +286,19 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
         at_phi = _at(jnp.asarray(phi, data.observed.dtype), textured)
     fitted = free.copy()
     fitted[gauge_fixed(applied)] = False
-    params, albedo, albedo_err, errors, rmse = _estimates(phi, at_phi, fitted, used, tol)
+    params, albedo, albedo_err, covariance, rmse = _estimates(phi, at_phi, fitted, used, tol)
     warnings = left_out_notes(counts) + (["the solver did not converge"] if not converged
                                           else []) + list(report.messages)
-    names = param_names(scene.num_lights)
-    return TexturedResult(
-        params, _image(albedo, data, scene), _image(albedo_err, data, scene, np.inf),
-        {n: float(e) for n, e, f in zip(names, errors, fitted) if f}, rmse, bool(converged),
-        int(steps), report, tuple(warnings), data.geometry.model)
+    err = np.sqrt(np.diag(covariance))
+    err[spec.index("rd", scene.num_lights)] = np.nan  # the albedo map has its own
+    return FitResult(
+        params=params, model=spec.name, stderr=stderr_by_field(spec, err, scene.num_lights),
+        covariance=covariance, param_names=spec.names(scene.num_lights), rmse=rmse,
+        steps=int(steps), converged=bool(converged),
+        result="successful" if converged else "failed", identifiability=report,
+        pixels={**counts, "values_used": used}, warnings=tuple(warnings), start=start_params,
+        albedo=_image(albedo, data, scene), albedo_stderr=_image(albedo_err, data, scene,
+                                                                 np.inf))
 
 
 def _estimates(phi, at_phi, fitted, used: int, tol: float):
@@ -361,8 +318,7 @@ def _estimates(phi, at_phi, fitted, used: int, tol: float):
     # is poorly known, would dominate a plain mean.
     mean_albedo = np.sum(den * albedo, axis=0) / np.maximum(np.sum(den, axis=0), 1e-300)
     params = from_vector(jnp.asarray(phi, albedo_jac.dtype).at[RD].set(mean_albedo))
-    return (params, albedo, albedo_err, np.sqrt(np.diag(covariance)),
-            float(np.sqrt(ssr / max(used, 1))))
+    return params, albedo, albedo_err, covariance, float(np.sqrt(ssr / max(used, 1)))
 
 
 def _image(values, data: FitData, scene, fill: float = 0.0) -> np.ndarray:

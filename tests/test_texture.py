@@ -27,7 +27,8 @@ def test_checkerboard_albedo_and_globals_are_recovered():
     assert exact.converged and seen.sum() > 0.8 * np.asarray(sc.gbuffer.mask).sum()
     np.testing.assert_allclose(exact.albedo[seen], albedo[seen], atol=1e-8)
     for name in ("h", "rs.r", "ra.g", "IL[2].b"):
-        assert name in exact.stderr
+        assert 0 < exact.stderr_of(name) < np.inf
+    assert np.isnan(exact.stderr_of("rd.g"))  # the albedo map has its own
     np.testing.assert_allclose(float(exact.params.h), 35.0, rtol=1e-8)
 
     mask = np.asarray(sc.gbuffer.mask)[..., None]
@@ -90,7 +91,7 @@ def test_with_nothing_known_the_gauges_fix_the_scales():
     clean = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo)) for on in LIGHTS]
     result = pf.fit_textured(sc, clean, lights=LIGHTS)
     assert result.ok and len(result.identifiability.gauges) == 6
-    assert result.stderr.get("Ia.r") is None and result.stderr.get("IL[0].g") is None
+    assert result.stderr_of("Ia.r") == 0 and result.stderr_of("IL[0].g") == 0  # gauge-fixed
     il0 = np.asarray(GLOBAL.IL[0])
     np.testing.assert_allclose(result.params.IL[0], 1.0)
     np.testing.assert_allclose(result.params.ra, GLOBAL.Ia * GLOBAL.ra, rtol=1e-8)
@@ -101,7 +102,7 @@ def test_with_nothing_known_the_gauges_fix_the_scales():
 
     free = pf.fit_textured(sc, clean, lights=LIGHTS, gauge=False)
     assert not free.ok and "Ia.r" in free.identifiability.undetermined
-    assert not np.isfinite(free.stderr["Ia.r"]) and not np.isfinite(free.albedo_stderr).any()
+    assert not np.isfinite(free.stderr_of("Ia.r")) and not np.isfinite(free.albedo_stderr).any()
     assert any("make one of them known" in w for w in free.warnings)
 
 
