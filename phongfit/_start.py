@@ -62,11 +62,12 @@ def _linear_solve(data: FitData, fixed: _FixedParts, h):
 
 def solve_per_channel(per_image, per_image_rhs, sum_squares, lights_on):
     """`(x, ssr)`: the least-squares solution per channel of a model linear in features
-    `[u_0, u_1k, u_2k]` per pixel (one, and two per light), where image i sees u_1k and u_2k
-    only for the lights on in it. Takes the per-image Gram matrices `(images, 3, 1 + 2M,
-    1 + 2M)`, right-hand sides `(images, 3, 1 + 2M)` and data sums of squares."""
+    `[u_0, u_1k, ..., u_Bk]` per pixel (one, and B per light), where image i sees the
+    per-light ones only for the lights on in it. Takes the per-image Gram matrices `(images,
+    3, 1 + BM, 1 + BM)`, right-hand sides `(images, 3, 1 + BM)` and data sums of squares."""
     on = lights_on
-    select = jnp.concatenate([jnp.ones_like(on[:, :1]), on, on], axis=1)  # images, 1 + 2M
+    blocks = (per_image.shape[-1] - 1) // on.shape[1]
+    select = jnp.concatenate([jnp.ones_like(on[:, :1]), *[on] * blocks], axis=1)
     gram = jnp.einsum("ia,icab,ib->cab", select, per_image, select)
     rhs = jnp.einsum("ia,ica->ca", select, per_image_rhs)
     x = jnp.einsum("cab,cb->ca", _pinv(gram), rhs)

@@ -107,7 +107,10 @@ def test_a_second_fit_of_the_same_shapes_does_not_compile_again(case):
     sc = scene(size=SIZE)
     lights = list(MODEL_LIGHTS)
     pf.fit(sc, _images(name, params, sc), model=name, lights=lights, known=known)
-    other = pf.get_model(name).from_vector(pf.get_model(name).to_vector(params) * 0.9, 3)
+    spec = pf.get_model(name)
+    _, free = spec.parse_known(known, 3)
+    other = spec.from_vector(jnp.where(free, spec.to_vector(params) * 0.9,
+                                       spec.to_vector(params)), 3)
     images = _images(name, other, sc)
     compiles = []
     listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731

@@ -159,9 +159,12 @@ def lobes(terms: GGXTerms, roughness, metallic):
     return radiance / jnp.pi, radiance * distribution * visibility, schlick
 
 
-# The start. For fixed roughness and metallic the model is linear, per channel, in
-# x = [Ia ra, IL_k base_color, IL_k] (exactly for metallic 0 or 1; in between, the diffuse
-# term's base_color * F0 is taken at base_color = 1/2), with the features below.
+# The start. For fixed roughness and metallic m the model is linear, per channel, in
+# x = [Ia ra, IL_k base_color, IL_k base_color^2, IL_k], exactly: with g = 0.04 (1 - m) and
+# S = (1 - V.H)^5, F0 = g + base_color m, so per light
+#   (1 - F) c_diff d + F s = base_color [(1 - g)(1 - m)(1 - S) d + m (1 - S) s]
+#                            - base_color^2 m (1 - m)(1 - S) d + [g (1 - S) + S] s
+# (d and s the diffuse and specular lobes). The square's feature vanishes at m = 0 and 1.
 ROUGHNESS_GRID = (0.05, 0.08, 0.13, 0.2, 0.3, 0.45, 0.65, 0.9)
 METALLIC_GRID = (0.0, 0.35, 0.7, 1.0)
 
@@ -169,8 +172,9 @@ METALLIC_GRID = (0.0, 0.35, 0.7, 1.0)
 def _start_features(terms: GGXTerms, roughness, metallic):
     diffuse, specular, schlick = lobes(terms, roughness, metallic)
     one_minus = 1 - schlick
-    f0_grey = DIELECTRIC_F0 * (1 - metallic)
-    tinted = (diffuse * one_minus * (1 - metallic) * (1 - f0_grey - metallic / 2)
-              + specular * metallic * one_minus)
-    white = specular * (f0_grey * one_minus + schlick)
-    return jnp.ones_like(tinted[:, :1]), tinted, white
+    grey = DIELECTRIC_F0 * (1 - metallic)
+    tinted = ((1 - grey) * (1 - metallic) * one_minus * diffuse
+              + metallic * one_minus * specular)
+    squared = -metallic * (1 - metallic) * one_minus * diffuse
+    white = (grey * one_minus + schlick) * specular
+    return jnp.ones_like(tinted[:, :1]), tinted, squared, white

@@ -26,6 +26,7 @@ from .._strauss import (
     strauss_shade,
 )
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
+from ._linear_start import lights_and_colour
 from ._normal import ModelData
 
 GRID_S = (0.2, 0.45, 0.65, 0.78, 0.86, 0.91, 0.95)  # exponents 3.75 to 60
@@ -83,14 +84,8 @@ class Strauss(AbstractReflectanceModel):
 
     def _factor(self, x, s, m, t, data: ModelData, free: dict, known: dict):
         """The physical vector from the linear solution `x` (3, 1 + 2M) at (s, m, t)."""
-        num_lights = data.num_lights
         floor = 1e-3 * jnp.max(jnp.abs(x))
-        lights = jnp.where(jnp.asarray(free["IL"]), jnp.maximum(x[:, 1 + num_lights:].T, floor),
-                           known["IL"])
-        used = jnp.any(data.lights_on > 0, axis=0)[:, None].astype(x.dtype)
-        tinted = x[:, 1: 1 + num_lights].T  # IL_k c
-        colour = (jnp.sum(used * tinted * lights, 0)
-                  / jnp.maximum(jnp.sum(used * lights**2, 0), floor**2))
+        lights, colour = lights_and_colour(x, data, free["IL"], known["IL"])
         colour = jnp.where(jnp.asarray(free["c"]), jnp.clip(colour, 0.02, 0.98), known["c"])
         ambient = jnp.where(jnp.asarray(free["Ia"]), jnp.maximum(x[:, 0] / colour, floor),
                             known["Ia"])
