@@ -79,10 +79,13 @@ def _describe(model: str, params) -> str:
 def _commit() -> str:
     done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True, cwd=Path(__file__).parent)
-    return done.stdout.strip() or "unknown"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, cwd=Path(__file__).parent)
+    return (done.stdout.strip() or "unknown") + ("+changes" if dirty.stdout.strip() else "")
 
 
 def main(model: str, count: int) -> None:
+    commit = _commit()  # the code that runs, read before it runs
     solved, failures, begin = 0, [], time.perf_counter()
     for seed in range(count):
         scene, image, known, truth = problem(model, seed)
@@ -99,7 +102,7 @@ def main(model: str, count: int) -> None:
     elapsed = time.perf_counter() - begin
     machine = (f"{platform.machine()}, {os.cpu_count()} cores, CPU only, "
                f"JAX {jax.__version__}")
-    lines = [f"# Global convergence of {model} ({machine}; commit {_commit()}; "
+    lines = [f"# Global convergence of {model} ({machine}; commit {commit}; "
              f"{datetime.date.today()})", "",
              f"{solved} of {count} random noise-free problems solved "
              f"({100 * solved / count:.1f}%), float64, {elapsed:.0f} s in all (compiles "
