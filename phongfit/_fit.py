@@ -318,8 +318,7 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     if not hit.any():
         return solved, data, (), []
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
-    bounded = ModelData(data.terms, data.observed, data.weight, data.lights_on, fixed,
-                        tuple(bool(f) for f in free & ~hit))
+    bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     polished = _polish(model, fixed, bounded, optimiser, max_steps)
     floor = rtol**2 * float(jnp.sum(data.weight * data.observed**2))
     if not float(polished.ssr) <= float(solved.ssr) * (1 + 1e-6) + floor:

@@ -9,11 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._data import ModelData, light_slots
 from ._errors import InputError
 from ._geometry import padded_size, shading_geometry, take_pixels
 from ._render import lights_on_vector
-from ._stats import FitData
-from .models import ModelData
 from .models._normal import CHUNK
 
 
@@ -67,11 +66,7 @@ def phong_data(scene, images, lights_on, known_values, free, usable, saturation,
     geometry = shading_geometry(scene, model=model)
     observed, weight, counts = observations(images, np.asarray(geometry.index),
                                             np.asarray(geometry.valid), usable, saturation)
-    dtype = jnp.result_type(float)
-    data = FitData(geometry, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
-                   jnp.asarray(lights_on, dtype),
-                   jnp.asarray(np.nan_to_num(known_values), dtype),
-                   tuple(bool(f) for f in free))
+    data = _data(geometry, observed, weight, lights_on, known_values, free)
     return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
 
 
@@ -98,7 +93,7 @@ def observations(images, index, valid, usable, saturation):
     return np.where(np.isfinite(observed), observed, 0), weight, counts
 
 
-def _start_data(data: FitData, used: np.ndarray) -> FitData:
+def _start_data(data: ModelData, used: np.ndarray) -> ModelData:
     """The pixels the start searches h on: every pixel when there are few, else the
     brightest-highlight pixels (largest R.V) and an even sample of the rest."""
     geometry = data.geometry
@@ -129,11 +124,21 @@ def start_rows(used: np.ndarray, spec_weight, log_base):
 
 
 @eqx.filter_jit
-def _take(data: FitData, take, valid) -> FitData:
+def _take(data: ModelData, take, valid) -> ModelData:
     keep = valid.astype(data.weight.dtype)[None, :, None]
-    return FitData(take_pixels(data.geometry, take, valid), data.observed[:, take],
-                   data.weight[:, take] * keep, data.lights_on, data.known, data.free)
+    return eqx.tree_at(lambda d: (d.terms, d.observed, d.weight), data,
+                       (take_pixels(data.geometry, take, valid), data.observed[:, take],
+                        data.weight[:, take] * keep))
 
+
+
+def _data(terms, observed, weight, lights_on, values, free) -> ModelData:
+    dtype = jnp.result_type(float)
+    slots, slot_weight = light_slots(lights_on)
+    return ModelData(terms, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
+                     jnp.asarray(lights_on, dtype), jnp.asarray(slots),
+                     jnp.asarray(slot_weight, dtype), jnp.asarray(np.nan_to_num(values), dtype),
+                     tuple(bool(f) for f in free))
 
 
 def pixel_count(count: int) -> int:
@@ -156,8 +161,9 @@ def _take_rows(data: ModelData, take, valid) -> ModelData:
     pick = lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],  # noqa: E731
                                jnp.zeros((), a.dtype))
     keep = valid.astype(data.weight.dtype)[None, :, None]
-    return ModelData(jax.tree_util.tree_map(pick, data.terms), data.observed[:, take],
-                     data.weight[:, take] * keep, data.lights_on, data.known, data.free)
+    return eqx.tree_at(lambda d: (d.terms, d.observed, d.weight), data,
+                       (jax.tree_util.tree_map(pick, data.terms), data.observed[:, take],
+                        data.weight[:, take] * keep))
 
 
 def model_data(model, scene, images, lights_on, values, free, usable, saturation):
@@ -171,10 +177,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     valid = np.arange(size) < index.size
     observed, weight, counts = observations(images, take, valid, usable, saturation)
     terms = _terms(model, scene, jnp.asarray(take), jnp.asarray(valid))
-    dtype = jnp.result_type(float)
-    data = ModelData(terms, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
-                     jnp.asarray(lights_on, dtype), jnp.asarray(np.nan_to_num(values), dtype),
-                     tuple(bool(f) for f in free))
+    data = _data(terms, observed, weight, lights_on, values, free)
     highlight = model.highlight(terms)
     used = weight.any(axis=0)
     chosen = (start_rows(used, *map(np.asarray, highlight)) if highlight is not None

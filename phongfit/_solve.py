@@ -24,11 +24,12 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from ._data import ModelData
 from ._errors import InputError
 from ._linalg import eigh
 from ._params import H_INDEX
 from ._start import start
-from ._stats import FitData, model, normal_equations
+from ._stats import model, normal_equations
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
 
@@ -57,7 +58,7 @@ def _bounds(data, bounds: Bounds | None) -> Bounds:
     return Bounds.phong(len(data.free)) if bounds is None else bounds
 
 
-def to_physical(theta, data: FitData, bounds: Bounds | None = None):
+def to_physical(theta, data: ModelData, bounds: Bounds | None = None):
     """The physical parameter vector from the free unconstrained one (default bounds: the
     Phong family's, softplus onto [0, inf) for coefficients and intensities, [1, inf) for
     h)."""
@@ -75,7 +76,7 @@ def _slope(theta, data, bounds: Bounds | None):
     return jnp.where(unit, logistic * (1 - logistic), logistic)
 
 
-def to_unconstrained(phi, data: FitData, bounds: Bounds | None = None):
+def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
     """The inverse of `to_physical` on the free entries."""
     free = np.asarray(data.free)
     lower, unit = _bounds(data, bounds).arrays(free)
@@ -85,7 +86,7 @@ def to_unconstrained(phi, data: FitData, bounds: Bounds | None = None):
                      x + jnp.log(-jnp.expm1(-x)))
 
 
-def _compress(theta, data: FitData, normal_fn, bounds):
+def _compress(theta, data: ModelData, normal_fn, bounds):
     phi = to_physical(theta, data, bounds)
     jtj, jtr, ssr = normal_fn(phi, data)
     free = np.flatnonzero(np.asarray(data.free))
@@ -115,7 +116,7 @@ def _compress(theta, data: FitData, normal_fn, bounds):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
-def compressed_residual(theta, data: FitData, normal_fn=normal_equations, bounds=None):
+def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, bounds=None):
     """The length p + 1 residual equivalent to the full one (see the module docstring);
     `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)` over the
     physical parameters `phi = to_physical(theta, data, bounds)`."""
@@ -173,7 +174,7 @@ class Scaling(eqx.Module):
     residual: jax.Array
 
 
-def _scaling(theta0, data: FitData, normal_fn, bounds) -> Scaling:
+def _scaling(theta0, data: ModelData, normal_fn, bounds) -> Scaling:
     phi0 = to_physical(theta0, data, bounds)
     jtj, _, _ = normal_fn(phi0, data)
     free = np.flatnonzero(np.asarray(data.free))
@@ -192,7 +193,7 @@ def _scaled_residual(xi, args):
     return out
 
 
-def solve_from(phi0, data: FitData, solver, *, max_steps: int, callback=None,
+def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
                normal_fn=normal_equations, bounds: Bounds | None = None):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
     `bounds` default to the Phong family's."""
@@ -206,7 +207,7 @@ def solve_from(phi0, data: FitData, solver, *, max_steps: int, callback=None,
 
 
 @eqx.filter_jit
-def solve(data: FitData, start_data: FitData, solver, *, max_steps: int,
+def solve(data: ModelData, start_data: ModelData, solver, *, max_steps: int,
           callback=None) -> Solved:
     """Start from the data (`start_data`: the pixels the start searches h on), solve on
     `data`, and return the normal equations at the solution.
@@ -221,14 +222,14 @@ def solve(data: FitData, start_data: FitData, solver, *, max_steps: int,
 
 
 @eqx.filter_jit
-def normal_matrix(phi, data: FitData):
+def normal_matrix(phi, data: ModelData):
     """`(J^T J, r^T W r)` at `phi` (physical parameters)."""
     jtj, _, ssr = normal_equations(phi, data)
     return jtj, ssr
 
 
 @eqx.filter_jit
-def start_normal_matrix(data: FitData, start_data: FitData):
+def start_normal_matrix(data: ModelData, start_data: ModelData):
     """`(phi0, J^T J)` at the data-driven start: what `phongfit check` analyses."""
     phi0 = start(start_data)
     jtj, _, _ = normal_equations(phi0, data)
@@ -236,6 +237,6 @@ def start_normal_matrix(data: FitData, start_data: FitData):
 
 
 @eqx.filter_jit
-def residuals(phi, data: FitData):
+def residuals(phi, data: ModelData):
     """`model - observed` at `phi`, `(images, pixels, 3)` (padding and left-out values too)."""
     return model(phi, data) - data.observed

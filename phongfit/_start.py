@@ -9,70 +9,52 @@ start takes Ia = 1 or IL = 1 for one light, which the fit is free to leave).
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._data import ModelData
 from ._linalg import eigh
 from ._params import H_INDEX
-from ._stats import FitData, channel_grams
+from ._stats import channel_grams, local_features
 
 GRID = tuple(float(h) for h in np.geomspace(1.0, 1024.0, 11))
 GOLDEN_STEPS = 8
 _INV_PHI = (np.sqrt(5.0) - 1) / 2
 
 
-class _FixedParts(eqx.Module):
-    """The h-independent blocks of the linear problem: Gram and right-hand side of the
-    ambient and diffuse columns `[1, d]`, and the weighted sum of squares of the data."""
-
-    gram: jax.Array
-    rhs: jax.Array
-    sum_squares: jax.Array
-
-
-def _fixed_parts(data: FitData) -> _FixedParts:
-    base = jnp.concatenate([jnp.ones_like(data.geometry.diffuse[:, :1]),
-                            data.geometry.diffuse], axis=1)
+def linear_fit(data: ModelData, u0, blocks):
+    """`(x, ssr)`: the least-squares solution per channel of a model linear in the features
+    `[u0, block_1k, ..., block_Bk]` per pixel (`u0` `(pixels, 1)`, each block `(pixels, M)`),
+    where image i sees only the lights of its slots; and its residual, from the normal
+    equations (accurate enough to compare trial values of a shape parameter). The Gram
+    matrices are formed per image over its slots and added into the global `(1 + BM)^2`
+    ones, so the pass over the pixels costs (1 + BL)^2 per pixel and image, not (1 + BM)^2."""
+    num_lights, count = data.num_lights, len(blocks)
+    u = local_features(jnp.concatenate([u0, *blocks], axis=1), data)
     weighted = data.weight * data.observed
-    return _FixedParts(channel_grams(data.weight, base),
-                       jnp.einsum("ipc,pa->ica", weighted, base),
-                       jnp.sum(weighted * data.observed, axis=1))
-
-
-def _linear_solve(data: FitData, fixed: _FixedParts, h):
-    """`(x, ssr)`: the per-channel linear least-squares solution at `h` and its residual.
-
-    x[c] = [Ia ra, IL_k rd, IL_k rs] for channel c; the residual comes from the normal
-    equations, which is accurate enough to compare trial values of h."""
-    geometry = data.geometry
-    specular = geometry.specular(h)
-    base = jnp.concatenate([jnp.ones_like(specular[:, :1]), geometry.diffuse], axis=1)
-    cross = jnp.einsum("ipc,pa,pb->icab", data.weight, specular, base)
-    cross = jnp.broadcast_to(cross, fixed.gram.shape[:2] + cross.shape[2:])
-    spec_gram = channel_grams(data.weight, specular)
-    top = jnp.concatenate([fixed.gram, jnp.swapaxes(cross, 2, 3)], axis=3)
-    bottom = jnp.concatenate([cross, spec_gram], axis=3)
-    per_image = jnp.concatenate([top, bottom], axis=2)
-    spec_rhs = jnp.einsum("ipc,pa->ica", data.weight * data.observed, specular)
-    per_image_rhs = jnp.concatenate([fixed.rhs, spec_rhs], axis=2)
-    return solve_per_channel(per_image, per_image_rhs, fixed.sum_squares, data.lights_on)
-
-
-def solve_per_channel(per_image, per_image_rhs, sum_squares, lights_on):
-    """`(x, ssr)`: the least-squares solution per channel of a model linear in features
-    `[u_0, u_1k, ..., u_Bk]` per pixel (one, and B per light), where image i sees the
-    per-light ones only for the lights on in it. Takes the per-image Gram matrices `(images,
-    3, 1 + BM, 1 + BM)`, right-hand sides `(images, 3, 1 + BM)` and data sums of squares."""
-    on = lights_on
-    blocks = (per_image.shape[-1] - 1) // on.shape[1]
-    select = jnp.concatenate([jnp.ones_like(on[:, :1]), *[on] * blocks], axis=1)
-    gram = jnp.einsum("ia,icab,ib->cab", select, per_image, select)
-    rhs = jnp.einsum("ia,ica->ca", select, per_image_rhs)
-    x = jnp.einsum("cab,cb->ca", _pinv(gram), rhs)
-    ssr = jnp.sum(sum_squares) - jnp.sum(x * rhs)
+    gram = channel_grams(data.weight, u)
+    rhs = jnp.einsum("ipc,ipa->ica", weighted, u)
+    slots, on = data.slots, data.slot_weight
+    columns = jnp.concatenate([jnp.zeros_like(slots[:, :1])]
+                              + [1 + b * num_lights + slots for b in range(count)], axis=1)
+    select = jnp.concatenate([jnp.ones_like(on[:, :1])] + [on] * count, axis=1)
+    size = 1 + count * num_lights
+    local = select[:, None, :, None] * gram * select[:, None, None, :]
+    total = jnp.zeros((3, size, size), gram.dtype).at[
+        :, columns[:, :, None], columns[:, None, :]].add(jnp.moveaxis(local, 1, 0))
+    total_rhs = jnp.zeros((3, size), rhs.dtype).at[:, columns].add(
+        jnp.moveaxis(select[:, None, :] * rhs, 1, 0))
+    x = jnp.einsum("cab,cb->ca", _pinv(total), total_rhs)
+    ssr = jnp.sum(weighted * data.observed) - jnp.sum(x * total_rhs)
     return x, ssr
+
+
+def _linear_solve(data: ModelData, h):
+    """`(x, ssr)` at `h`: x[c] = [Ia ra, IL_k rd, IL_k rs] for channel c."""
+    geometry = data.geometry
+    diffuse = geometry.diffuse
+    return linear_fit(data, jnp.ones_like(diffuse[:, :1]), [diffuse, geometry.specular(h)])
 
 
 def _pinv(gram):
@@ -91,17 +73,16 @@ def _pinv(gram):
     return pinv * inv_root[:, :, None] * inv_root[:, None, :]
 
 
-def best_h(data: FitData):
+def best_h(data: ModelData):
     """The h of least linear-fit residual: grid, then golden section in log h."""
-    fixed = _fixed_parts(data)
     grid = jnp.asarray(GRID, dtype=data.observed.dtype)
-    ssr = jax.lax.map(lambda h: _linear_solve(data, fixed, h)[1], grid)
+    ssr = jax.lax.map(lambda h: _linear_solve(data, h)[1], grid)
     # Refine the two best local minima of the grid: with many lights a wrong basin can
     # come close to the right one on a coarse grid.
     interior = jnp.concatenate([jnp.array([True]), ssr[1:] <= ssr[:-1]]) & jnp.concatenate(
         [ssr[:-1] <= ssr[1:], jnp.array([True])])
     ranked = jnp.argsort(jnp.where(interior, ssr, jnp.inf))
-    cost = lambda t: _linear_solve(data, fixed, jnp.exp(t))[1]  # noqa: E731
+    cost = lambda t: _linear_solve(data, jnp.exp(t))[1]  # noqa: E731
 
     def refine(best):
         low = jnp.log(grid[jnp.maximum(best - 1, 0)])
@@ -134,18 +115,18 @@ def golden_section(cost, low, high, steps: int = GOLDEN_STEPS):
     return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
 
 
-def start(data: FitData) -> jax.Array:
+def start(data: ModelData) -> jax.Array:
     """The default starting parameter vector (physical values, known entries as given)."""
     free = np.asarray(data.free)
     known = data.known
     h = best_h(data) if free[H_INDEX] else known[H_INDEX]
-    x, _ = _linear_solve(data, _fixed_parts(data), h)
+    x, _ = _linear_solve(data, h)
     phi = _factor(x, data, h)
     phi = jnp.where(jnp.asarray(free), phi, known)
     return phi
 
 
-def _factor(x, data: FitData, h):
+def _factor(x, data: ModelData, h):
     """Physical parameters from the per-channel linear solution `x` (3, 1 + 2M)."""
     free = np.asarray(data.free)
     num_lights = data.num_lights

@@ -1,102 +1,110 @@
-"""The fit's data and its sufficient statistics.
+"""The Phong family's sufficient statistics.
 
 The model is linear in a small coefficient vector per image and channel,
 
-    I[i, p, c] = u_p(h) . coef[i, c],   u_p = [1, d_p, s_p(h), s_p(h) log b_p],
+    I[i, p, c] = u_ip(h) . coef[i, c],   u_ip = [1, d_pk, s_pk(h), s_pk(h) log b_pk],
 
-with d and s the diffuse and specular factors of each light, and
-`coef[i, c] = [Ia ra, on_i IL rd, on_i IL rs, 0]`. The last block of u is dI/dh up to the
-factor `on_i IL rs`. So one pass over the pixels gives the Gram matrices `sum_p w u u^T` per
-image and channel, and from them the exact Gauss-Newton quantities J^T J and J^T r of the full
-residual vector, for about the cost of one render.
+for the lights k in image i's slots (`phongfit._data.light_slots`: the lights on in it), with
+d and s the diffuse and specular factors of each light, and
+`coef[i, c] = [Ia ra, w_ik IL_k rd, w_ik IL_k rs, 0]`. The last block of u is dI/dh up to the
+factor `w_ik IL_k rs`. So one pass over the pixels gives the Gram matrices `sum_p w u u^T` per
+image and channel, of size (1 + 3L)^2 with L the most lights on in one image, and from them
+the exact Gauss-Newton quantities J^T J and J^T r of the full residual vector: per image over
+its local parameters (the material and the IL of its lights), added into the global ones. A
+step costs about one render of every image, whatever the number of lights of the scene.
 """
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._custom_types import LightsOn, Observed, ParamVector, Weight
+from ._data import ModelData
 from ._geometry import ShadingGeometry
-from ._params import H_INDEX, from_vector
+from ._params import H_INDEX
 
-
-class FitData(eqx.Module):
-    """Everything a fit reads, with the known/free pattern of the parameters.
-
-    - `observed[i, p, c]`: linear observed values at the geometry's pixels.
-    - `weight[i, p, c]`: least-squares weight of each value (0 leaves it out); its last
-      axis has length 1 where every channel of a pixel has the same weight, which makes the
-      Gram matrices three times cheaper.
-    - `lights_on[i, k]`: 1 where light k is on in image i.
-    - `known`: the physical parameter vector; entries that are free hold a placeholder.
-    - `free`: which entries of the parameter vector are fitted (static).
-    """
-
-    geometry: ShadingGeometry
-    observed: Observed
-    weight: Weight
-    lights_on: LightsOn
-    known: ParamVector
-    free: tuple[bool, ...] = eqx.field(static=True)
-
-    @property
-    def num_lights(self) -> int:
-        return self.lights_on.shape[1]
+MATERIAL = 13  # ra, rd, rs, h, Ia: the entries before the first IL
 
 
 def features(geometry: ShadingGeometry, h) -> jax.Array:
-    """`u_p(h)`, shape `(pixels, 1 + 3M)`."""
+    """`u_p(h)` over every light, shape `(pixels, 1 + 3M)`."""
     specular = geometry.specular(h)
     ones = jnp.ones_like(specular[:, :1])
     return jnp.concatenate([ones, geometry.diffuse, specular, geometry.specular_dh(h)],
                            axis=1)
 
 
-def coefficients(phi: ParamVector, lights_on: LightsOn) -> jax.Array:
-    """`coef[i, c]`, shape `(images, 3, 1 + 3M)`."""
-    params = from_vector(phi)
-    on = lights_on[:, :, None]
-    diffuse = jnp.swapaxes(on * params.IL * params.rd, 1, 2)
-    specular = jnp.swapaxes(on * params.IL * params.rs, 1, 2)
-    ambient = jnp.broadcast_to((params.Ia * params.ra)[None, :, None], (on.shape[0], 3, 1))
-    return jnp.concatenate([ambient, diffuse, specular, jnp.zeros_like(specular)], axis=-1)
+def local_features(u, data: ModelData) -> jax.Array:
+    """The features each image sees, `(images, pixels, 1 + B L)`, from `u` `(pixels, 1 + B M)`
+    (a column of ones, then B blocks of one column per light)."""
+    num_lights = data.num_lights
+    blocks = (u.shape[1] - 1) // num_lights
+    slots = data.slots
+    columns = jnp.concatenate([jnp.zeros_like(slots[:, :1])]
+                              + [1 + b * num_lights + slots for b in range(blocks)], axis=1)
+    return jnp.moveaxis(u[:, columns], 1, 0)
 
 
-def coefficient_jacobian(phi: ParamVector, lights_on: LightsOn) -> jax.Array:
-    """`d I[i, p, c] / d phi_j = u_p . C[i, c, :, j]`: shape `(images, 3, 1 + 3M, params)`."""
-    jac = jax.jacfwd(coefficients)(phi, lights_on)
-    num_lights = lights_on.shape[1]
-    # h enters only through u; its column picks the dI/dh block of u.
-    by_h = jnp.roll(coefficients(phi, lights_on), num_lights, axis=-1)
-    by_h = by_h.at[..., : 1 + 2 * num_lights].set(0)
+def local_index(data: ModelData) -> jax.Array:
+    """Per image, where its local parameters `[ra, rd, rs, h, Ia, IL of its slots]` sit in the
+    flat vector, `(images, 13 + 3L)`."""
+    images = data.slots.shape[0]
+    slots = data.slots
+    lights = (MATERIAL + 3 * slots[..., None] + jnp.arange(3, dtype=slots.dtype)).reshape(
+        images, -1)
+    material = jnp.broadcast_to(jnp.arange(MATERIAL, dtype=slots.dtype), (images, MATERIAL))
+    return jnp.concatenate([material, lights], axis=1)
+
+
+def _coefficients(q, weight):
+    """`coef[c]` `(3, 1 + 3L)` of one image from its local parameters `q` and slot weights."""
+    ra, rd, rs, ia = q[0:3], q[3:6], q[6:9], q[10:13]
+    lights = q[MATERIAL:].reshape(-1, 3) * weight[:, None]
+    return jnp.concatenate([(ia * ra)[:, None], (lights * rd).T, (lights * rs).T,
+                            jnp.zeros_like(lights.T)], axis=1)
+
+
+def _jacobian(q, weight):
+    """`d coef[c, a] / d q_j`, `(3, 1 + 3L, 13 + 3L)`. h enters only through u; its column
+    picks the dI/dh block of u, whose coefficient is the specular one."""
+    jac = jax.jacfwd(_coefficients)(q, weight)
+    width = weight.shape[0]
+    by_h = jnp.roll(_coefficients(q, weight), width, axis=-1)
+    by_h = by_h.at[:, : 1 + 2 * width].set(0)
     return jac.at[..., H_INDEX].set(by_h)
 
 
 def channel_grams(weight, u):
-    """`sum_p weight[i, p, c] u_p u_p^T`, shape `(images, 3, A, A)`."""
-    gram = jnp.einsum("ipc,pa,pb->icab", weight, u, u)
+    """`sum_p weight[i, p, c] u_p u_p^T`, shape `(images, 3, A, A)`, for features shared by
+    every image `(pixels, A)` or one set per image `(images, pixels, A)`."""
+    spec = "ipc,pa,pb->icab" if u.ndim == 2 else "ipc,ipa,ipb->icab"
+    gram = jnp.einsum(spec, weight, u, u)
     return jnp.broadcast_to(gram, (gram.shape[0], 3, *gram.shape[2:]))
 
 
-def model(phi: ParamVector, data: FitData) -> jax.Array:
+def model(phi, data: ModelData) -> jax.Array:
     """The rendered values at the data's pixels, `(images, pixels, 3)`."""
-    u = features(data.geometry, phi[H_INDEX])
-    return jnp.einsum("pa,ica->ipc", u, coefficients(phi, data.lights_on))
+    u = local_features(features(data.geometry, phi[H_INDEX]), data)
+    coef = jax.vmap(_coefficients)(phi[local_index(data)], data.slot_weight)
+    return jnp.einsum("ipa,ica->ipc", u, coef)
 
 
-def normal_equations(phi: ParamVector, data: FitData):
+def normal_equations(phi, data: ModelData):
     """`(J^T J, J^T r, r^T W r)` of the weighted residual `model - observed`, with J taken
     with respect to every physical parameter."""
-    u = features(data.geometry, phi[H_INDEX])
-    coef = coefficients(phi, data.lights_on)
-    residual = jnp.einsum("pa,ica->ipc", u, coef) - data.observed
+    u = local_features(features(data.geometry, phi[H_INDEX]), data)
+    index = local_index(data)
+    q = phi[index]
+    coef = jax.vmap(_coefficients)(q, data.slot_weight)
+    residual = jnp.einsum("ipa,ica->ipc", u, coef) - data.observed
     weighted = data.weight * residual
     ssr = jnp.sum(weighted * residual)
     gram = channel_grams(data.weight, u)
-    by_u = jnp.einsum("ipc,pa->ica", weighted, u)
-    jac = coefficient_jacobian(phi, data.lights_on)
-    jtj = jnp.einsum("icaj,icab,icbk->jk", jac, gram, jac)
-    jtr = jnp.einsum("icaj,ica->j", jac, by_u)
+    by_u = jnp.einsum("ipc,ipa->ica", weighted, u)
+    jac = jax.vmap(_jacobian)(q, data.slot_weight)
+    local_jtj = jnp.einsum("icaj,icab,icbk->ijk", jac, gram, jac)
+    local_jtr = jnp.einsum("icaj,ica->ij", jac, by_u)
+    jtj = jnp.zeros((phi.size, phi.size), phi.dtype).at[index[:, :, None],
+                                                         index[:, None, :]].add(local_jtj)
+    jtr = jnp.zeros(phi.size, phi.dtype).at[index].add(local_jtr)
     return jtj, jtr, ssr

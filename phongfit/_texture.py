@@ -30,6 +30,7 @@ import numpy as np
 import optimistix as optx
 
 from ._custom_types import ChannelMajor, LightsOn, ParamVector
+from ._data import ModelData
 from ._errors import InputError
 from ._fit import FitResult
 from ._geometry import ShadingGeometry
@@ -40,7 +41,6 @@ from ._report import covariance as covariance_of
 from ._report import left_out_notes, stderr_by_field
 from ._solve import default_tolerances, make_solver, solve_from
 from ._start import start
-from ._stats import FitData
 from .models import get_model
 
 RD = slice(3, 6)
@@ -49,7 +49,7 @@ RD = slice(3, 6)
 class TexturedData(eqx.Module):
     """A textured fit's data, channel-major (the layout in which XLA on CPU forms the
     per-channel Gram matrices fastest): `observed[c, i, p]` and `weight[c, i, p]`, with
-    the geometry, lights, known values and free pattern as in `FitData` (rd not free)."""
+    the geometry, lights, known values and free pattern as in `ModelData` (rd not free)."""
 
     geometry: ShadingGeometry
     observed: ChannelMajor
@@ -63,7 +63,7 @@ class TexturedData(eqx.Module):
         return self.lights_on.shape[1]
 
 
-def _textured_data(data: FitData) -> TexturedData:
+def _textured_data(data: ModelData) -> TexturedData:
     channel_major = lambda a: jnp.moveaxis(  # noqa: E731
         jnp.broadcast_to(a, data.observed.shape), -1, 0)
     free = list(data.free)
@@ -204,7 +204,7 @@ def _solve_textured(phi0, data: TexturedData, solver, max_steps: int):
 
 
 @eqx.filter_jit
-def _solve(data: FitData, start_data: FitData, solver, loose_solver, max_steps: int):
+def _solve(data: ModelData, start_data: ModelData, solver, loose_solver, max_steps: int):
     """The untextured linear start on the start subsample, the textured fit there (to the
     looser tolerances of `loose_solver`: it only has to reach the basin), then on every
     pixel: `(phi, converged, steps, textured data, what `_at` gives at phi)`."""
@@ -321,7 +321,7 @@ def _estimates(phi, at_phi, fitted, used: int, tol: float):
     return params, albedo, albedo_err, covariance, float(np.sqrt(ssr / max(used, 1)))
 
 
-def _image(values, data: FitData, scene, fill: float = 0.0) -> np.ndarray:
+def _image(values, data: ModelData, scene, fill: float = 0.0) -> np.ndarray:
     """Pixel values `(pixels, 3)` as an `(H, W, 3)` image, `fill` outside the mask."""
     height, width = scene.gbuffer.shape
     out = np.full((height * width, 3), fill)

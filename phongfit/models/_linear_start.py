@@ -13,20 +13,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._start import golden_section, solve_per_channel
-from .._stats import channel_grams
+from .._start import golden_section
+from .._start import linear_fit as _linear_fit
 from ._base import UNIT
 
 GOLDEN_STEPS = 12
 
 
 def linear_fit(data, u):
-    """`(x, ssr)` of the per-channel linear fit with features `u = (u0, u1, u2)`."""
-    features = jnp.concatenate(u, axis=1)
-    weighted = data.weight * data.observed
-    return solve_per_channel(channel_grams(data.weight, features),
-                             jnp.einsum("ipc,pa->ica", weighted, features),
-                             jnp.sum(weighted * data.observed, axis=1), data.lights_on)
+    """`(x, ssr)` of the per-channel linear fit with features `u = (u0, u1, ..., uB)`."""
+    return _linear_fit(data, u[0], u[1:])
 
 
 def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tuple):

@@ -1,4 +1,4 @@
-"""What a fit hands a model (`ModelData`), and the default normal-equations path: J^T J,
+"""The default normal-equations path: J^T J,
 J^T r and |r|^2 by forward-mode differentiation of the model's `shade`, one block of pixels
 at a time, so that memory is (free parameters x block), never (free parameters x values)."""
 
@@ -9,27 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import LightsOn, Observed, ParamVector, Weight
+from .._data import ModelData
 
 CHUNK = 16384  # pixels per block when forming J^T J
-
-
-class ModelData(eqx.Module):
-    """What a fit reads: the model's per-pixel `terms`, `observed[i, p, c]`, `weight[i, p, 1]`,
-    `lights_on[i, k]`, the physical vector of known values (placeholders where free) and the
-    static free pattern (the layout of `phongfit._stats.FitData`, so the solver path
-    applies)."""
-
-    terms: object
-    observed: Observed
-    weight: Weight
-    lights_on: LightsOn
-    known: ParamVector
-    free: tuple[bool, ...] = eqx.field(static=True)
-
-    @property
-    def num_lights(self) -> int:
-        return self.lights_on.shape[1]
 
 
 def blockwise_normal_equations(model, phi, data: ModelData):

@@ -17,13 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import LightsOn
+from .._data import ModelData
 from .._geometry import ShadingGeometry, geometry_at
 from .._params import PhongParams
 from .._scene import Scene
 from .._start import start
-from .._stats import FitData, normal_equations
+from .._stats import normal_equations
 from ._base import AT_LEAST_ONE, POSITIVE, AbstractReflectanceModel, Gauge
-from ._normal import ModelData
 
 
 def shade(params: PhongParams, geometry: ShadingGeometry, lights_on: LightsOn, albedo=None):
@@ -34,11 +34,6 @@ def shade(params: PhongParams, geometry: ShadingGeometry, lights_on: LightsOn, a
     specular = jnp.einsum("pk,ikc->ipc", geometry.specular(params.h), weights)
     rd = params.rd if albedo is None else albedo
     return params.Ia * params.ra + rd * diffuse + params.rs * specular
-
-
-def _fit_data(data: ModelData) -> FitData:
-    return FitData(data.terms, data.observed, data.weight, data.lights_on, data.known,
-                   data.free)
 
 
 class _PhongFamily(AbstractReflectanceModel):
@@ -57,10 +52,10 @@ class _PhongFamily(AbstractReflectanceModel):
         return shade(params, terms, lights_on)
 
     def starts(self, data: ModelData):
-        return start(_fit_data(data))[None]
+        return start(data)[None]
 
     def normal_equations(self, phi, data: ModelData):
-        return normal_equations(phi, _fit_data(data))
+        return normal_equations(phi, data)
 
     def highlight(self, terms: ShadingGeometry):
         return terms.spec_weight, terms.log_base

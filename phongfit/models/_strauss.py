@@ -16,8 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._scene import Scene
-from .._start import golden_section, solve_per_channel
-from .._stats import channel_grams
+from .._start import golden_section, linear_fit
 from .._strauss import (
     StraussGeometry,
     StraussParams,
@@ -92,20 +91,12 @@ class Strauss(AbstractReflectanceModel):
         return jnp.concatenate([colour, jnp.stack([s, m, t]), ambient, lights.reshape(-1)])
 
 
-def _linear_features(terms: StraussGeometry, s, m, t):
-    rd, d, fresnel, lobe = reflectivity(terms, s, m, t)
-    metal = m * (1 - fresnel)
-    tinted = terms.n_dot_l * d * rd + lobe * metal
-    return jnp.concatenate([jnp.broadcast_to(rd, tinted[:, :1].shape), tinted,
-                            lobe * (1 - metal)], axis=1)
-
-
 def _linear_fit(data: ModelData, s, m, t):
-    u = _linear_features(data.terms, s, m, t)
-    weighted = data.weight * data.observed
-    return solve_per_channel(channel_grams(data.weight, u),
-                             jnp.einsum("ipc,pa->ica", weighted, u),
-                             jnp.sum(weighted * data.observed, axis=1), data.lights_on)
+    rd, d, fresnel, lobe = reflectivity(data.terms, s, m, t)
+    metal = m * (1 - fresnel)
+    tinted = data.terms.n_dot_l * d * rd + lobe * metal
+    return linear_fit(data, jnp.broadcast_to(rd, tinted[:, :1].shape),
+                      [tinted, lobe * (1 - metal)])
 
 
 def _log_exponent(s):
