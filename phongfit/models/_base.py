@@ -42,6 +42,7 @@ class AbstractReflectanceModel(eqx.Module):
       per fit; a pytree whose leaves all have the pixel axis first.
     - `shade(params, terms, lights_on)`: colours `(images, pixels, 3)`.
     - `starts(data)`: data-driven starting parameter vectors `(starts, params)`.
+    - `light_fields`: the fields of the terms that have a light axis (second, after pixels).
 
     Optional: `normal_equations` (a faster exact path than the default forward-mode blocks),
     `defaults` (values known unless the user frees them, e.g. Strauss's opaque t = 0),
@@ -57,6 +58,7 @@ class AbstractReflectanceModel(eqx.Module):
     highlight_fields: ClassVar[tuple[str, ...]] = ()
     linear_diffuse: ClassVar[str | None] = None
     simpler: ClassVar[str | None] = None
+    light_fields: ClassVar[tuple[str, ...]]
 
     @abc.abstractmethod
     def terms(self, scene: Scene, index, valid):
@@ -107,6 +109,11 @@ class AbstractReflectanceModel(eqx.Module):
         """`(J^T J, J^T r, |r|^2)` of the weighted residual at the physical vector `phi`; by
         default by forward-mode differentiation of `shade`, a block of pixels at a time."""
         return blockwise_normal_equations(self, phi, data)
+
+    def light_terms(self, terms, slots):
+        """The terms of the lights `slots` only (their light axis cut to those)."""
+        return eqx.tree_at(lambda t: [getattr(t, f) for f in self.light_fields], terms,
+                           [getattr(terms, f)[:, slots] for f in self.light_fields])
 
     def gauge_candidates(self, free, num_lights: int, lights_used) -> list:
         """Structural null directions, as `Gauge`s: along each the rendered images do not

@@ -102,6 +102,8 @@ class GGX(AbstractReflectanceModel):
                                         "metallic": UNIT, "ra": POSITIVE, "Ia": POSITIVE,
                                         "IL": POSITIVE}
     simpler: ClassVar[str | None] = "phong"
+    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
+                                               "lit")
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
 
     def terms(self, scene: Scene, index, valid) -> GGXTerms:

@@ -42,6 +42,7 @@ class _PhongFamily(AbstractReflectanceModel):
     params_type: ClassVar[type] = PhongParams
     ranges: ClassVar[dict[str, str]] = {"ra": POSITIVE, "rd": POSITIVE, "rs": POSITIVE,
                                         "h": AT_LEAST_ONE, "Ia": POSITIVE, "IL": POSITIVE}
+    light_fields: ClassVar[tuple[str, ...]] = ("diffuse", "spec_weight", "log_base")
     highlight_fields: ClassVar[tuple[str, ...]] = ("rs", "h")
     linear_diffuse: ClassVar[str | None] = "rd"
 

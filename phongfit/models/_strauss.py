@@ -44,6 +44,7 @@ class Strauss(AbstractReflectanceModel):
                                         "Ia": POSITIVE, "IL": POSITIVE}
     defaults: ClassVar[dict] = {"t": 0.0}
     simpler: ClassVar[str | None] = "phong"
+    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "incidence", "spec_weight", "log_rv")
     highlight_fields: ClassVar[tuple[str, ...]] = ("s", "m")
 
     def terms(self, scene: Scene, index, valid) -> StraussGeometry:
