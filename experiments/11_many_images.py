@@ -1,0 +1,137 @@
+"""Experiment 11: fits of many images at the cost of one pass.
+
+For N = 1 to 128 images of a 128² sphere under directional lights, one light on per image
+(M = N lights) and three per image (image i has lights i, i+1, i+2 of M = max(N, 3)), each
+model in float64 and float32: the time of a warm fit (median of 3, after a first call that
+compiles), the time to render every image (median of 5; each image rendered with only its
+own lights, the least work a renderer must do), their ratio, the compile time (first call
+less a warm one), solver steps, and the peak resident memory of the process beyond what it
+held after loading the data. Noise-free images, Ia and IL[0] known, `compare=False` (the
+Phong yardstick fit is not timed). Each (model, precision, lights per image) runs in its own
+process.
+
+Writes experiments/results/11_many_images.md.
+Run: `python experiments/11_many_images.py [MODEL ...]` (default: phong ggx strauss; several
+minutes on 2 cores).
+"""
+
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import median_time, publish  # noqa: E402
+
+COUNTS = (1, 2, 4, 8, 16, 32, 64, 128)
+SIZE = 128
+
+
+def _truth(pf, model, num_lights, rng):
+    intensities = [0.3] * 3, rng.uniform(0.3, 0.8, (num_lights, 3))
+    if model == "strauss":
+        return pf.StraussParams([0.8, 0.5, 0.3], 0.8, 0.4, 0.0, *intensities)
+    if model == "ggx":
+        return pf.GGXParams([0.8, 0.5, 0.3], 0.3, 0.4, [0.2, 0.15, 0.1], *intensities)
+    return pf.PhongParams([0.2, 0.15, 0.1], [0.6, 0.35, 0.2], [0.4, 0.4, 0.45], 35.0,
+                          *intensities)
+
+
+def worker(model: str, precision: str, per_image: int) -> list:
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import data_synth as ds
+    import phongfit as pf
+
+    rows = []
+    for count in COUNTS:
+        num_lights = max(count, per_image)
+        synth = ds.make_scene("sphere", size=SIZE, num_lights=num_lights, seed=1,
+                              light_kind="directional")
+        scene = synth.phongfit_scene()
+        truth = _truth(pf, model, num_lights, np.random.default_rng(0))
+        lights = [[(i + j) % num_lights for j in range(per_image)] for i in range(count)]
+        images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
+        known = {"Ia": [0.3] * 3,
+                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
+        spec = pf.get_model(model)
+        parts = spec.split(np.asarray(spec.to_vector(truth)), num_lights)
+
+        def render_all():
+            for on in lights:  # each image with only its own lights
+                own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
+                params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
+                pf.render(params, own).block_until_ready()
+
+        render_all()
+        render_s = median_time(render_all, 5)
+        baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        start = time.perf_counter()
+        result = pf.fit(scene, images, model=model, lights=lights, known=known,
+                        saturation=None, compare=False)
+        first = time.perf_counter() - start
+        fit_s = median_time(lambda: pf.fit(scene, images, model=model, lights=lights,
+                                           known=known, saturation=None, compare=False), 3)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rows.append({"count": count, "lights": num_lights, "render_s": render_s,
+                     "fit_s": fit_s, "compile_s": max(first - fit_s, 0.0),
+                     "steps": result.steps, "ok": result.ok, "rmse": result.rmse,
+                     "peak_mb": max(peak - baseline, 0) / 1024,
+                     "data_mb": sum(im.nbytes for im in images) / 2**20})
+        print(json.dumps({"model": model, "precision": precision, "per_image": per_image,
+                          **rows[-1]}), file=sys.stderr, flush=True)
+    return rows
+
+
+def _commit() -> str:
+    here = Path(__file__).parent
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True, cwd=here).stdout.strip() or "unknown"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, cwd=here).stdout.strip()
+    return head + ("+changes" if dirty else "")
+
+
+def main(models) -> None:
+    commit = _commit()
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, CPU only"
+    lines = [f"# Many images at one-pass cost ({machine}; commit {commit}; "
+             f"{datetime.date.today()})", "",
+             f"{SIZE}² sphere, directional lights, noise-free; warm fit = median of 3, "
+             "render = median of 5 of rendering every image with only its own lights; peak "
+             "memory beyond the loaded data, per process.", "",
+             "| model | precision | lights/image | images | lights | render all (ms) | fit "
+             "(ms) | fit / render | compile (s) | steps | ok | peak MB | data MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for model in models:
+        for precision in ("float64", "float32"):
+            for per_image in (1, 3):
+                done = subprocess.run([sys.executable, __file__, "--worker", model, precision,
+                                       str(per_image)], capture_output=True, text=True)
+                if done.returncode != 0:
+                    lines.append(f"| {model} | {precision} | {per_image} | failed: "
+                                 f"{done.stderr.strip().splitlines()[-1][:120]} |")
+                    continue
+                for row in json.loads(done.stdout):
+                    lines.append(
+                        f"| {model} | {precision} | {per_image} | {row['count']} | "
+                        f"{row['lights']} | {1e3 * row['render_s']:.1f} | "
+                        f"{1e3 * row['fit_s']:.0f} | {row['fit_s'] / row['render_s']:.1f} | "
+                        f"{row['compile_s']:.1f} | {row['steps']} | {row['ok']} | "
+                        f"{row['peak_mb']:.0f} | {row['data_mb']:.1f} |")
+    publish("11_many_images", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        print(json.dumps(worker(sys.argv[2], sys.argv[3], int(sys.argv[4]))))
+    else:
+        main(sys.argv[1:] or ["phong", "ggx", "strauss"])
