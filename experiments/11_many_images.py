@@ -95,7 +95,8 @@ def _commit() -> str:
     here = Path(__file__).parent
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True, cwd=here).stdout.strip() or "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                            ":!experiments/results"],
                            capture_output=True, text=True, cwd=here).stdout.strip()
     return head + ("+changes" if dirty else "")
 
