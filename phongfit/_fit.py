@@ -115,7 +115,7 @@ class FitResult:
 
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
         solver: str = "lm", gauge: bool = True, saturation: float | None = 1.0,
-        loss: str = "linear", loss_scale: float | None = None, max_steps: int = 256,
+        loss: str = "linear", loss_scale: float | None = None, max_steps: int = 1024,
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
         texture: bool = False) -> FitResult:
@@ -239,6 +239,9 @@ def _unpack(scene, images, lights, known):
     return scene, images, lights, known
 
 
+REFINE_STEPS = 4  # times max_steps, for refining each start on the subsample
+
+
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
@@ -251,8 +254,11 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
         phi0 = starts[0]
     else:
         def refine(start):
-            phi, _, _ = solve_from(start, start_data, loose_solver, max_steps=max_steps,
-                                   normal_fn=normal_fn, bounds=bounds)
+            # On the subsample, so more steps are cheap; a smooth metal's ridge (metallic
+            # against base colour) takes a few hundred.
+            phi, _, _ = solve_from(start, start_data, loose_solver,
+                                   max_steps=REFINE_STEPS * max_steps, normal_fn=normal_fn,
+                                   bounds=bounds)
             return phi, normal_fn(phi, start_data)[2]
 
         # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
@@ -320,8 +326,15 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     polished = _polish(model, fixed, bounded, optimiser, max_steps)
+    # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
+    # from where it stopped, and the bound is kept only if it fits at least as well.
+    onward = _polish(model, solved.phi, data, optimiser, max_steps)
     floor = rtol**2 * float(jnp.sum(data.weight * data.observed**2))
-    if not float(polished.ssr) <= float(solved.ssr) * (1 + 1e-6) + floor:
+    best_free = min(float(solved.ssr), float(onward.ssr))
+    if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
+        if float(onward.ssr) < float(solved.ssr):
+            solved = Solved(solved.start, onward.phi, onward.result,
+                            solved.steps + onward.steps, onward.jtj, onward.ssr)
         return solved, data, (), []
     names = np.asarray(model.names(data.num_lights))[hit]
     sentences = tuple(f"{n} = {v:g} (at the bound of its range, where the fit with it free "
