@@ -91,7 +91,8 @@ class _Interrupts:
 
 
 class _Progress:
-    """Prints the solver's progress on stderr once a fit has taken more than a second."""
+    """Records the loss at each solver evaluation (for the `--plot` loss curve) and prints it
+    on stderr once a fit has taken more than a second."""
 
     def __init__(self, quiet: bool):
         self.quiet, self.begin, self.losses = quiet, time.perf_counter(), []
@@ -100,6 +101,30 @@ class _Progress:
         self.losses.append(float(ssr))
         if not self.quiet and time.perf_counter() - self.begin > 1.0:
             print(f"  evaluation {len(self.losses):3d}  loss {float(ssr):.6e}", file=sys.stderr)
+
+
+class _Heartbeat:
+    """Says on stderr, every two seconds after the first, that the fit is still running and
+    for how long. It runs on a thread of its own and never enters the compiled fit, so the
+    fit stays in the persistent compilation cache (a host callback would keep it out)."""
+
+    def __init__(self, quiet: bool):
+        self.quiet, self.done = quiet, threading.Event()
+
+    def __enter__(self):
+        if not self.quiet:
+            begin = time.perf_counter()
+
+            def beat():
+                while not self.done.wait(2.0):
+                    print(f"  fitting... {time.perf_counter() - begin:.0f} s", file=sys.stderr,
+                          flush=True)
+
+            threading.Thread(target=beat, daemon=True).start()
+        return self
+
+    def __exit__(self, *exc):
+        self.done.set()
 
 
 def _summary(result, truth=None) -> str:
@@ -140,9 +165,9 @@ def run_fit(args) -> int:
         print(f"fitting {args.dataset}: {len(dataset.images)} image(s), "
               f"{dataset.scene.num_lights} light(s)", file=sys.stderr, flush=True)
     progress = _Progress(args.quiet)
-    # A host callback keeps JAX from caching the compiled fit on disk, so progress and the
-    # loss history are only recorded when they are shown or plotted.
-    watch = not args.quiet or args.plot
+    # A host callback keeps JAX from caching the compiled fit on disk, so the loss history is
+    # recorded only for the --plot loss curve; otherwise a heartbeat thread shows progress.
+    watch = bool(args.plot)
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     choice = None
     if args.texture and (args.model == "auto" or get_model(args.model).linear_diffuse is None):
@@ -154,8 +179,9 @@ def run_fit(args) -> int:
         choice = phongfit.select_model(dataset, **options)
         result = choice.best
     else:
-        result = phongfit.fit(dataset, model=args.model, texture=args.texture,
-                              callback=progress if watch else None, **options)
+        with _Heartbeat(args.quiet or watch):
+            result = phongfit.fit(dataset, model=args.model, texture=args.texture,
+                                  callback=progress if watch else None, **options)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
            **result.to_dict(), "loss_history": progress.losses}
     if choice is not None:

@@ -12,7 +12,7 @@ import numpy as np
 
 from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
 from ._models import check_model, lobe_cosine, log_normalization
-from ._scene import DistantCamera, PointLight, Scene
+from ._scene import DistantCamera, Scene, light_directions
 
 
 class ShadingGeometry(eqx.Module):
@@ -60,12 +60,7 @@ def pixel_terms(scene: Scene, position: Points, normal: Points, visibility,
         view = jnp.broadcast_to(camera.view_dir, position.shape)
     else:
         view = _normalize(camera.eye - position)
-    to_light = [
-        _normalize(light.position - position) if isinstance(light, PointLight)
-        else jnp.broadcast_to(light.direction, position.shape)
-        for light in scene.lights
-    ]
-    light_dir = jnp.stack(to_light, axis=1)  # pixels, lights, 3
+    light_dir = light_directions(scene, position)  # pixels, lights, 3
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
     r_dot_v = lobe_cosine(model, light_dir, normal, view, n_dot_l)
     lit = n_dot_l > 0

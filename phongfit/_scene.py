@@ -214,3 +214,17 @@ def lights_on_vector(lights, num_lights: int) -> np.ndarray:
                              f"lights (0 to {num_lights - 1})", field="lights")
         on[k] = 1
     return on
+
+
+def light_directions(scene, position):
+    """Unit vectors toward every light, `(pixels, lights, 3)`, at the points `position`
+    `(pixels, 3)`: one stacked computation for all lights (no traced loop over them, so
+    compile time does not grow with their number)."""
+    point = np.array([isinstance(light, PointLight) for light in scene.lights])
+    anchor = jnp.stack([light.position if is_point else light.direction
+                        for light, is_point in zip(scene.lights, point)])  # lights, 3
+    toward = anchor[None] - position[:, None, :]
+    length = jnp.linalg.norm(toward, axis=-1, keepdims=True)
+    toward = toward / jnp.where(length > 0, length, 1)
+    return jnp.where(jnp.asarray(point)[None, :, None], toward,
+                     jnp.broadcast_to(anchor[None], toward.shape))

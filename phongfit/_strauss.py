@@ -34,7 +34,7 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 from ._params import _check_range, _rgb
-from ._scene import DistantCamera, PointLight, Scene
+from ._scene import DistantCamera, Scene, light_directions
 
 KF, KS, KJ = 1.12, 1.01, 0.1
 
@@ -106,14 +106,7 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
     else:
         view = scene.camera.eye - position
         view = view / jnp.linalg.norm(view, axis=-1, keepdims=True)
-    dirs = []
-    for light in scene.lights:
-        if isinstance(light, PointLight):
-            v = light.position - position
-            dirs.append(v / jnp.linalg.norm(v, axis=-1, keepdims=True))
-        else:
-            dirs.append(jnp.broadcast_to(light.direction, position.shape))
-    light_dir = jnp.stack(dirs, axis=1)
+    light_dir = light_directions(scene, position)
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
     r_dot_v = jnp.einsum("pkc,pc->pk", 2 * n_dot_l[..., None] * normal[:, None] - light_dir,
                          view)

@@ -1,6 +1,7 @@
 """The dataset format on disk, image decoding, and the command line."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -210,3 +211,16 @@ def test_cli_synth_writes_a_dataset_with_truth(tmp_path):
     dataset = pf.load_dataset(out)
     assert dataset.truth is not None and dataset.scene.num_lights == 2
     assert main(["synth", "cylinder", "--size", "24", "--out", str(out)]) == 2
+
+
+def test_a_default_cli_fit_lands_in_the_persistent_compilation_cache(dataset_dir, tmp_path):
+    """Without --plot the CLI records no loss history, so no host callback keeps the
+    compiled fit out of JAX's persistent cache; progress comes from a heartbeat thread."""
+    cache = tmp_path / "cache"
+    env = {**os.environ, "PHONGFIT_CACHE": str(cache)}
+    proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
+                           "--out", str(tmp_path / "r.json")], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert any(p.name.startswith("jit__solve") for p in cache.iterdir()), sorted(
+        p.name for p in cache.iterdir())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._scene import DistantCamera, PointLight, Scene
+from .._scene import DistantCamera, Scene, light_directions
 
 
 def _normalize(v):
@@ -22,9 +22,7 @@ def directions(scene: Scene, index):
     camera = scene.camera
     view = (jnp.broadcast_to(camera.view_dir, position.shape)
             if isinstance(camera, DistantCamera) else _normalize(camera.eye - position))
-    light = jnp.stack([_normalize(li.position - position) if isinstance(li, PointLight)
-                       else jnp.broadcast_to(li.direction, position.shape)
-                       for li in scene.lights], axis=1)
+    light = light_directions(scene, position)
     visibility = (jnp.ones(light.shape[:2], position.dtype) if gbuffer.visibility is None
                   else flat(gbuffer.visibility))
     return normal, view, light, visibility
