@@ -52,3 +52,33 @@ def test_malformed_known_is_exit_2_with_a_message(stereo, tmp_path, capsys, entr
     assert err.startswith("phongfit: error:") and "Traceback" not in err
     assert "known" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flags", [["--solver", "bfgs"], ["--solver", "dogleg"],
+                                   ["--solver", "gauss-newton"], ["--float32"]])
+def test_cli_solvers_and_float32_recover_the_truth(flags, tmp_path):
+    """Each --solver, and --float32 (a global flag, before the command), end at the truth of
+    a noise-free dataset."""
+    import json
+
+    data = tmp_path / "d"
+    assert main(["synth", "sphere", "--size", "24", "--lights", "2", "--format", "exr",
+                 "--seed", "3", "--out", str(data)]) == 0
+    out = tmp_path / "r.json"
+    before = [f for f in flags if f == "--float32"]
+    after = [f for f in flags if f != "--float32"]
+    command = [*before, "fit", str(data), "--quiet", "--out", str(out), *after]
+    if before:  # --float32 switches JAX's precision for the whole process: run it alone
+        import subprocess
+        import sys
+
+        code = subprocess.run([sys.executable, "-m", "phongfit", *command], timeout=300,
+                              capture_output=True).returncode
+    else:
+        code = main(command)
+    doc = json.loads(out.read_text())
+    truth = json.loads((data / "truth.json").read_text())
+    tolerance = 1e-3 if before else 1e-6
+    assert code == 0 and doc["converged"], doc["warnings"]
+    for key in ("rd", "rs", "h"):
+        np.testing.assert_allclose(doc["params"][key], truth[key], rtol=tolerance)

@@ -188,3 +188,28 @@ def test_float32_fits_of_every_model_recover_the_truth():
     for name, dtype, ok, error in rows:
         assert dtype == "float32" and ok == "True", (name, ok)
         assert float(error) < 2e-3, (name, error)
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_the_cramer_rao_bound_is_sigma_squared_over_the_dense_fisher_information(case):
+    """`cramer_rao_bound` against sigma^2 (J^T J)^-1 with J from `jax.jacfwd` of the rendered
+    pixels (an independent path: no normal equations, no blocks)."""
+    name, params, known = case
+    spec = pf.get_model(name)
+    sc = scene(size=12)
+    lights = list(MODEL_LIGHTS)
+    bound = pf.cramer_rao_bound(sc, params, sigma=0.01, lights=lights, known=known,
+                                model=name)
+    values, free = spec.parse_known(known, 3)
+    mask = np.asarray(sc.gbuffer.mask)
+
+    def pixels(v):
+        p = spec.from_vector(v, 3)
+        return jnp.concatenate([pf.render(p, sc, model=name, lights=on)[mask].ravel()
+                                for on in lights])
+
+    jac = np.asarray(jax.jacfwd(pixels)(spec.to_vector(params)))[:, free]
+    expected = 0.01**2 * np.linalg.inv(jac.T @ jac)
+    np.testing.assert_allclose(bound[np.ix_(free, free)], expected, rtol=1e-8,
+                               atol=1e-12 * np.abs(expected).max())
+    assert not np.any(bound[~free])
