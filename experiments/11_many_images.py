@@ -8,7 +8,7 @@ own lights, the least work a renderer must do), their ratio, the compile time (f
 less a warm one), solver steps, and the peak resident memory of the process beyond what it
 held after loading the data. Noise-free images, Ia and IL[0] known, `compare=False` (the
 Phong yardstick fit is not timed). Each (model, precision, lights per image) runs in its own
-process.
+process; a row stops after a warm fit longer than `LONGEST` (the table then ends early).
 
 Writes experiments/results/11_many_images.md.
 Run: `python experiments/11_many_images.py [MODEL ...]` (default: phong ggx strauss; several
@@ -30,6 +30,7 @@ from _results import median_time, publish  # noqa: E402
 
 COUNTS = (1, 2, 4, 8, 16, 32, 64, 128)
 SIZE = 128
+LONGEST = 30.0  # s: after a warm fit this long, larger counts of that row are not run
 
 
 def _truth(pf, model, num_lights, rng):
@@ -88,6 +89,8 @@ def worker(model: str, precision: str, per_image: int) -> list:
                      "data_mb": sum(im.nbytes for im in images) / 2**20})
         print(json.dumps({"model": model, "precision": precision, "per_image": per_image,
                           **rows[-1]}), file=sys.stderr, flush=True)
+        if fit_s > LONGEST:  # the next count would take twice as long or more
+            break
     return rows
 
 
