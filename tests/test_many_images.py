@@ -83,3 +83,52 @@ def test_a_128_image_fit_ends():
     assert done.returncode == 0, done.stderr[-2000:]
     words = done.stdout.split()
     assert words[0] == "rmse" and float(words[1]) < 1e-8 and words[3] == "True", done.stdout
+
+
+def test_a_64_image_fit_equals_the_one_from_before_the_light_slots():
+    """The same noisy 64-image problem fitted by the code before per-image light slots
+    (commit 3470db9, the whole-scene Gram matrices; its result is in tests/data) and now: the
+    same parameters to 1e-10 relative in float64."""
+    import json
+    from pathlib import Path
+
+    import data_synth as ds
+
+    before = json.loads((Path(__file__).parent / "data" / "sixty_four_images_before.json")
+                        .read_text())
+    n = 64
+    sc = ds.make_scene("sphere", size=16, num_lights=n, light_kind="directional", seed=1)
+    truth = ds.make_params(ds.MATERIALS["satin"], n)
+    lights = [[k] for k in range(n)]
+    images = ds.render_images(sc, truth, lights, ds.Sensor(read_noise=0.002, clip=False),
+                              seed=7)
+    known = {"Ia": np.asarray(truth.Ia).tolist(),
+             "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (n - 1)}
+    result = pf.fit(sc.phongfit_scene(), images, lights=lights, known=known)
+    assert result.converged and before["converged"]
+    now = np.asarray(pf.get_model("phong").to_vector(result.params))
+    np.testing.assert_allclose(now, before["params"], rtol=1e-10)
+
+
+def test_compiles_do_not_grow_from_8_to_64_images():
+    """No traced loop over images or lights: a fit of 64 images compiles as many programs as
+    one of 8 (after a fit of 4, which compiles what does not depend on the shapes)."""
+    import data_synth as ds
+
+    counts = []
+    for n in (4, 8, 64):
+        sc = ds.make_scene("sphere", size=16, num_lights=n, light_kind="directional", seed=1)
+        truth = ds.make_params(ds.MATERIALS["satin"], n)
+        lights = [[k] for k in range(n)]
+        images = ds.render_images(sc, truth, lights, ds.Sensor(clip=False))
+        known = {"Ia": np.asarray(truth.Ia).tolist(),
+                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (n - 1)}
+        events = []
+        listener = lambda event, *a, **k: events.append(event)  # noqa: E731
+        jax.monitoring.register_event_duration_secs_listener(listener)
+        try:
+            pf.fit(sc.phongfit_scene(), images, lights=lights, known=known)
+        finally:
+            jax.monitoring.unregister_event_duration_listener(listener)
+        counts.append(sum("backend_compile" in e for e in events))
+    assert counts[1] > 0 and counts[2] == counts[1], counts
