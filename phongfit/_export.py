@@ -44,10 +44,10 @@ def _match_scene() -> Scene:
 
 
 def as_ggx(params, model: str, *, match: bool | None = None) -> tuple[GGXParams, float]:
-    """`(GGX parameters, relative RMS error of the match)`; GGX itself goes across as it is
-    (0) unless `match` asks for the least-squares match anyway."""
+    """`(GGX parameters, relative RMS error of the match)`; a model whose parameters are
+    glTF's (GGX) goes across as it is (0) unless `match` asks for the least-squares match."""
     spec = get_model(model)
-    if not (model != "ggx" if match is None else match):
+    if not (not spec.gltf if match is None else match):
         return params, 0.0
     scene = _match_scene()
     count = len(MATCH_LIGHTS)
@@ -87,7 +87,7 @@ def export_material(params, model: str, to: str, *, name: str = "phongfit") -> d
                 "extras": {"phongfit": source}}
     colour = ", ".join(f"{v:.9g}" for v in base)
     return (f"<!-- phongfit: fitted {model}"
-            + (f", matched to GGX (relative rms {error:.3g})" if model != "ggx" else "")
+            + ("" if get_model(model).gltf else f", matched to GGX (relative rms {error:.3g})")
             + "; roughness as in glTF, alpha = roughness^2 -->\n"
             f'<bsdf type="principled" id="{name}">\n'
             f'    <rgb name="base_color" value="{colour}"/>\n'

@@ -58,6 +58,7 @@ class AbstractReflectanceModel(eqx.Module):
     highlight_fields: ClassVar[tuple[str, ...]] = ()
     linear_diffuse: ClassVar[str | None] = None
     simpler: ClassVar[str | None] = None
+    gltf: ClassVar[bool] = False  # its parameters are glTF's metallic-roughness, as they are
     light_fields: ClassVar[tuple[str, ...]]
 
     @abc.abstractmethod

@@ -102,6 +102,7 @@ class GGX(AbstractReflectanceModel):
                                         "metallic": UNIT, "ra": POSITIVE, "Ia": POSITIVE,
                                         "IL": POSITIVE}
     simpler: ClassVar[str | None] = "phong"
+    gltf: ClassVar[bool] = True
     light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
                                                "lit")
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
