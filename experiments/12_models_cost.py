@@ -9,8 +9,9 @@ Strauss and GGX is not in the time.
 
 Held-out error: photometric-stereo data (a 96² sphere, 8 directional lights, one image per
 light, noise 0.002) rendered by each model; every model fitted to 6 images and scored by the
-RMS error on the other 2, relative to their RMS. Ia and IL[0] known (the intensities mean the
-same in every model).
+RMS error on the other 2 (unsaturated pixels), relative to their RMS. Ia and every IL known
+(calibrated lights: the held-out images' lights are on in no training image; intensities
+mean the same in every model), so the fit is of the material alone.
 
 Writes experiments/results/12_models_cost.md.
 Run: `python experiments/12_models_cost.py` (a few minutes on 2 cores).
@@ -88,9 +89,12 @@ def held_out() -> list[str]:
     for source in MODELS:
         params = truth(pf, source, 8, np.random.default_rng(2))
         rng = np.random.default_rng(4)
-        images = [np.asarray(pf.render(params, scene, lights=on)) for on in lights]
+        images = [np.asarray(pf.render(params, scene, model=source, lights=on))
+                  for on in lights]
         images = [im + mask[..., None] * rng.normal(0, 0.002, im.shape) for im in images]
-        known = {"Ia": [0.3] * 3, "IL": [np.asarray(params.IL[0]).tolist()] + [None] * 7}
+        # Calibrated lights, as in a photometric-stereo rig: a held-out image has a light no
+        # training image had on, so its intensity must be known for any model to predict it.
+        known = {"Ia": [0.3] * 3, "IL": np.asarray(params.IL).tolist()}
         cells = []
         for model in MODELS:
             result = pf.fit(scene, images[:6], model=model, lights=lights[:6], known=known,
