@@ -30,7 +30,7 @@ from _results import median_time, publish  # noqa: E402
 
 COUNTS = (1, 2, 4, 8, 16, 32, 64, 128)
 SIZE = 128
-LONGEST = 30.0  # s: after a warm fit this long, larger counts of that row are not run
+LONGEST = 10.0  # s: after a warm fit this long, larger counts of that row are not run
 
 
 def _truth(pf, model, num_lights, rng):

@@ -3,6 +3,8 @@ here in NumPy, recovery across metalness, the ambient gauge, bad input and the C
 model shares (gradients, normal equations, no recompilation, float32) is in
 test_protocol.py."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import scene, single_pixel_scene
@@ -148,3 +150,19 @@ def test_cli_fits_and_renders_ggx(tmp_path):
     rendered = pf.read_image(tmp_path / "r" / "image_1.exr")
     np.testing.assert_allclose(rendered, images[1], atol=1e-5)  # EXR stores float32
     assert main(["fit", str(path), "--model", "ggx", "--texture", "--quiet"]) == 2
+
+
+def test_shading_and_its_derivatives_stay_finite_as_roughness_goes_to_0():
+    """A fit can drive roughness toward 0 through the logistic map (1e-100 is reachable in
+    float64); D grows as 1 / alpha^2 at its peak, and alpha^2 underflows to 0 there, so
+    without a floor the shading at the mirror direction was 0/0."""
+    sc = single_pixel_scene([0, 0, 1], [0, 0, 1], [pf.DirectionalLight([0, 0, 1])])
+    terms = GGX.terms(sc, jnp.arange(1), jnp.ones(1, bool))
+    on = jnp.ones((1, 1))
+    values = dict(base_color=[0.8, 0.5, 0.2], roughness=1e-100, metallic=0.5,
+                  ra=[0.1, 0.2, 0.3], Ia=[0.5, 0.5, 0.5], IL=[[0.9, 0.8, 0.7]])
+    phi = GGX.to_vector(GGXParams(**{**values, "roughness": 1e-3}))
+    phi = phi.at[GGX.index("roughness", 1)].set(1e-100)
+    shade = lambda v: GGX.shade(GGX.from_vector(v, 1), terms, on).ravel()  # noqa: E731
+    assert np.all(np.isfinite(np.asarray(shade(phi))))
+    assert np.all(np.isfinite(np.asarray(jax.jacfwd(shade)(phi))))

@@ -10,7 +10,8 @@ ambient term of the Phong family kept.
                  + N.V sqrt((N.L)^2 (1 - alpha^2) + alpha^2))
 
 H = normalize(L + V). A light contributes only where N.L > 0 and N.V > 0. Parameters:
-`base_color` (RGB in [0, 1]), `roughness` (in (0, 1]; glTF's, so alpha = roughness^2),
+`base_color` (RGB in [0, 1]), `roughness` (in (0, 1]; glTF's, so alpha = roughness^2; alpha^2
+is floored at 1e-12, roughness 1e-3),
 `metallic` (in [0, 1]), `ra` (RGB >= 0), `Ia` (RGB >= 0) and `IL` (RGB >= 0 per light).
 Only `Ia ra` shows, so with both free the fit applies the gauge Ia = 1.
 """
@@ -33,6 +34,7 @@ from ._directions import directions
 from ._linear_start import grid_starts
 
 DIELECTRIC_F0 = 0.04
+ALPHA2_FLOOR = 1e-12
 
 
 class GGXParams(eqx.Module):
@@ -149,7 +151,10 @@ def lobes(terms: GGXTerms, roughness, metallic):
     """`(diffuse, specular, schlick)` per pixel and light, the radiance factor vis N.L
     included: `diffuse` multiplies (1 - F) c_diff (that is vis N.L / pi), `specular`
     multiplies F (vis N.L D Vis), and `schlick` is (1 - V.H)^5."""
-    a2 = roughness**4
+    # alpha^2 is floored at 1e-12 (roughness 1e-3, a mirror no pixel resolves), so that D,
+    # which grows as 1 / alpha^2 at the peak, and its derivatives stay finite in float32 and
+    # float64 when a fit drives the roughness toward 0.
+    a2 = jnp.maximum(roughness**4, ALPHA2_FLOOR)
     lit = terms.lit
     n_dot_l, n_dot_v = terms.n_dot_l, terms.n_dot_v[:, None]
     d_den = terms.n_dot_h**2 * (a2 - 1) + 1
