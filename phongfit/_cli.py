@@ -10,10 +10,10 @@ import os
 import signal
 import sys
 import threading
-import time
 from importlib.metadata import entry_points
 from pathlib import Path
 
+from ._progress import Heartbeat, Progress
 from .models import MODELS, get_model
 
 EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
@@ -90,43 +90,6 @@ class _Interrupts:
                 os._exit(130)
 
 
-class _Progress:
-    """Records the loss at each solver evaluation (for the `--plot` loss curve) and prints it
-    on stderr once a fit has taken more than a second."""
-
-    def __init__(self, quiet: bool):
-        self.quiet, self.begin, self.losses = quiet, time.perf_counter(), []
-
-    def __call__(self, ssr) -> None:
-        self.losses.append(float(ssr))
-        if not self.quiet and time.perf_counter() - self.begin > 1.0:
-            print(f"  evaluation {len(self.losses):3d}  loss {float(ssr):.6e}", file=sys.stderr)
-
-
-class _Heartbeat:
-    """Says on stderr, every two seconds after the first, that the fit is still running and
-    for how long. It runs on a thread of its own and never enters the compiled fit, so the
-    fit stays in the persistent compilation cache (a host callback would keep it out)."""
-
-    def __init__(self, quiet: bool):
-        self.quiet, self.done = quiet, threading.Event()
-
-    def __enter__(self):
-        if not self.quiet:
-            begin = time.perf_counter()
-
-            def beat():
-                while not self.done.wait(2.0):
-                    print(f"  fitting... {time.perf_counter() - begin:.0f} s", file=sys.stderr,
-                          flush=True)
-
-            threading.Thread(target=beat, daemon=True).start()
-        return self
-
-    def __exit__(self, *exc):
-        self.done.set()
-
-
 def _summary(result, truth=None) -> str:
     import numpy as np
 
@@ -164,7 +127,7 @@ def run_fit(args) -> int:
     if not args.quiet:
         print(f"fitting {args.dataset}: {len(dataset.images)} image(s), "
               f"{dataset.scene.num_lights} light(s)", file=sys.stderr, flush=True)
-    progress = _Progress(args.quiet)
+    progress = Progress(args.quiet)
     # A host callback keeps JAX from caching the compiled fit on disk, so the loss history is
     # recorded only for the --plot loss curve; otherwise a heartbeat thread shows progress.
     watch = bool(args.plot)
@@ -179,7 +142,7 @@ def run_fit(args) -> int:
         choice = phongfit.select_model(dataset, **options)
         result = choice.best
     else:
-        with _Heartbeat(args.quiet or watch):
+        with Heartbeat(args.quiet or watch):
             result = phongfit.fit(dataset, model=args.model, texture=args.texture,
                                   callback=progress if watch else None, **options)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),

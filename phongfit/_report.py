@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
+from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
 from .models import NormalEquations
 
 POOR = 0.5  # a standard error above this fraction of the value is "poorly determined"
@@ -140,8 +140,6 @@ def report(model, solved, data, values_used: int, *, gauge: bool, notes=(),
 
 
 def _failed(model, phi, free, names, ssr, values_used, warnings) -> Report:
-    from ._identify import Identifiability
-
     cov = np.zeros((free.size, free.size))
     cov[np.ix_(free, free)] = np.inf
     undetermined = tuple(n for n, f in zip(names, free) if f)
