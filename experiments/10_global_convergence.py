@@ -80,7 +80,7 @@ def _commit() -> str:
     done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True, cwd=Path(__file__).parent)
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                            ":!experiments/results"],
+                            ":(exclude,top)experiments/results"],
                            capture_output=True, text=True, cwd=Path(__file__).parent)
     return (done.stdout.strip() or "unknown") + ("+changes" if dirty.stdout.strip() else "")
 

@@ -99,7 +99,7 @@ def _commit() -> str:
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True, cwd=here).stdout.strip() or "unknown"
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                            ":!experiments/results"],
+                            ":(exclude,top)experiments/results"],
                            capture_output=True, text=True, cwd=here).stdout.strip()
     return head + ("+changes" if dirty else "")
 
