@@ -112,12 +112,13 @@ def test_a_64_image_fit_equals_the_one_from_before_the_light_slots():
 
 def test_compiles_do_not_grow_from_8_to_64_images():
     """No traced loop over images or lights: a fit of 64 images compiles as many programs as
-    one of 8 (after a fit of 4, which compiles what does not depend on the shapes)."""
+    one of 8 (after a fit of 4, which compiles what does not depend on the shapes). The
+    20² images give shapes no other test fits, so nothing is in the in-memory cache."""
     import data_synth as ds
 
     counts = []
     for n in (4, 8, 64):
-        sc = ds.make_scene("sphere", size=16, num_lights=n, light_kind="directional", seed=1)
+        sc = ds.make_scene("sphere", size=20, num_lights=n, light_kind="directional", seed=1)
         truth = ds.make_params(ds.MATERIALS["satin"], n)
         lights = [[k] for k in range(n)]
         images = ds.render_images(sc, truth, lights, ds.Sensor(clip=False))
