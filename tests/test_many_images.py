@@ -110,12 +110,11 @@ def test_a_64_image_fit_equals_the_one_from_before_the_light_slots():
     np.testing.assert_allclose(now, before["params"], rtol=1e-10)
 
 
-def test_compiles_do_not_grow_from_8_to_64_images():
-    """No traced loop over images or lights: a fit of 64 images compiles as many programs as
-    one of 8 (after a fit of 4, which compiles what does not depend on the shapes). The
-    20² images give shapes no other test fits, so nothing is in the in-memory cache."""
-    import data_synth as ds
-
+_COMPILE_COUNTS = textwrap.dedent("""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import data_synth as ds, phongfit as pf
     counts = []
     for n in (4, 8, 64):
         sc = ds.make_scene("sphere", size=20, num_lights=n, light_kind="directional", seed=1)
@@ -125,11 +124,22 @@ def test_compiles_do_not_grow_from_8_to_64_images():
         known = {"Ia": np.asarray(truth.Ia).tolist(),
                  "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (n - 1)}
         events = []
-        listener = lambda event, *a, **k: events.append(event)  # noqa: E731
+        listener = lambda event, *a, **k: events.append(event)
         jax.monitoring.register_event_duration_secs_listener(listener)
-        try:
-            pf.fit(sc.phongfit_scene(), images, lights=lights, known=known)
-        finally:
-            jax.monitoring.unregister_event_duration_listener(listener)
+        pf.fit(sc.phongfit_scene(), images, lights=lights, known=known)
+        jax.monitoring.unregister_event_duration_listener(listener)
         counts.append(sum("backend_compile" in e for e in events))
+    print(*counts)
+""")
+
+
+def test_compiles_do_not_grow_from_8_to_64_images():
+    """No traced loop over images or lights: a fit of 64 images compiles as many programs as
+    one of 8, in a fresh process (after a fit of 4, which compiles what does not depend on
+    the shapes; other tests' compiled programs would blur the count in this one)."""
+    env = {**os.environ, "PHONGFIT_CACHE": ""}
+    proc = subprocess.run([sys.executable, "-c", _COMPILE_COUNTS], capture_output=True,
+                          text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = [int(c) for c in proc.stdout.split()]
     assert counts[1] > 0 and counts[2] == counts[1], counts
