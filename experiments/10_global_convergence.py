@@ -21,7 +21,6 @@ problem on 2 cores, plus compiles).
 import datetime
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ import data_synth as ds  # noqa: E402
 import phongfit as pf  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
 from _results import publish  # noqa: E402
 
 
@@ -76,17 +76,8 @@ def _describe(model: str, params) -> str:
                      if k in spec.params_type.SCALARS)
 
 
-def _commit() -> str:
-    done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                          text=True, cwd=Path(__file__).parent)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                            ":(exclude,top)experiments/results"],
-                           capture_output=True, text=True, cwd=Path(__file__).parent)
-    return (done.stdout.strip() or "unknown") + ("+changes" if dirty.stdout.strip() else "")
-
-
 def main(model: str, count: int) -> None:
-    commit = _commit()  # the code that runs, read before it runs
+    commit = results_commit()  # the code that runs, read before it runs
     solved, failures, begin = 0, [], time.perf_counter()
     for seed in range(count):
         scene, image, known, truth = problem(model, seed)

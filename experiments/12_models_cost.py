@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
 from _results import median_time, publish  # noqa: E402
 
 MODELS = ("phong", "blinn-phong", "normalized-phong", "strauss", "ggx")
@@ -112,18 +113,8 @@ def held_out() -> list[str]:
     return lines
 
 
-def _commit() -> str:
-    here = Path(__file__).parent
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                          text=True, cwd=here).stdout.strip() or "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                            ":(exclude,top)experiments/results"],
-                           capture_output=True, text=True, cwd=here).stdout.strip()
-    return head + ("+changes" if dirty else "")
-
-
 def main() -> None:
-    commit = _commit()
+    commit = results_commit()
     machine = f"{platform.machine()}, {os.cpu_count()} cores, CPU only"
     lines = [f"# What each model costs ({machine}; commit {commit}; "
              f"{datetime.date.today()})", "",

@@ -39,3 +39,17 @@ def median_time(f, repeats: int) -> float:
         f()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def commit() -> str:
+    """The short commit of the code that runs, with "+changes" where tracked files other than
+    the results differ from it (read this before an experiment runs)."""
+    import subprocess
+
+    here = Path(__file__).parent
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True, cwd=here).stdout.strip() or "unknown"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                            ":(exclude,top)experiments/results"],
+                           capture_output=True, text=True, cwd=here).stdout.strip()
+    return head + ("+changes" if dirty else "")
