@@ -177,23 +177,30 @@ def run_fit(args) -> int:
     return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
 
 
+def _read_params(path: Path, kind: str):
+    """`(params, model name)` from a parameter JSON or a result JSON (its `params`)."""
+    from ._errors import InputError
+    from .models import params_from_dict
+
+    if not path.is_file():
+        raise InputError(f"the {kind} file does not exist", file=str(path))
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise InputError(f"not valid JSON ({error})", file=str(path)) from None
+    values = doc.get("params", doc) if isinstance(doc, dict) else doc
+    params = params_from_dict(values, source=str(path))
+    return params, get_model(values.get("model", "phong")).name
+
+
 def run_render(args) -> int:
     import phongfit
 
     from ._imageio import write_image
-    from .models import params_from_dict
 
     dataset = phongfit.load_dataset(args.dataset)
-    params_path = Path(args.params)
-    if not params_path.is_file():
-        raise phongfit.InputError("the parameter file does not exist", file=str(params_path))
-    try:
-        doc = json.loads(params_path.read_text())
-    except json.JSONDecodeError as error:
-        raise phongfit.InputError(f"not valid JSON ({error})", file=str(params_path)) from None
-    values = doc.get("params", doc) if isinstance(doc, dict) else doc
-    params = params_from_dict(values, source=str(params_path))
-    model = args.model or get_model(values.get("model", "phong")).name
+    params, model = _read_params(Path(args.params), "parameter")
+    model = args.model or model
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)
@@ -243,22 +250,12 @@ def run_check(args) -> int:
 
 
 def run_export(args) -> int:
-    import phongfit
 
     from ._export import export_material
     from ._imageio import atomic_write_text
-    from .models import params_from_dict
 
     path = Path(args.result)
-    if not path.is_file():
-        raise phongfit.InputError("the result file does not exist", file=str(path))
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise phongfit.InputError(f"not valid JSON ({error})", file=str(path)) from None
-    values = doc.get("params", doc) if isinstance(doc, dict) else doc
-    params = params_from_dict(values, source=str(path))
-    model = get_model(values.get("model", "phong")).name
+    params, model = _read_params(path, "result")
     material = export_material(params, model, args.to, name=path.stem)
     if args.to == "gltf":  # a minimal glTF 2.0 document holding the one material
         text = json.dumps({"asset": {"version": "2.0", "generator": "phongfit"},
