@@ -86,11 +86,14 @@ def _lights(data, file):
             _fail('expected an object with "type": "point" or "directional"', field, file)
         if need not in light:
             _fail(f'a {kind} light needs "{need}": [x, y, z]', field, file)
+        if "falloff" in light and kind != "point":
+            _fail('only a point light has a "falloff"', f"{field}.falloff", file)
         try:
-            lights.append(PointLight(light[need]) if kind == "point"
-                          else DirectionalLight(light[need]))
+            lights.append(PointLight(light[need], light.get("falloff", "none"))
+                          if kind == "point" else DirectionalLight(light[need]))
         except InputError as error:
-            _fail(error.message, f"{field}.{need}", file)
+            name = "falloff" if error.field == "light.falloff" else need
+            _fail(error.message, f"{field}.{name}", file)
     return lights
 
 
@@ -208,10 +211,17 @@ def scene_json(scene: Scene) -> tuple[dict, list]:
     floats = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
     camera = ({"eye": floats(scene.camera.eye)} if isinstance(scene.camera, EyeCamera)
               else {"view_dir": floats(scene.camera.view_dir)})
-    lights = [{"type": "point", "position": floats(li.position)} if isinstance(li, PointLight)
-              else {"type": "directional", "direction": floats(li.direction)}
-              for li in scene.lights]
+    lights = [_light_json(light, floats) for light in scene.lights]
     return camera, lights
+
+
+def _light_json(light, floats) -> dict:
+    if not isinstance(light, PointLight):
+        return {"type": "directional", "direction": floats(light.direction)}
+    out = {"type": "point", "position": floats(light.position)}
+    if light.falloff != "none":  # version-1 readers see no new key unless it is used
+        out["falloff"] = light.falloff
+    return out
 
 
 def save_dataset(path, scene: Scene, images, *, lights=None, files=None,

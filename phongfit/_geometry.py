@@ -12,7 +12,7 @@ import numpy as np
 
 from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
 from ._models import check_model, lobe_cosine, log_normalization
-from ._scene import DistantCamera, Scene, light_directions
+from ._scene import DistantCamera, Scene, light_attenuation, light_directions
 
 
 class ShadingGeometry(eqx.Module):
@@ -65,7 +65,7 @@ def pixel_terms(scene: Scene, position: Points, normal: Points, visibility,
     r_dot_v = lobe_cosine(model, light_dir, normal, view, n_dot_l)
     lit = n_dot_l > 0
     highlight = lit & (r_dot_v > 0)
-    vis = jnp.ones_like(n_dot_l) if visibility is None else visibility
+    vis = light_attenuation(scene, position, visibility)
     diffuse = vis * jnp.where(lit, n_dot_l, 0)
     spec_weight = jnp.where(highlight, vis, 0)
     log_base = jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0)

@@ -70,13 +70,23 @@ class DistantCamera(eqx.Module):
         self.view_dir = _default_float(_unit_vector(view_dir, "camera.view_dir"))
 
 
+FALLOFFS = ("none", "inverse-square")
+
+
 class PointLight(eqx.Module):
-    """A light at `position`: L = normalize(position - surface point)."""
+    """A light at `position`: L = normalize(position - surface point). With `falloff`
+    `"inverse-square"` a near light's intensity at distance d is IL / d^2 (a point source);
+    with `"none"` (the dataset format's version 1) it is IL everywhere."""
 
     position: Vector3
+    falloff: str = eqx.field(static=True)
 
-    def __init__(self, position):
+    def __init__(self, position, falloff: str = "none"):
         self.position = _default_float(_point(position, "light.position"))
+        if falloff not in FALLOFFS:
+            raise InputError(f"expected one of {', '.join(map(repr, FALLOFFS))}, got "
+                             f"{falloff!r}", field="light.falloff")
+        self.falloff = falloff
 
 
 class DirectionalLight(eqx.Module):
@@ -214,6 +224,22 @@ def lights_on_vector(lights, num_lights: int) -> np.ndarray:
                              f"lights (0 to {num_lights - 1})", field="lights")
         on[k] = 1
     return on
+
+
+def light_attenuation(scene, position, visibility=None):
+    """What multiplies each light's intensity at the points `position` `(pixels, 3)`:
+    `(pixels, lights)`, the visibility (1 where there is none) times 1/d^2 for point lights
+    with inverse-square falloff."""
+    ones = jnp.ones((position.shape[0], scene.num_lights), position.dtype)
+    factor = ones if visibility is None else visibility
+    falling = [k for k, light in enumerate(scene.lights)
+               if isinstance(light, PointLight) and light.falloff == "inverse-square"]
+    if not falling:
+        return factor
+    anchor = jnp.stack([scene.lights[k].position for k in falling])  # falling, 3
+    squared = jnp.sum((anchor[None] - position[:, None, :]) ** 2, axis=-1)
+    inverse = 1 / jnp.where(squared > 0, squared, 1)
+    return factor.at[:, jnp.asarray(falling)].multiply(inverse)
 
 
 def light_directions(scene, position):

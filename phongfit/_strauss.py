@@ -34,7 +34,7 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 from ._params import _check_range, _rgb
-from ._scene import DistantCamera, Scene, light_directions
+from ._scene import DistantCamera, Scene, light_attenuation, light_directions
 
 KF, KS, KJ = 1.12, 1.01, 0.1
 
@@ -110,7 +110,8 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
     r_dot_v = jnp.einsum("pkc,pc->pk", 2 * n_dot_l[..., None] * normal[:, None] - light_dir,
                          view)
-    vis = jnp.ones_like(n_dot_l) if g.visibility is None else flat(g.visibility)
+    vis = light_attenuation(scene, position, None if g.visibility is None
+                            else flat(g.visibility))
     lit, keep = n_dot_l > 0, valid[:, None]
     highlight = lit & (r_dot_v > 0) & keep
     n_dot_v = jnp.clip(jnp.sum(normal * view, -1), -1, 1)

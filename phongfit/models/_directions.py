@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._scene import DistantCamera, Scene, light_directions
+from .._scene import DistantCamera, Scene, light_attenuation, light_directions
 
 
 def _normalize(v):
@@ -14,8 +14,8 @@ def _normalize(v):
 
 def directions(scene: Scene, index):
     """`(normal, view, light, visibility)` at the flat pixel `index`: N and V `(pixels, 3)`,
-    L toward each light `(pixels, lights, 3)` and the visibility `(pixels, lights)` (1 where
-    the G-buffer has none)."""
+    L toward each light `(pixels, lights, 3)` and what multiplies each light `(pixels,
+    lights)`: the visibility (1 where the G-buffer has none) times any falloff."""
     gbuffer = scene.gbuffer
     flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
     position, normal = flat(gbuffer.position), flat(gbuffer.normal)
@@ -23,6 +23,6 @@ def directions(scene: Scene, index):
     view = (jnp.broadcast_to(camera.view_dir, position.shape)
             if isinstance(camera, DistantCamera) else _normalize(camera.eye - position))
     light = light_directions(scene, position)
-    visibility = (jnp.ones(light.shape[:2], position.dtype) if gbuffer.visibility is None
-                  else flat(gbuffer.visibility))
+    visibility = light_attenuation(scene, position, None if gbuffer.visibility is None
+                                   else flat(gbuffer.visibility))
     return normal, view, light, visibility
