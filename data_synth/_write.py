@@ -64,7 +64,9 @@ def write_dataset(out, shape="sphere", *, size=64, num_lights=3, noise=0.0, seed
     files = [f"image_{i:03d}.{file_format}" for i in range(len(images))]
     path = phongfit.save_dataset(out, scene.phongfit_scene(), images, lights=lights,
                                  files=files, bits=bits if integer else None,
-                                 known=known_values, truth=truth, overwrite=overwrite)
+                                 known=known_values, truth=truth, overwrite=overwrite,
+                                 # The sensor clips at 1; float files would otherwise be HDR.
+                                 saturation=None if integer else 1.0)
     if model != "phong":  # truth.json names the model (the format's default is phong)
         doc = spec.to_dict(truth)
         (path / "truth.json").write_text(json.dumps(doc, indent=2) + "\n")

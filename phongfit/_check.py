@@ -8,7 +8,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._identify import Identifiability, analyse, null_tolerance
+from ._data import moving
+from ._identify import Identifiability, analyse, null_tolerance, tied_gauges
 from ._known import merge_known
 from ._observe import lights_per_image, model_data
 from .models import NormalEquations, get_model
@@ -51,12 +52,17 @@ def check(dataset, *, model: str = "phong", known=None) -> CheckReport:
     lights_on = lights_per_image([e.lights for e in dataset.images], len(dataset.images),
                                  scene.num_lights)
     data, start_data, counts, _ = model_data(spec, scene, [e.pixels for e in dataset.images],
-                                             lights_on, values, free, None, 1.0)
+                                             lights_on, values, free, None,
+                                             dataset.saturation,
+                                             spec.ties(known, scene.num_lights))
     phi0, jtj = _at_start(spec, data, start_data)
     lights_used = lights_on.any(axis=0)
     report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free,
                         names=spec.names(scene.num_lights),
-                        candidates=spec.gauge_candidates(free, scene.num_lights, lights_used),
+                        candidates=tied_gauges(spec.gauge_candidates(moving(data),
+                                                                     scene.num_lights,
+                                                                     lights_used), data,
+                                               spec.names(scene.num_lights)),
                         lights_used=lights_used, highlight_fields=spec.highlight_fields,
                         tol=null_tolerance(data.observed.dtype), gauge=True)
     names = spec.names(scene.num_lights)

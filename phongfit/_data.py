@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import LightsOn, Observed, ParamVector, Weight
@@ -25,6 +26,9 @@ class ModelData(eqx.Module):
       values (`light_slots`); padding has weight 0.
     - `known`: the physical parameter vector; entries that are free hold a placeholder.
     - `free`: which entries of the parameter vector are fitted (static).
+    - `tie`, `tie_ratio`: entries that follow another (light intensities known only
+      relative to one another): entry j with `tie[j] = a >= 0` is `tie_ratio[j] * phi[a]`.
+      Empty `tie`: none.
     """
 
     terms: object
@@ -35,6 +39,8 @@ class ModelData(eqx.Module):
     slot_weight: jax.Array
     known: ParamVector
     free: tuple[bool, ...] = eqx.field(static=True)
+    tie_ratio: jax.Array | None = None
+    tie: tuple[int, ...] = eqx.field(static=True, default=())
 
     @property
     def num_lights(self) -> int:
@@ -44,6 +50,54 @@ class ModelData(eqx.Module):
     def geometry(self):
         """The terms, by the name the Phong family's code gives them."""
         return self.terms
+
+
+def _tied(data: ModelData):
+    tie = np.asarray(data.tie)
+    tied = np.flatnonzero(tie >= 0)
+    return tied, tie[tied]
+
+
+def moving(data: ModelData) -> np.ndarray:
+    """Entries that change in a fit: the free ones and those tied to them."""
+    return np.asarray(data.free) | (np.asarray(data.tie, int) >= 0 if data.tie else False)
+
+
+def tie_up(phi, data: ModelData):
+    """`phi` with every tied entry set from the entry it follows."""
+    if not data.tie:
+        return phi
+    tied, anchor = _tied(data)
+    return phi.at[tied].set(phi[anchor] * data.tie_ratio[tied].astype(phi.dtype))
+
+
+def fold_ties(jtj, jtr, data: ModelData):
+    """`(T^T J^T J T, T^T J^T r)` with T = d phi / d (the entries that move on their own):
+    the normal equations of the tied problem, tied rows and columns 0."""
+    if not data.tie:
+        return jtj, jtr
+    tied, anchor = _tied(data)
+    size = jtr.shape[0]
+    chain = jnp.eye(size, dtype=jtr.dtype).at[tied, tied].set(0)
+    chain = chain.at[tied, anchor].set(data.tie_ratio[tied].astype(jtr.dtype))
+    return chain.T @ jtj @ chain, chain.T @ jtr
+
+
+def spread_ties(covariance: np.ndarray, tie, tie_ratio) -> np.ndarray:
+    """The covariance of every entry, tied ones included (T C T^T), from that of the
+    entries that move on their own."""
+    tie = np.asarray(tie)
+    if not tie.size:
+        return covariance
+    chain = np.eye(tie.size)
+    tied = np.flatnonzero(tie >= 0)
+    chain[tied, tied] = 0
+    chain[tied, tie[tied]] = np.asarray(tie_ratio)[tied]
+    out = chain @ np.where(np.isinf(covariance), 0, covariance) @ chain.T
+    undetermined = np.isinf(np.diag(covariance)) @ (chain.T != 0) > 0
+    out[undetermined, :] = np.inf
+    out[:, undetermined] = np.inf
+    return out
 
 
 def light_slots(lights_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InputError
-from ._imageio import FORMATS, read_image, write_image
+from ._imageio import FORMATS, read_image_and_range, write_image
 from ._params import PhongParams
 from ._scene import (
     DirectionalLight,
@@ -26,18 +26,20 @@ from ._scene import (
 from .models import MODELS, get_model, params_from_dict
 
 SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
-              "model"}
+              "model", "saturation"}
 
 
 @dataclasses.dataclass(frozen=True)
 class ImageEntry:
-    """One observed image: its file, the lights that were on (None: all), its encoding and
-    its linear `(H, W, 3)` pixels."""
+    """One observed image: its file, the lights that were on (None: all), its encoding, its
+    linear `(H, W, 3)` pixels and the linear level at which it saturates (None: nowhere, a
+    float HDR image without a scene `saturation`)."""
 
     file: str
     lights: tuple[int, ...] | None
     encoding: str
     pixels: np.ndarray
+    saturation: float | None = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +52,11 @@ class Dataset:
     known: dict
     truth: PhongParams | None  # or StraussParams, where truth.json says "model": "strauss"
     encoding: str | None
+
+    @property
+    def saturation(self) -> list[float | None]:
+        """Per image, the linear level at which it saturates (None: nowhere)."""
+        return [entry.saturation for entry in self.images]
 
 
 def _fail(message, field=None, file="scene.json"):
@@ -145,6 +152,15 @@ def _entries(data, file, num_lights):
     return entries
 
 
+def _saturation(value, file):
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0 \
+            or not np.isfinite(value):
+        _fail(f"expected a linear level > 0, got {value!r}", "saturation", file)
+    return float(value)
+
+
 def _encoding(value, field, file):
     if value not in (None, "srgb", "linear"):
         _fail(f'expected "srgb" or "linear", got {value!r}', field, file)
@@ -175,17 +191,22 @@ def load_dataset(path) -> Dataset:
     gbuffer = _gbuffer(root / gbuffer_name, len(lights))
     scene = Scene(camera, lights, gbuffer)
     default_encoding = _encoding(data.get("encoding"), "encoding", file)
+    level = _saturation(data.get("saturation"), file)
     images = []
     for i, entry in enumerate(_entries(data, file, len(lights))):
         encoding = _encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
                              file)
-        pixels = read_image(root / entry["file"], encoding)
+        pixels, full_range = read_image_and_range(root / entry["file"], encoding)
         if pixels.shape[:2] != gbuffer.shape:
             _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, the G-buffer is "
                   f"{gbuffer.shape[0]}x{gbuffer.shape[1]}", file=str(root / entry["file"]))
         lights_on = entry.get("lights")
+        # An integer file saturates at its maximum code (1 in linear units); a float file
+        # holds HDR values, saturated only above the scene's level, if it gives one.
+        saturates = level if full_range is None else min(1.0, level or 1.0)
         images.append(ImageEntry(entry["file"], None if lights_on is None else tuple(lights_on),
-                                 encoding or _default_encoding(entry["file"]), pixels))
+                                 encoding or _default_encoding(entry["file"]), pixels,
+                                 saturates))
     known = data.get("known")
     _check_known(known, len(lights), file)
     known = known or {}
@@ -226,7 +247,7 @@ def _light_json(light, floats) -> dict:
 
 def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
                  encoding: str = "srgb", bits: int | None = 16, known=None,
-                 truth=None, overwrite: bool = False) -> Path:
+                 truth=None, saturation: float | None = None, overwrite: bool = False) -> Path:
     """Write a dataset folder: scene.json, gbuffer.npz, the images and truth.json.
 
     **Arguments:**
@@ -237,6 +258,8 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
       integer; TIFF files are integer when `bits` is given, else float32 linear.
     - `known`, `truth`: known values and the true parameters (`PhongParams` or
       `StraussParams`), if any.
+    - `saturation`: the linear level at which the images saturate, if they do below their
+      format's (float files hold HDR values: without it, every value is data).
 
     The folder is written beside its destination and renamed into place, so a reader never
     sees half a dataset."""
@@ -261,6 +284,8 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
            "images": entries, "encoding": encoding}
     if known:
         doc["known"] = known
+    if saturation is not None:
+        doc["saturation"] = float(saturation)
     root.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
     try:

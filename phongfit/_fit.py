@@ -56,6 +56,9 @@ class FitResult:
       3)` and its standard errors, which include the global parameters' uncertainty (`inf`
       outside the mask, where no light reaches a pixel, or where a global parameter it
       depends on is undetermined); `params` then holds its inverse-variance weighted mean.
+    - `IL_scale`: with intensities known only relative to one another (`"IL_scale":
+      "free"`), the fitted common RGB scale (each light's fitted IL over its given one;
+      1 where a gauge fixed it); else None.
     """
 
     params: object
@@ -73,6 +76,7 @@ class FitResult:
     start: object
     albedo: np.ndarray | None = None
     albedo_stderr: np.ndarray | None = None
+    IL_scale: tuple[float, ...] | None = None
 
     @property
     def ok(self) -> bool:
@@ -110,11 +114,13 @@ class FitResult:
                 "converged": self.converged, "steps": self.steps, "result": self.result,
                 "identifiability": self.identifiability.to_dict(), "pixels": self.pixels,
                 "warnings": list(self.warnings), "param_names": list(self.param_names),
-                "covariance": [[json_float(v) for v in row] for row in self.covariance]}
+                "covariance": [[json_float(v) for v in row] for row in self.covariance],
+                **({} if self.IL_scale is None
+                   else {"IL_scale": [json_float(v) for v in self.IL_scale]})}
 
 
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
-        solver: str = "lm", gauge: bool = True, saturation: float | None = 1.0,
+        solver: str = "lm", gauge: bool = True, saturation="auto",
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 1024,
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
@@ -137,7 +143,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     - `gauge`: apply the model's gauges (Ia = 1; for the Phong family IL of one light = 1)
       to directions the data cannot tell; if False, such parameters are reported
       undetermined instead.
-    - `saturation`: values at or above this (linear) are left out; None keeps them.
+    - `saturation`: values at or above this linear level are left out: one level, None
+      (keep every value) or a list with one per image. `"auto"` (the default): a
+      `Dataset`'s own levels (integer files saturate at their maximum code; float files,
+      HDR, only at the scene's `saturation`, if it gives one), else 1.
     - `loss`: `"linear"` (least squares), or `"huber"` / `"cauchy"` for data with outliers
       (iteratively reweighted; see `phongfit._robust`). `loss_scale` fixes the residual scale
       (default: from the data, 1.4826 * MAD).
@@ -153,7 +162,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
     """
-    scene, images, lights, known = _unpack(scene, images, lights, known)
+    scene, images, lights, known, saturation = _unpack(scene, images, lights, known,
+                                                       saturation)
     if texture:
         from ._texture import fit_textured
 
@@ -174,7 +184,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         raise InputError("every parameter is known: there is nothing to fit", field="known")
     usable = None if mask is None else np.asarray(mask, bool)
     data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
-                                                usable, saturation)
+                                                usable, saturation,
+                                                spec.ties(known, num_lights))
     default_rtol, default_atol = default_tolerances(data.observed.dtype)
     rtol, atol = rtol or default_rtol, atol or default_atol
     optimiser = make_solver(solver, rtol, atol)
@@ -203,7 +214,21 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         converged=out.converged, result=result_message(solved.result),
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
         warnings=warnings,
-        start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights))
+        start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
+        IL_scale=_common_scale(spec, out.phi, data))
+
+
+def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
+    """Per channel, the tied lights' fitted intensity over their given one (None without
+    ties; NaN in a channel where no intensity is given above 0)."""
+    if not data.tie:
+        return None
+    tie, known = np.asarray(data.tie), np.asarray(data.known, float)
+    out = []
+    for column in spec.index("IL", data.num_lights).T:
+        anchors = [int(tie[i]) for i in column if tie[i] >= 0]
+        out.append(float(phi[anchors[0]] / known[anchors[0]]) if anchors else float("nan"))
+    return tuple(out)
 
 
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
@@ -216,7 +241,7 @@ def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...
                           / max(weight.sum(), 1)))
     if not rmse > 1e-6 * scale:  # (nearly) exact: nothing fits better
         return ()
-    fields = get_model(spec.simpler).fields()
+    fields = {*get_model(spec.simpler).fields(), "IL_scale"}
     known = {k: v for k, v in (arguments.pop("known") or {}).items() if k in fields}
     simpler = fit(model=spec.simpler, known=known, compare=False, **arguments)
     if not rmse > SIMPLER_RATIO * simpler.rmse:
@@ -228,15 +253,17 @@ def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...
             f"{spec.simpler}",)
 
 
-def _unpack(scene, images, lights, known):
-    """`(scene, images, lights, known)`, from a `Dataset` when one is given."""
+def _unpack(scene, images, lights, known, saturation="auto"):
+    """`(scene, images, lights, known, saturation)`, from a `Dataset` when one is given
+    (`"auto"` saturation: its images' own levels; else 1)."""
     if images is None and hasattr(scene, "images") and hasattr(scene, "scene"):
         dataset = scene
         return (dataset.scene, [entry.pixels for entry in dataset.images],
-                [entry.lights for entry in dataset.images], merge_known(dataset.known, known))
+                [entry.lights for entry in dataset.images], merge_known(dataset.known, known),
+                dataset.saturation if saturation == "auto" else saturation)
     if not isinstance(scene, Scene):
         raise InputError("expected a Scene or a Dataset", field="scene")
-    return scene, images, lights, known
+    return scene, images, lights, known, 1.0 if saturation == "auto" else saturation
 
 
 REFINE_STEPS = 4  # times max_steps, for refining each start on the subsample

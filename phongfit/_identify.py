@@ -132,10 +132,33 @@ def apply_gauges(phi: np.ndarray, applied) -> np.ndarray:
     phi = np.array(phi, dtype=float)
     for gauge in applied:
         if phi[gauge.fixes] > 0:
-            t = -np.log(phi[gauge.fixes]) / gauge.direction[gauge.fixes]
+            t = -np.log(phi[gauge.fixes] / gauge.value) / gauge.direction[gauge.fixes]
             phi = phi * np.exp(t * gauge.direction)
-            phi[gauge.fixes] = 1.0
+            phi[gauge.fixes] = gauge.value
     return phi
+
+
+def tied_gauges(candidates, data, names) -> list:
+    """The candidates for a fit whose intensities are known only relative to one another
+    (`data.tie`): a gauge that would fix a tied intensity fixes the common scale instead,
+    at 1 (the intensities as given)."""
+    tie = np.asarray(data.tie)
+    if not tie.size:
+        return candidates
+    out = []
+    for gauge in candidates:
+        anchor = int(tie[gauge.fixes])
+        if anchor < 0:
+            out.append(gauge)
+            continue
+        channel = names[gauge.fixes].rsplit(".", 1)[-1]
+        out.append(dataclasses.replace(
+            gauge, fixes=anchor, value=float(np.asarray(data.known)[anchor]),
+            sentence=f"IL_scale.{channel} = 1: the light intensities are known only relative "
+                     f"to one another, and their common scale is not determined in channel "
+                     f"{channel} (it trades against the material); the parameters are "
+                     "reported at the intensities as given"))
+    return out
 
 
 def gauge_fixed(applied) -> list[int]:

@@ -77,6 +77,12 @@ def read_image(path, encoding: str | None = None) -> np.ndarray:
     """A linear `(H, W, 3)` float64 image. Integer files are scaled by their full range and,
     unless `encoding` says `"linear"`, sRGB-decoded; float files are linear unless `encoding`
     says `"srgb"`. Grey images are repeated to RGB; an alpha channel is ignored."""
+    return read_image_and_range(path, encoding)[0]
+
+
+def read_image_and_range(path, encoding: str | None = None):
+    """`(pixels, full_range)`: `read_image`'s linear pixels, and the file's full integer
+    range (255 or 65535; None for a float file, whose values above 1 are data)."""
     raw, full_range = read_raw(path)
     if raw.ndim == 2:
         raw = raw[..., None]
@@ -88,7 +94,7 @@ def read_image(path, encoding: str | None = None) -> np.ndarray:
     encoding = encoding or ("srgb" if full_range else "linear")
     if encoding == "srgb":
         values = srgb_decode(values)
-    return np.repeat(values, 3, axis=2) if values.shape[2] == 1 else values
+    return (np.repeat(values, 3, axis=2) if values.shape[2] == 1 else values), full_range
 
 
 def _atomic_write(path: Path, write) -> None:

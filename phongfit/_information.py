@@ -28,7 +28,8 @@ def cramer_rao_bound(scene, params, *, sigma: float, lights=None, known=None, ma
     lights_on = lights_per_image(per_image, len(images), scene.num_lights)
     values, free = spec.parse_known(known, scene.num_lights)
     usable = None if mask is None else np.asarray(mask, bool)
-    data, _, _, _ = model_data(spec, scene, images, lights_on, values, free, usable, None)
+    data, _, _, _ = model_data(spec, scene, images, lights_on, values, free, usable, None,
+                               spec.ties(known, scene.num_lights))
     phi = jnp.asarray(spec.to_vector(params), data.observed.dtype)
     jtj, _ = normal_matrix(spec, phi, data)
     jtj = np.asarray(jtj, float)[np.ix_(free, free)]

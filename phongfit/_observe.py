@@ -81,8 +81,8 @@ def observations(images, index, valid, usable, saturation):
         inside &= np.asarray(usable).reshape(len(images) if np.ndim(usable) == 3 else 1,
                                              -1)[:, index]
     finite = np.all(np.isfinite(observed), axis=-1)
-    saturated = (np.any(np.where(np.isfinite(observed), observed, 0) >= saturation, axis=-1)
-                 if saturation is not None else np.zeros_like(finite))
+    level = saturation_levels(saturation, len(images))[:, None, None]
+    saturated = np.any(np.where(np.isfinite(observed), observed, 0) >= level, axis=-1)
     weight = inside & finite & ~saturated
     counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
               "nonfinite": int((~finite & inside).sum()),
@@ -91,6 +91,21 @@ def observations(images, index, valid, usable, saturation):
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
     return np.where(np.isfinite(observed), observed, 0), weight, counts
+
+
+def saturation_levels(saturation, count: int) -> np.ndarray:
+    """Per image, the linear level at or above which a value is saturated (inf: none), from
+    one level, None, or a list with one of either per image."""
+    if saturation is None or np.ndim(saturation) == 0:
+        saturation = [saturation] * count
+    if len(saturation) != count:
+        raise InputError(f"expected one saturation level per image ({count}), got "
+                         f"{len(saturation)}", field="saturation")
+    levels = np.array([np.inf if s is None else s for s in saturation], float)
+    if np.any(~(levels > 0)):
+        raise InputError(f"saturation levels must be > 0, got {list(saturation)}",
+                         field="saturation")
+    return levels
 
 
 def _start_data(data: ModelData, used: np.ndarray) -> ModelData:
@@ -132,13 +147,16 @@ def _take(data: ModelData, take, valid) -> ModelData:
 
 
 
-def _data(terms, observed, weight, lights_on, values, free) -> ModelData:
+def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelData:
     dtype = jnp.result_type(float)
     slots, slot_weight = light_slots(lights_on)
+    tie, ratio = ties if ties is not None and np.any(ties[0] >= 0) else ((), None)
     return ModelData(terms, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
                      jnp.asarray(lights_on, dtype), jnp.asarray(slots),
                      jnp.asarray(slot_weight, dtype), jnp.asarray(np.nan_to_num(values), dtype),
-                     tuple(bool(f) for f in free))
+                     tuple(bool(f) for f in free),
+                     None if ratio is None else jnp.asarray(ratio, dtype),
+                     tuple(int(t) for t in tie))
 
 
 def pixel_count(count: int) -> int:
@@ -166,10 +184,11 @@ def _take_rows(data: ModelData, take, valid) -> ModelData:
                         data.weight[:, take] * keep))
 
 
-def model_data(model, scene, images, lights_on, values, free, usable, saturation):
+def model_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None):
     """`(data, start_data, counts, values_used)` for `model`: its terms and the observations
     at every masked pixel, and the subsample its start searches on (every highlight pixel
-    the model names, and an even sample of the rest)."""
+    the model names, and an even sample of the rest). `ties`: `model.ties(...)`, for
+    intensities known only relative to one another."""
     index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
     size = pixel_count(index.size)
     take = np.zeros(size, np.int32)
@@ -177,7 +196,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     valid = np.arange(size) < index.size
     observed, weight, counts = observations(images, take, valid, usable, saturation)
     terms = _terms(model, scene, jnp.asarray(take), jnp.asarray(valid))
-    data = _data(terms, observed, weight, lights_on, values, free)
+    data = _data(terms, observed, weight, lights_on, values, free, ties)
     highlight = model.highlight(terms)
     used = weight.any(axis=0)
     chosen = (start_rows(used, *map(np.asarray, highlight)) if highlight is not None

@@ -10,7 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._identify import Identifiability, analyse, apply_gauges, gauge_fixed, null_tolerance
+from ._data import moving, spread_ties
+from ._identify import (
+    Identifiability,
+    analyse,
+    apply_gauges,
+    gauge_fixed,
+    null_tolerance,
+    tied_gauges,
+)
 from .models import NormalEquations
 
 POOR = 0.5  # a standard error above this fraction of the value is "poorly determined"
@@ -110,9 +118,10 @@ def report(model, solved, data, values_used: int, *, gauge: bool, notes=(),
     names = model.names(num_lights)
     if not (np.all(np.isfinite(jtj)) and np.isfinite(ssr)):
         return _failed(model, phi, free, names, ssr, values_used, warnings)
+    candidates = tied_gauges(model.gauge_candidates(moving(data), num_lights, lights_used),
+                             data, names)
     identifiability, applied = analyse(
-        jtj, phi, free, names=names, candidates=model.gauge_candidates(free, num_lights,
-                                                                      lights_used),
+        jtj, phi, free, names=names, candidates=candidates,
         lights_used=lights_used, highlight_fields=model.highlight_fields, tol=tol, gauge=gauge)
     identifiability = dataclasses.replace(
         identifiability, gauges=identifiability.gauges + tuple(bound_sentences))
@@ -124,6 +133,7 @@ def report(model, solved, data, values_used: int, *, gauge: bool, notes=(),
         jtj, ssr = np.asarray(jtj, dtype=float), float(ssr)
     cov = np.zeros((free.size, free.size))
     cov[np.ix_(fitted, fitted)], _ = covariance(jtj, ssr, values_used, phi, fitted, tol)
+    cov = spread_ties(cov, data.tie, data.tie_ratio)
     converged = bool(solved.result == optx.RESULTS.successful) and not moved
     if not converged and not moved:
         warnings.append(f"the solver did not converge ({result_message(solved.result)})")

@@ -8,6 +8,7 @@ import numpy as np
 
 from ._fit import FitResult, fit
 from ._known import merge_known
+from ._observe import saturation_levels
 from ._render import render
 from .models import MODELS, get_model
 
@@ -45,21 +46,26 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
         options["known"] = merge_known(dataset.known, options.get("known"))
+        if options.get("saturation", "auto") == "auto":
+            options["saturation"] = dataset.saturation
     if not isinstance(images, list | tuple):
         images = [images]
     lights = list(lights) if lights is not None else [None] * len(images)
     mask = np.asarray(scene.gbuffer.mask)
     # Residuals below 1e-9 of the data's scale are rounding noise: floored, they tie.
     floor = 1e-9 * float(np.mean([np.nanmean(np.abs(np.asarray(im)[mask])) for im in images]))
+    levels = saturation_levels(1.0 if options.get("saturation", "auto") == "auto"
+                               else options["saturation"], len(images))
     scores = []
     for model in candidates:
-        full = _fit(model, scene, images, lights, options)
+        full = _fit(model, scene, images, lights, {**options, "saturation": list(levels)})
         if len(images) > 1:
-            train = _fit(model, scene, images[:-1], lights[:-1], options)
+            train = _fit(model, scene, images[:-1], lights[:-1],
+                         {**options, "saturation": list(levels[:-1])})
             predicted = np.asarray(render(train.params, scene, lights=lights[-1],
                                           model=model))
             observed = np.asarray(images[-1])
-            usable = mask & np.all(np.isfinite(observed) & (observed < 1), axis=-1)
+            usable = mask & np.all(np.isfinite(observed) & (observed < levels[-1]), axis=-1)
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
         else:
             n, free = _counts(full)
@@ -74,7 +80,7 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
 
 
 def _fit(model, scene, images, lights, options):
-    fields = get_model(model).fields()
+    fields = {*get_model(model).fields(), "IL_scale"}
     known = {k: v for k, v in (options.get("known") or {}).items() if k in fields}
     return fit(scene, images, lights=lights, model=model, **{**options, "known": known},
                compare=False)

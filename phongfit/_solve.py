@@ -24,12 +24,12 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from ._data import ModelData
+from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import eigh
 from ._params import H_INDEX
 from ._start import start
-from ._stats import model, normal_equations
+from ._stats import normal_equations
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
 
@@ -66,7 +66,7 @@ def to_physical(theta, data: ModelData, bounds: Bounds | None = None):
     lower, unit = _bounds(data, bounds).arrays(free)
     values = jnp.where(unit, jax.nn.sigmoid(theta),
                        jnp.asarray(lower, theta.dtype) + jax.nn.softplus(theta))
-    return data.known.at[np.flatnonzero(free)].set(values)
+    return tie_up(data.known.at[np.flatnonzero(free)].set(values), data)
 
 
 def _slope(theta, data, bounds: Bounds | None):
@@ -219,24 +219,3 @@ def solve(data: ModelData, start_data: ModelData, solver, *, max_steps: int,
                                     callback=callback)
     jtj, _, ssr = normal_equations(phi, data)
     return Solved(phi0, phi, result, steps, jtj, ssr)
-
-
-@eqx.filter_jit
-def normal_matrix(phi, data: ModelData):
-    """`(J^T J, r^T W r)` at `phi` (physical parameters)."""
-    jtj, _, ssr = normal_equations(phi, data)
-    return jtj, ssr
-
-
-@eqx.filter_jit
-def start_normal_matrix(data: ModelData, start_data: ModelData):
-    """`(phi0, J^T J)` at the data-driven start: what `phongfit check` analyses."""
-    phi0 = start(start_data)
-    jtj, _, _ = normal_equations(phi0, data)
-    return phi0, jtj
-
-
-@eqx.filter_jit
-def residuals(phi, data: ModelData):
-    """`model - observed` at `phi`, `(images, pixels, 3)` (padding and left-out values too)."""
-    return model(phi, data) - data.observed

@@ -254,7 +254,7 @@ def _problem(scene, images, lights, known, saturation, model="phong"):
 
 
 def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong",
-                 saturation: float | None = 1.0, gauge: bool = True,
+                 saturation=1.0, gauge: bool = True,
                  max_steps: int = 100):
     """Fit a per-pixel diffuse colour with the global Phong parameters.
 

@@ -88,3 +88,136 @@ def test_a_bad_falloff_names_the_light(tmp_path, light, field):
     with pytest.raises(pf.InputError) as error:
         pf.load_dataset(tmp_path / "d")
     assert error.value.field == field
+
+
+def _hdr_dataset(tmp_path, saturation=None):
+    """Three EXR images of a sphere whose brightest values are near 50."""
+    sc = scene(size=20)
+    params = truth()
+    params = pf.PhongParams(params.ra, params.rd, params.rs, params.h, params.Ia,
+                            np.asarray(params.IL) * 60)
+    images = [np.asarray(pf.render(params, sc, lights=[k])) for k in range(3)]
+    path = pf.save_dataset(tmp_path / "hdr", sc, images, lights=[[0], [1], [2]],
+                           files=[f"im{k}.exr" for k in range(3)],
+                           known={"Ia": 0.3, "IL": [np.asarray(params.IL[0]).tolist(), None,
+                                                    None]})
+    if saturation is not None:
+        doc = json.loads((path / "scene.json").read_text())
+        (path / "scene.json").write_text(json.dumps({**doc, "saturation": saturation}))
+    return path, params, max(float(np.max(im)) for im in images)
+
+
+def test_hdr_exr_values_above_one_are_data(tmp_path):
+    path, params, brightest = _hdr_dataset(tmp_path)
+    assert 30 < brightest < 60
+    dataset = pf.load_dataset(path)
+    assert dataset.saturation == [None] * 3
+    result = pf.fit(dataset)
+    assert result.pixels["saturated"] == 0
+    mask = np.asarray(dataset.scene.gbuffer.mask)
+    assert result.pixels["used"] == 3 * int(mask.sum())
+    phong = pf.get_model("phong")
+    np.testing.assert_allclose(phong.to_vector(result.params), phong.to_vector(params),
+                               rtol=1e-6)
+
+
+def test_a_scene_saturation_level_applies_to_float_images(tmp_path):
+    path, _, brightest = _hdr_dataset(tmp_path, saturation=20.0)
+    dataset = pf.load_dataset(path)
+    assert dataset.saturation == [20.0] * 3
+    result = pf.fit(dataset)
+    over = sum(int(np.any(e.pixels >= 20, axis=-1)[np.asarray(dataset.scene.gbuffer.mask)]
+                   .sum()) for e in dataset.images)
+    assert over > 0 and result.pixels["saturated"] == over
+
+
+def test_integer_images_saturate_at_their_maximum_code(tmp_path):
+    sc = scene(size=12)
+    image = np.asarray(pf.render(truth(), sc)) * 3  # clipped when stored
+    pf.save_dataset(tmp_path / "d", sc, [image], files=["a.png"])
+    dataset = pf.load_dataset(tmp_path / "d")
+    assert dataset.saturation == [1.0]
+    clipped = int(np.any(dataset.images[0].pixels >= 1, axis=-1).sum())
+    result = pf.fit(dataset, known={"Ia": 0.3, "IL": [[0.7] * 3, None, None]})
+    assert clipped > 0 and result.pixels["saturated"] == clipped
+
+
+@pytest.mark.parametrize("value", [0, -1, "high", True])
+def test_a_bad_saturation_level_is_refused(tmp_path, value):
+    path, _, _ = _hdr_dataset(tmp_path, saturation=value)
+    with pytest.raises(pf.InputError) as error:
+        pf.load_dataset(path)
+    assert error.value.field == "saturation"
+
+
+def _stereo(params, model, sc):
+    return [np.asarray(pf.render(params, sc, lights=[k], model=model)) for k in range(3)]
+
+
+def test_relative_intensities_equal_the_absolute_fit_after_the_scale_gauge():
+    """Phong, ratios known and the common scale free: the scale trades against rd and rs, so
+    the gauge fixes it at 1; the fit is then the absolute fit with the scale moved into rd
+    and rs (IL as given, rd and rs times the true scale)."""
+    sc = scene(size=20)
+    params, scale = truth(), np.array([2.0, 2.5, 3.0])
+    ratios = np.asarray(params.IL) / scale
+    images = _stereo(params, "phong", sc)
+    lights = [[0], [1], [2]]
+    absolute = pf.fit(sc, images, lights=lights,
+                      known={"Ia": 0.3, "IL": np.asarray(params.IL).tolist()})
+    relative = pf.fit(sc, images, lights=lights,
+                      known={"Ia": 0.3, "IL": ratios.tolist(), "IL_scale": "free"})
+    assert absolute.IL_scale is None
+    np.testing.assert_allclose(relative.IL_scale, 1.0, rtol=1e-12)
+    assert any(g.startswith("IL_scale.r = 1") for g in relative.identifiability.gauges)
+    a, r = absolute.params, relative.params
+    np.testing.assert_allclose(r.IL, ratios, rtol=1e-12)
+    np.testing.assert_allclose(r.rd, np.asarray(a.rd) * scale, rtol=1e-7)
+    np.testing.assert_allclose(r.rs, np.asarray(a.rs) * scale, rtol=1e-7)
+    np.testing.assert_allclose([r.h, *r.ra], [a.h, *a.ra], rtol=1e-7)
+    assert relative.rmse < 1e-10 and relative.identifiability.determined
+
+
+def test_relative_intensities_free_the_bounded_strauss_colour():
+    """Strauss with the ratios given at a fifth of the true intensities: as absolute values
+    they pin the colour at c = 1; with the scale free the fit finds the scale and the
+    colour."""
+    sc = scene(size=20)
+    params = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.0, 0.2,
+                              [[1.0, 1.0, 1.0], [0.8, 0.9, 1.0], [0.6, 0.6, 0.5]])
+    images = _stereo(params, "strauss", sc)
+    given = (np.asarray(params.IL) / 5).tolist()
+    lights = [[0], [1], [2]]
+    pinned = pf.fit(sc, images, lights=lights, model="strauss", compare=False,
+                    known={"Ia": 0.2, "IL": given})
+    freed = pf.fit(sc, images, lights=lights, model="strauss", compare=False,
+                   known={"Ia": 0.2, "IL": given, "IL_scale": "free"})
+    assert pinned.rmse > 1e-3 and np.max(pinned.params.c) > 0.999
+    spec = pf.get_model("strauss")
+    np.testing.assert_allclose(spec.to_vector(freed.params), spec.to_vector(params),
+                               rtol=1e-6)
+    np.testing.assert_allclose(freed.IL_scale, 5.0, rtol=1e-6)
+
+
+def test_a_tied_intensity_has_its_ratio_times_the_scale_error():
+    sc = scene(size=20)
+    params = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.0, 0.2,
+                              [[1.0, 1.0, 1.0], [0.8, 0.9, 1.0], [0.6, 0.6, 0.5]])
+    rng = np.random.default_rng(3)
+    images = [im + rng.normal(0, 0.01, im.shape) for im in _stereo(params, "strauss", sc)]
+    freed = pf.fit(sc, images, lights=[[0], [1], [2]], model="strauss", compare=False,
+                   known={"Ia": 0.2, "IL": np.asarray(params.IL).tolist(),
+                          "IL_scale": "free"})
+    err = np.asarray(freed.stderr["IL"])
+    assert np.all(err > 1e-4)
+    np.testing.assert_allclose(err[1:] / err[0], np.asarray(params.IL)[1:], rtol=1e-9)
+
+
+def test_relative_intensities_need_known_ratios():
+    sc = scene(size=12)
+    image = np.asarray(pf.render(truth(), sc))
+    for known, field in (({"IL_scale": "free"}, "known.IL_scale"),
+                         ({"IL": [1.0, 1.0, 1.0], "IL_scale": "maybe"}, "known.IL_scale")):
+        with pytest.raises(pf.InputError) as error:
+            pf.fit(sc, image, known=known)
+        assert error.value.field == field

@@ -182,10 +182,11 @@ class AbstractReflectanceModel(eqx.Module):
             raise InputError(f"expected an object of known values, got {known!r}",
                              field="known")
         known = {**self.defaults, **(known or {})}
-        unknown = sorted(set(known) - set(self.fields()))
+        relative = relative_intensities(known)
+        unknown = sorted(set(known) - set(self.fields()) - {"IL_scale"})
         if unknown:
             raise InputError(f"unknown keys {unknown} for the {self.name} model; known values "
-                             f"may be {list(self.fields())}", field="known")
+                             f"may be {list(self.fields())} (and IL_scale)", field="known")
         parts = []
         for field in self.fields():
             value = known.get(field)
@@ -199,8 +200,37 @@ class AbstractReflectanceModel(eqx.Module):
                 part[...] = self._checked(_known_rgb(value, f"known.{field}", None), field)
             parts.append(part.ravel())
         values = np.concatenate(parts)
-        return values, np.isnan(values)
+        free = np.isnan(values)
+        if relative:
+            tie, _ = self.ties(known, num_lights)
+            anchors = tie[tie >= 0]
+            if not anchors.size:
+                raise InputError('"IL_scale": "free" says the intensities are known relative '
+                                 "to one another; known.IL must give them (one or more "
+                                 "lights)", field="known.IL_scale")
+            free[anchors] = True
+        return values, free
 
+    def ties(self, known, num_lights: int):
+        """`(tie, ratio)` over the flat vector for intensities known only relative to one
+        another (`"IL_scale": "free"`): per channel, the first light with a known non-zero
+        intensity is fitted (its entry ties to itself) and every other known one follows
+        it by the known ratio (`tie` its index; -1 for entries that are not tied)."""
+        size = self.size(num_lights)
+        tie, ratio = np.full(size, -1), np.zeros(size)
+        if not relative_intensities(known or {}):
+            return tie, ratio
+        rows = np.full((num_lights, 3), np.nan)
+        for k, entry in _light_entries(known.get("IL"), num_lights, None):
+            rows[k] = _known_rgb(entry, f"known.IL[{k}]", None)
+        where = self.index("IL", num_lights)
+        for c in range(3):
+            lit = np.flatnonzero(rows[:, c] > 0)
+            if lit.size:
+                anchor = where[lit[0], c]
+                tie[where[lit, c]] = anchor
+                ratio[where[lit, c]] = rows[lit, c] / rows[lit[0], c]
+        return tie, ratio
     def _checked(self, value, field: str):
         array = np.asarray(value, float)
         if self.ranges[field] == UNIT and np.any((array < 0) | (array > 1)):
@@ -250,11 +280,22 @@ class AbstractReflectanceModel(eqx.Module):
 class Gauge:
     """A structural null direction of a model: moving the parameters by
     `phi * exp(t * direction)` leaves every rendered value unchanged; the gauge chooses the t
-    that puts entry `fixes` at 1. `sentence` tells the user."""
+    that puts entry `fixes` at `value` (1 unless said). `sentence` tells the user."""
 
     direction: np.ndarray
     fixes: int
     sentence: str
+    value: float = 1.0
+
+
+def relative_intensities(known) -> bool:
+    """Whether `known` gives the light intensities only relative to one another:
+    `"IL_scale": "free"` (a common RGB scale is fitted); `"known"` or absent: absolute."""
+    value = known.get("IL_scale", "known")
+    if value not in ("free", "known"):
+        raise InputError(f'expected "free" (intensities known relative to one another) or '
+                         f'"known" (absolute), got {value!r}', field="known.IL_scale")
+    return value == "free"
 
 
 def _scalar(value, field: str) -> float:

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData
+from .._data import ModelData, fold_ties
 
 CHUNK = 16384  # pixels per block when forming J^T J
 
@@ -87,9 +87,11 @@ def _blocks(data: ModelData):
 
 
 class NormalEquations(eqx.Module):
-    """`model.normal_equations` as a hashable callable (what the solver path takes)."""
+    """`model.normal_equations` as a hashable callable (what the solver path takes), with
+    the data's tied entries folded in (`phongfit._data.fold_ties`)."""
 
     model: eqx.Module
 
     def __call__(self, phi, data: ModelData):
-        return self.model.normal_equations(phi, data)
+        jtj, jtr, ssr = self.model.normal_equations(phi, data)
+        return (*fold_ties(jtj, jtr, data), ssr)
