@@ -1,5 +1,6 @@
 """data_synth: synthetic scenes and datasets for phongfit (it uses phongfit, never the reverse)."""
 
+from ._diligent import write_diligent as write_diligent
 from ._geometry import Cylinder as Cylinder
 from ._geometry import Orthographic as Orthographic
 from ._geometry import Pinhole as Pinhole

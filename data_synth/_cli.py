@@ -38,6 +38,11 @@ def register_synth(commands) -> None:
                        help="reflectance model the images are rendered with (default phong)")
     synth.add_argument("--shadows", action="store_true",
                        help="cast shadows (analytic shapes only)")
+    synth.add_argument("--layout", choices=["dataset", "diligent"], default="dataset",
+                       help="dataset: phongfit's format; diligent: a DiLiGenT photometric-"
+                            "stereo object folder (orthographic, one directional light per "
+                            "image, 16-bit linear PNG, Normal_gt.mat; for `phongfit import "
+                            "diligent`; needs scipy) (default dataset)")
     synth.add_argument("--overwrite", action="store_true",
                        help="replace OUT if it exists")
     synth.add_argument("--out", required=True, help="dataset folder to write")
@@ -59,12 +64,33 @@ def run_synth(args) -> int:
     from ._write import write_dataset
 
     _check_ranges(args)
+    if args.layout == "diligent":
+        return _run_diligent(args)
     path = write_dataset(args.out, args.shape, size=args.size, num_lights=args.lights,
                          noise=args.noise, seed=args.seed, material=args.material,
                          capture=args.capture, bits=args.bits, file_format=args.format,
                          shadows=args.shadows, light_preset=args.light_preset,
                          model=args.model,
                          overwrite=args.overwrite)
+    print(f"wrote {path}")
+    return 0
+
+
+def _run_diligent(args) -> int:
+    from phongfit import InputError
+
+    from ._diligent import write_diligent
+
+    for option, value, default in (("--format", args.format, "png"), ("--bits", args.bits, 16),
+                                   ("--capture", args.capture, "single"),
+                                   ("--light-preset", args.light_preset, None),
+                                   ("--shadows", args.shadows, False)):
+        if value != default:
+            raise InputError("the DiLiGenT layout is one directional light per image in "
+                             f"16-bit PNG, unshadowed; leave {option} out", field=option)
+    path = write_diligent(args.out, args.shape, size=args.size, num_lights=args.lights,
+                          noise=args.noise, seed=args.seed, material=args.material,
+                          model=args.model, overwrite=args.overwrite)
     print(f"wrote {path}")
     return 0
 

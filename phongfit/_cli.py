@@ -270,6 +270,51 @@ def run_export(args) -> int:
     return EXIT_OK
 
 
+def _image_list(text: str | None):
+    from ._errors import InputError
+
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise InputError(f"expected image numbers separated by commas (0-based, in "
+                         f"filenames.txt order), e.g. 0,2,4; got {text!r}",
+                         field="--images") from None
+
+
+def run_import_diligent(args) -> int:
+    from .importers import import_diligent
+
+    # The dataset is written beside OUT and renamed into place: an interrupt leaves none.
+    path = import_diligent(args.source, args.out, images=_image_list(args.images),
+                           every=args.every, offset=args.offset, overwrite=args.overwrite)
+    if not args.quiet:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _register_import(commands) -> None:
+    importer = commands.add_parser("import", help="convert a capture in another layout into "
+                                                  "a dataset")
+    layouts = importer.add_subparsers(dest="layout", metavar="LAYOUT", required=True)
+    diligent = layouts.add_parser(
+        "diligent", help="a DiLiGenT photometric-stereo object folder (filenames.txt, "
+                         "light_directions.txt, light_intensities.txt, mask.png, "
+                         "Normal_gt.mat, 16-bit PNGs)")
+    diligent.add_argument("source", help="the object folder")
+    diligent.add_argument("--out", required=True, help="dataset folder to write")
+    diligent.add_argument("--images", metavar="I,J,...",
+                          help="import only these images (0-based, in filenames.txt order)")
+    diligent.add_argument("--every", type=int, metavar="K",
+                          help="import every K-th image (with --offset: a train/test split)")
+    diligent.add_argument("--offset", type=int, default=0,
+                          help="the first image --every takes (default 0)")
+    diligent.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    diligent.add_argument("--quiet", action="store_true")
+    diligent.set_defaults(run=run_import_diligent)
+
+
 def _interruptible(run, args) -> int:
     """`run(args)` on a worker thread while the main thread waits in short slices, so that
     SIGINT and SIGTERM are handled within a fraction of a second even while the worker
@@ -346,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", help="output file (default: RESULT.gltf or RESULT.xml)")
     export.add_argument("--quiet", action="store_true")
     export.set_defaults(run=run_export)
+    _register_import(commands)
     for plugin in entry_points(group="phongfit.commands"):
         plugin.load()(commands)
     return parser

@@ -1,0 +1,4 @@
+"""Importers: real captures in other layouts, written as phongfit datasets."""
+
+from ._diligent import import_diligent as import_diligent
+from ._diligent import select_images as select_images
