@@ -10,9 +10,10 @@ from ._dataset import ImageEntry as ImageEntry
 from ._dataset import load_dataset as load_dataset
 from ._dataset import save_dataset as save_dataset
 from ._errors import InputError as InputError
+from ._evaluate import Evaluation as Evaluation
+from ._evaluate import evaluate as evaluate
 from ._export import export_material as export_material
 from ._export import read_gltf_material as read_gltf_material
-from ._fit import FitResult as FitResult
 from ._fit import fit as fit
 from ._geometry import ShadingGeometry as ShadingGeometry
 from ._geometry import shading_geometry as shading_geometry
@@ -23,6 +24,7 @@ from ._information import cramer_rao_bound as cramer_rao_bound
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
 from ._render import render as render
+from ._result import FitResult as FitResult
 from ._scene import DirectionalLight as DirectionalLight
 from ._scene import DistantCamera as DistantCamera
 from ._scene import EyeCamera as EyeCamera

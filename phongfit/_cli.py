@@ -132,6 +132,8 @@ def run_fit(args) -> int:
     # recorded only for the --plot loss curve; otherwise a heartbeat thread shows progress.
     watch = bool(args.plot)
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
+    if args.holdout is not None:
+        options["holdout"] = args.holdout
     choice = None
     if args.texture and (args.model == "auto" or get_model(args.model).linear_diffuse is None):
         textured = [m for m in MODELS if get_model(m).linear_diffuse is not None]
@@ -168,6 +170,10 @@ def run_fit(args) -> int:
         atomic_write_text(out, json.dumps(doc, indent=2) + "\n")
     if not args.quiet:
         print(_summary(result, dataset.truth))
+        if result.holdout is not None:
+            h = result.holdout
+            print(f"held out {len(h['images'])} image(s): rmse {h['rmse']:.4g}, relative "
+                  f"rmse {h['relative_rmse']:.4g}")
         print(f"result written to {out}")
     if args.plot:
         from ._plot import fit_figure
@@ -315,6 +321,40 @@ def _register_import(commands) -> None:
     diligent.set_defaults(run=run_import_diligent)
 
 
+def run_evaluate(args) -> int:
+    import phongfit
+
+    from ._imageio import atomic_write_text, write_image
+
+    dataset = phongfit.load_dataset(args.dataset)
+    path = Path(args.params)
+    params, model = _read_params(path, "result")
+    doc = json.loads(path.read_text())
+    doc = doc if isinstance(doc, dict) else {}
+    measured = phongfit.evaluate(dataset, params, model=model, IL_scale=doc.get("IL_scale"),
+                                 stderr=doc.get("stderr"))
+    print(f"{'image':<24} {'values':>8} {'rmse':>11} {'rel. rmse':>11} {'psnr':>8}")
+    number = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+    for row in [*measured.images, {"file": "overall", **measured.overall}]:
+        print(f"{row['file']:<24} {row['values']:>8} {number(row['rmse'], '.4g'):>11} "
+              f"{number(row['relative_rmse'], '.4g'):>11} {number(row['psnr'], '.2f'):>8}")
+    if args.out:
+        out = Path(args.out)
+        folder = Path(args.residuals or out.with_name(out.stem + "_residuals"))
+        with _Interrupts.writing_outputs():
+            for row, residual in zip(measured.images, measured.residuals):
+                write_image(folder / (Path(row["file"]).stem + ".exr"), residual)
+            atomic_write_text(out, json.dumps(
+                {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
+                 "params": str(path), **measured.to_dict(),
+                 "residuals": {"folder": str(folder), "note": "linear EXR, predicted - "
+                               "observed; NaN where a value is not used (outside the mask, "
+                               "saturated, non-finite)"}}, indent=2) + "\n")
+        if not args.quiet:
+            print(f"metrics written to {out}, residual images to {folder}")
+    return EXIT_OK
+
+
 def _interruptible(run, args) -> int:
     """`run(args)` on a worker thread while the main thread waits in short slices, so that
     SIGINT and SIGTERM are handled within a fraction of a second even while the worker
@@ -362,6 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="report undetermined directions instead of applying gauges")
     fit.add_argument("--plot", metavar="FIG.png",
                      help="figure: observed | fitted | residual, and loss per step")
+    fit.add_argument("--holdout", type=int, metavar="K",
+                     help="leave every K-th image out of the fit and report the error "
+                          "predicting them (in the result's holdout)")
     fit.add_argument("--quiet", action="store_true")
     fit.set_defaults(run=run_fit)
     render = commands.add_parser("render", help="render a dataset's images with parameters")
@@ -392,6 +435,15 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--quiet", action="store_true")
     export.set_defaults(run=run_export)
     _register_import(commands)
+    evaluate = commands.add_parser("evaluate", help="predict a dataset's images with a fit's "
+                                                    "parameters and measure the error")
+    evaluate.add_argument("dataset", help="the dataset (often images held out of the fit)")
+    evaluate.add_argument("--params", required=True, help="a result JSON (or parameter JSON)")
+    evaluate.add_argument("--out", help="metrics JSON to write (and residual images beside it)")
+    evaluate.add_argument("--residuals", metavar="DIR",
+                          help="folder for the residual images (default: OUT_residuals)")
+    evaluate.add_argument("--quiet", action="store_true")
+    evaluate.set_defaults(run=run_evaluate)
     for plugin in entry_points(group="phongfit.commands"):
         plugin.load()(commands)
     return parser

@@ -64,8 +64,9 @@ def moving(data: ModelData) -> np.ndarray:
 
 
 def tie_up(phi, data: ModelData):
-    """`phi` with every tied entry set from the entry it follows."""
-    if not data.tie:
+    """`phi` with every tied entry set from the entry it follows (data without a `tie`
+    field, such as the textured fit's, has none)."""
+    if not getattr(data, "tie", ()):
         return phi
     tied, anchor = _tied(data)
     return phi.at[tied].set(phi[anchor] * data.tie_ratio[tied].astype(phi.dtype))

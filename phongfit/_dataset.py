@@ -286,6 +286,9 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
         doc["known"] = known
     if saturation is not None:
         doc["saturation"] = float(saturation)
+    if saturation is not None or "IL_scale" in (known or {}) or any(
+            "falloff" in light for light in light_json):
+        doc["format"] = 2  # it uses keys a version-1 reader would miss
     root.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
     try:

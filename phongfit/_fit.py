@@ -14,109 +14,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import InputError
-from ._identify import Identifiability, null_tolerance
+from ._evaluate import evaluate
+from ._identify import null_tolerance
 from ._known import merge_known
 from ._observe import as_images, lights_per_image, model_data
 from ._report import (
     at_bound,
     bound_notes,
     covariance,
-    json_float,
     left_out_notes,
     report,
     result_message,
     stderr_by_field,
 )
+from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._scene import Scene
 from ._solve import Solved, default_tolerances, make_solver, solve_from
 from .models import ModelData, NormalEquations, get_model
-
-
-@dataclasses.dataclass(frozen=True)
-class FitResult:
-    """The outcome of `fit`.
-
-    - `params`: the fitted parameters, the model's pytree (`PhongParams`, `StraussParams`,
-      `GGXParams`), known values as given, gauges applied.
-    - `model`: the reflectance model fitted (see `phongfit.MODELS`).
-    - `stderr`: standard errors in the shape of the parameter JSON (0 for known and
-      gauge-fixed values, None/`inf` for undetermined ones).
-    - `covariance`: `sigma^2 (J^T J)^-1` over the flat parameter vector (`param_names`),
-      with sigma^2 the residual variance; rows of fixed values are 0.
-    - `rmse`: root mean square residual over the values used.
-    - `steps`, `converged`, `result`: solver steps, whether optimistix reported success, and
-      its result message.
-    - `identifiability`: what the data determines, the gauges applied, what to make known.
-    - `pixels`: counts of pixels (over all images) used and left out (saturated in any
-      channel, non-finite, masked out), and the values used.
-    - `warnings`: anything the user should know about this fit.
-    - `start`: the data-driven starting parameters (the best of the model's starts).
-    - `albedo`, `albedo_stderr`: with `texture=True`, the per-pixel diffuse colour `(H, W,
-      3)` and its standard errors, which include the global parameters' uncertainty (`inf`
-      outside the mask, where no light reaches a pixel, or where a global parameter it
-      depends on is undetermined); `params` then holds its inverse-variance weighted mean.
-    - `IL_scale`: with intensities known only relative to one another (`"IL_scale":
-      "free"`), the fitted common RGB scale (each light's fitted IL over its given one;
-      1 where a gauge fixed it); else None.
-    """
-
-    params: object
-    model: str
-    stderr: dict
-    covariance: np.ndarray
-    param_names: tuple[str, ...]
-    rmse: float
-    steps: int
-    converged: bool
-    result: str
-    identifiability: Identifiability
-    pixels: dict
-    warnings: tuple[str, ...]
-    start: object
-    albedo: np.ndarray | None = None
-    albedo_stderr: np.ndarray | None = None
-    IL_scale: tuple[float, ...] | None = None
-
-    @property
-    def ok(self) -> bool:
-        """Converged, and every parameter is determined (or gauged)."""
-        return self.converged and self.identifiability.determined
-
-    @property
-    def undetermined(self) -> tuple[str, ...]:
-        return self.identifiability.undetermined
-
-    def stderr_of(self, name: str) -> float:
-        """The standard error of the entry `name` of `param_names` (`"h"`, `"IL[2].b"`): 0
-        for known and gauge-fixed values, `inf` for undetermined ones, NaN for a textured
-        fit's rd (the albedo map has its own)."""
-        if name not in self.param_names:
-            raise KeyError(f"{name!r} is not one of {self.param_names}")
-        i = self.param_names.index(name)
-        if self.albedo is not None and name.split(".")[0] == get_model(self.model).linear_diffuse:
-            return float("nan")
-        return float(np.sqrt(self.covariance[i, i]))
-
-    def table(self) -> list[tuple[str, float, float]]:
-        """`(name, value, stderr)` per parameter (stderr 0 for known values)."""
-        values = np.asarray(get_model(self.model).to_vector(self.params))
-        return [(n, float(v), self.stderr_of(n)) for n, v in zip(self.param_names, values)]
-
-    def to_dict(self) -> dict:
-        """The result JSON: `params` in the parameter format (with `"model"`), `stderr`
-        alike, and the rest of the report."""
-        texture = ({} if self.albedo is None else
-                   {"texture": {get_model(self.model).linear_diffuse:
-                                "per-pixel albedo map; params holds its mean"}})
-        return {"params": get_model(self.model).to_dict(self.params), **texture,
-                "stderr": self.stderr, "rmse": self.rmse,
-                "converged": self.converged, "steps": self.steps, "result": self.result,
-                "identifiability": self.identifiability.to_dict(), "pixels": self.pixels,
-                "warnings": list(self.warnings), "param_names": list(self.param_names),
-                "covariance": [[json_float(v) for v in row] for row in self.covariance],
-                **({} if self.IL_scale is None
-                   else {"IL_scale": [json_float(v) for v in self.IL_scale]})}
 
 
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
@@ -124,7 +39,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 1024,
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
-        texture: bool = False) -> FitResult:
+        texture: bool = False, holdout: int | None = None) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -159,9 +74,19 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       diffuse term is linear in one colour; two or more images with different lights;
       `phongfit.fit_textured`, which takes `gauge`, `saturation` and `max_steps` only).
 
+    - `holdout`: with a `Dataset`, leave every `holdout`-th image out of the fit (images
+      holdout-1, 2 holdout-1, ...) and report how well the fit predicts them
+      (`FitResult.holdout`, `phongfit.evaluate`'s overall metrics and the files).
+
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
     """
+    if holdout is not None:
+        options = dict(model=model, known=known, solver=solver, gauge=gauge,
+                       saturation=saturation, loss=loss, loss_scale=loss_scale,
+                       max_steps=max_steps, rtol=rtol, atol=atol, callback=callback,
+                       compare=compare, texture=texture)
+        return _holding_out(scene, images, lights, mask, holdout, options)
     scene, images, lights, known, saturation = _unpack(scene, images, lights, known,
                                                        saturation)
     if texture:
@@ -229,6 +154,26 @@ def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
         anchors = [int(tie[i]) for i in column if tie[i] >= 0]
         out.append(float(phi[anchors[0]] / known[anchors[0]]) if anchors else float("nan"))
     return tuple(out)
+
+
+def _holding_out(dataset, images, lights, mask, every, options) -> FitResult:
+    """The fit of a dataset without every `every`-th image, judged on those."""
+    if images is not None or not hasattr(dataset, "images") or lights is not None \
+            or mask is not None:
+        raise InputError("holdout splits a Dataset's images: pass the Dataset alone",
+                         field="holdout")
+    count = len(dataset.images)
+    if isinstance(every, bool) or not isinstance(every, int) or not 2 <= every <= count:
+        raise InputError(f"expected holdout to be an integer from 2 to the number of images "
+                         f"({count}), got {every!r}", field="holdout")
+    held = [i for i in range(count) if i % every == every - 1]
+    train = dataclasses.replace(dataset, images=tuple(e for i, e in enumerate(dataset.images)
+                                                      if i not in held))
+    test = dataclasses.replace(dataset, images=tuple(dataset.images[i] for i in held))
+    result = fit(train, **options)
+    measured = evaluate(test, result)
+    return dataclasses.replace(result, holdout={
+        "every": every, "images": [e["file"] for e in measured.images], **measured.overall})
 
 
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning

@@ -6,10 +6,11 @@ import dataclasses
 
 import numpy as np
 
-from ._fit import FitResult, fit
+from ._fit import fit
 from ._known import merge_known
 from ._observe import saturation_levels
 from ._render import render
+from ._result import FitResult
 from .models import MODELS, get_model
 
 

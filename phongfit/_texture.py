@@ -32,16 +32,17 @@ import optimistix as optx
 from ._custom_types import ChannelMajor, LightsOn, ParamVector
 from ._data import ModelData
 from ._errors import InputError
-from ._fit import FitResult
 from ._geometry import ShadingGeometry
 from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._observe import as_images, lights_per_image, phong_data
 from ._params import H_INDEX, PhongParams, from_vector
 from ._report import covariance as covariance_of
 from ._report import left_out_notes, stderr_by_field
+from ._result import FitResult
 from ._solve import default_tolerances, make_solver, solve_from
 from ._start import start
 from .models import get_model
+from .models._base import relative_intensities
 
 RD = slice(3, 6)
 
@@ -242,6 +243,10 @@ def _problem(scene, images, lights, known, saturation, model="phong"):
         raise InputError("a textured fit needs two or more images with different lights on: "
                          "with one, each pixel's rd absorbs the ambient term", field="images")
     known = dict(known or {})
+    if relative_intensities(known):
+        raise InputError("a textured fit takes absolute light intensities; with "
+                         '"IL_scale": "free" the common scale trades against the albedo map',
+                         field="known.IL_scale")
     if known.get("rd") is not None:
         raise InputError("rd is the texture being fitted; it cannot be known", field="known")
     lights_on = lights_per_image(lights, len(images), scene.num_lights)

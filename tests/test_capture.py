@@ -68,7 +68,7 @@ def test_falloff_round_trips_through_the_dataset(tmp_path):
     image = np.asarray(pf.render(truth(2), sc))
     pf.save_dataset(tmp_path / "d", sc, [image], files=["a.npy"])
     doc = json.loads((tmp_path / "d" / "scene.json").read_text())
-    assert doc["lights"][0]["falloff"] == "inverse-square"
+    assert doc["lights"][0]["falloff"] == "inverse-square" and doc["format"] == 2
     assert "falloff" not in doc["lights"][1]  # version-1 readers see nothing new
     loaded = pf.load_dataset(tmp_path / "d")
     assert [light.falloff for light in loaded.scene.lights] == ["inverse-square", "none"]
@@ -221,3 +221,9 @@ def test_relative_intensities_need_known_ratios():
         with pytest.raises(pf.InputError) as error:
             pf.fit(sc, image, known=known)
         assert error.value.field == field
+
+
+def test_a_dataset_without_version_2_keys_stays_version_1(tmp_path):
+    base = scene(size=12)
+    pf.save_dataset(tmp_path / "d", base, [np.asarray(pf.render(truth(), base))])
+    assert json.loads((tmp_path / "d" / "scene.json").read_text())["format"] == 1

@@ -161,3 +161,76 @@ def test_each_broken_capture_exits_2_naming_the_file(case, capture, tmp_path, ca
 def test_a_bad_selection_exits_2(options, capture, tmp_path, capsys):
     code = main(["import", "diligent", str(capture), "--out", str(tmp_path / "o"), *options])
     assert code == 2 and "--" in capsys.readouterr().err
+
+
+def test_evaluate_measures_held_out_images_as_by_hand(capture, tmp_path):
+    """Fit the even images, evaluate the odd ones from the CLI; the relative RMSE equals
+    one computed here from the files: the material and IL_scale from the result JSON, each
+    light's intensity from the held-out dataset's light_intensities (relative) times the
+    scale, over the masked unsaturated pixels."""
+    rng = np.random.default_rng(0)
+    noisy = tmp_path / "noisy"
+    shutil.copytree(capture, noisy)
+    for name in ("002.png", "004.png", "006.png"):  # noise where the held-out images are
+        image = pf.read_image(noisy / name, "linear")
+        pf.write_image(noisy / name, image + rng.normal(0, 0.01, image.shape),
+                       encoding="linear", bits=16)
+    for offset, name in ((0, "train"), (1, "test")):
+        assert main(["import", "diligent", str(noisy), "--out", str(tmp_path / name),
+                     "--every", "2", "--offset", str(offset), "--quiet"]) == 0
+    result = tmp_path / "r.json"
+    assert main(["fit", str(tmp_path / "train"), "--quiet", "--out", str(result)]) == 0
+    metrics = tmp_path / "m.json"
+    assert main(["evaluate", str(tmp_path / "test"), "--params", str(result), "--out",
+                 str(metrics), "--quiet"]) == 0
+    doc = json.loads(result.read_text())
+    params = params_from_dict(doc["params"])
+    scene = json.loads((tmp_path / "test" / "scene.json").read_text())
+    ratios = np.asarray(scene["known"]["IL"])
+    lit = pf.PhongParams(params.ra, params.rd, params.rs, params.h, params.Ia,
+                         ratios * np.asarray(doc["IL_scale"]))
+    dataset = pf.load_dataset(tmp_path / "test")
+    mask = np.asarray(dataset.scene.gbuffer.mask)
+    squared, energy = 0.0, 0.0
+    for entry in scene["images"]:
+        observed = pf.read_image(tmp_path / "test" / entry["file"], "linear")
+        predicted = np.asarray(pf.render(lit, dataset.scene, lights=entry["lights"]))
+        usable = mask & np.all(observed < 1, axis=-1)
+        squared += np.sum((predicted - observed)[usable] ** 2)
+        energy += np.sum(observed[usable] ** 2)
+    measured = json.loads(metrics.read_text())
+    assert measured["overall"]["relative_rmse"] == pytest.approx(np.sqrt(squared / energy),
+                                                                 rel=1e-12)
+    assert 0.01 < measured["overall"]["relative_rmse"] < 0.2  # the noise shows
+    residual = pf.read_image(tmp_path / "m_residuals" / "002.exr")
+    assert np.all(np.isnan(residual[~mask])) and np.all(np.isfinite(residual[mask]))
+
+
+def test_evaluate_names_a_light_known_nowhere(capture, tmp_path, capsys):
+    """A fit that never saw light 1 and a dataset that does not know it: exit 2, naming
+    the light."""
+    import_diligent(capture, tmp_path / "d")
+    doc = json.loads((tmp_path / "d" / "scene.json").read_text())
+    doc["known"] = {}
+    (tmp_path / "d" / "scene.json").write_text(json.dumps(doc))
+    dataset = pf.load_dataset(tmp_path / "d")
+    train = pf.Dataset(dataset.path, dataset.scene, dataset.images[:1],
+                       {"IL": [[1.0] * 3] + [None] * 5}, None, dataset.encoding)
+    result = pf.fit(train)
+    out = tmp_path / "r.json"
+    out.write_text(json.dumps(result.to_dict()))
+    code = main(["evaluate", str(tmp_path / "d"), "--params", str(out)])
+    assert code == 2 and "IL[1]" in capsys.readouterr().err
+
+
+def test_fit_holdout_reports_the_error_on_the_images_left_out(capture, tmp_path):
+    dataset = pf.load_dataset(import_diligent(capture, tmp_path / "d"))
+    result = pf.fit(dataset, holdout=3)
+    assert result.holdout["images"] == ["003.png", "006.png"]
+    assert result.pixels["used"] == 4 * int(np.asarray(dataset.scene.gbuffer.mask).sum())
+    alone = pf.evaluate(pf.Dataset(dataset.path, dataset.scene,
+                                   (dataset.images[2], dataset.images[5]), dataset.known,
+                                   None, dataset.encoding), result)
+    assert result.holdout["rmse"] == alone.overall["rmse"] < 1e-5
+    with pytest.raises(pf.InputError):
+        pf.fit(dataset, holdout=1)
