@@ -1,5 +1,6 @@
-"""Reading and writing observed images: PNG (8/16-bit, via pypng, at full depth), TIFF
-(8/16-bit and float, via tifffile), EXR (float, via OpenEXR) and NPY."""
+"""Reading and writing observed images: PNG (8/16-bit, via imagecodecs' libpng at native
+speed, at full depth), TIFF (8/16-bit and float, via tifffile), EXR (float, via OpenEXR) and
+NPY."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import imagecodecs
 import numpy as np
-import png
 import tifffile
 
 from ._errors import InputError
@@ -18,11 +19,10 @@ FORMATS = ("png", "tif", "tiff", "exr", "npy")
 
 
 def _read_png(path: Path):
-    width, height, rows, info = png.Reader(filename=str(path)).asDirect()
-    planes, depth = info["planes"], info["bitdepth"]
-    dtype = np.uint16 if depth > 8 else np.uint8
-    array = np.vstack([np.asarray(row, dtype) for row in rows]).reshape(height, width, planes)
-    return array, 2**depth - 1
+    # libpng expands palettes and depths below 8 bits to 8-bit codes (a 1-bit 1 is 255), so
+    # the full range is that of the array's type.
+    array = imagecodecs.png_decode(path.read_bytes())
+    return array, int(np.iinfo(array.dtype).max)
 
 
 def _read_exr(path: Path):
@@ -135,9 +135,7 @@ def write_image(path, linear: np.ndarray, *, encoding: str | None = None,
     if suffix == "png":
         if bits is None:
             raise InputError("PNG images are integer: give bits=8 or 16", file=str(path))
-        height, width, _ = stored.shape
-        writer = png.Writer(width, height, greyscale=False, bitdepth=bits)
-        _atomic_write(path, lambda tmp: _write_png(tmp, writer, stored))
+        _atomic_write(path, lambda tmp: tmp.write_bytes(imagecodecs.png_encode(stored)))
     elif suffix in ("tif", "tiff"):
         data = stored if bits else stored.astype(np.float32)
         _atomic_write(path, lambda tmp: tifffile.imwrite(tmp, data, photometric="rgb"))
@@ -147,11 +145,6 @@ def write_image(path, linear: np.ndarray, *, encoding: str | None = None,
         _atomic_write(path, lambda tmp: np.save(tmp, stored))
     else:
         raise InputError(f"unsupported image format '.{suffix}'", file=str(path))
-
-
-def _write_png(tmp: Path, writer, stored: np.ndarray) -> None:
-    with open(tmp, "wb") as handle:
-        writer.write(handle, stored.reshape(stored.shape[0], -1))
 
 
 def _write_exr(tmp: Path, pixels: np.ndarray) -> None:
