@@ -11,6 +11,7 @@ the test extra).
 """
 
 import datetime
+import os
 import platform
 import sys
 import tempfile
@@ -34,6 +35,8 @@ def pypng_read(path):
 
 def main():
     code = results_commit()
+    import jax
+
     import phongfit as pf
 
     rng = np.random.default_rng(0)
@@ -52,18 +55,20 @@ def main():
         files = sorted(path.glob("*.png"))
         megabytes = sum(f.stat().st_size for f in files) / 1e6
         load = median_time(lambda: pf.load_dataset(path), 3)
-        decode = median_time(lambda: [pf.read_image(f, "linear") for f in files], 3)
+        decode = median_time(lambda: [pf.read_image(f, "linear") for f in files], 3)  # 1 thread
         old = median_time(lambda: [pypng_read(f) for f in files], 1)
     lines = [
         "# Experiment 13: loading 96 16-bit PNGs of 512x612",
         "",
-        f"commit {code}, {platform.machine()} {platform.system()}, "
-        f"{platform.python_version()}, {datetime.date.today()}; {megabytes:.0f} MB of PNG",
+        f"commit {code}, {platform.machine()} {platform.system()} ({os.cpu_count()} cores), "
+        f"Python {platform.python_version()}, JAX {jax.__version__}, "
+        f"{datetime.date.today()}; {megabytes:.0f} MB of PNG",
         "",
         "| what | seconds |",
         "|---|---|",
-        f"| `load_dataset` (decode, sRGB/linear, validation), median of 3 | {load:.2f} |",
-        f"| decode alone (`read_image` of every file), median of 3 | {decode:.2f} |",
+        f"| `load_dataset` (decode on a thread per core, validation), median of 3 | "
+        f"{load:.2f} |",
+        f"| decode alone, one thread (`read_image` of every file), median of 3 | {decode:.2f} |",
         f"| pypng decode (the reader before this change), once | {old:.2f} |",
         "",
         f"Goal: under 2 s for the 96 images: {'met' if load < 2 else 'not met'}.",

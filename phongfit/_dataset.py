@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -192,11 +194,16 @@ def load_dataset(path) -> Dataset:
     scene = Scene(camera, lights, gbuffer)
     default_encoding = _encoding(data.get("encoding"), "encoding", file)
     level = _saturation(data.get("saturation"), file)
+    entries = _entries(data, file, len(lights))
+    encodings = [_encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
+                           file) for i, entry in enumerate(entries)]
+    # Decoding releases the GIL (libpng, zlib, OpenEXR): one thread per core.
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        decoded = list(pool.map(lambda pair: read_image_and_range(root / pair[0]["file"],
+                                                                  pair[1]),
+                                zip(entries, encodings)))
     images = []
-    for i, entry in enumerate(_entries(data, file, len(lights))):
-        encoding = _encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
-                             file)
-        pixels, full_range = read_image_and_range(root / entry["file"], encoding)
+    for entry, encoding, (pixels, full_range) in zip(entries, encodings, decoded):
         if pixels.shape[:2] != gbuffer.shape:
             _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, the G-buffer is "
                   f"{gbuffer.shape[0]}x{gbuffer.shape[1]}", file=str(root / entry["file"]))
