@@ -117,15 +117,80 @@ def _summary(result, truth=None) -> str:
 
 
 def run_fit(args) -> int:
+    from ._errors import InputError
+
+    paths = _dataset_paths(args.dataset)
+    if len(paths) == 1 and args.out_dir is None:
+        return _fit_one(args, paths[0], Path(args.out or "result.json"))
+    if args.out is not None:
+        raise InputError("with several datasets, give --out-dir (one result per dataset), "
+                         "not --out", field="--out")
+    if args.plot:
+        raise InputError("--plot draws one fit; leave it out with several datasets",
+                         field="--plot")
+    return _fit_many(args, paths, Path(args.out_dir or "results"))
+
+
+def _dataset_paths(patterns: list[str]) -> list[str]:
+    """The dataset folders: each argument as it is, or, holding a wildcard the shell left
+    (quoted), what it matches."""
+    import glob
+
+    from ._errors import InputError
+
+    paths = []
+    for pattern in patterns:
+        if glob.has_magic(pattern):
+            matched = sorted(glob.glob(pattern))
+            if not matched:
+                raise InputError(f"no dataset folder matches {pattern!r}", field="DATASET")
+            paths += matched
+        else:
+            paths.append(pattern)
+    return paths
+
+
+def _fit_many(args, paths: list[str], out_dir: Path) -> int:
+    """Each dataset in turn, in this process (same shapes reuse the compiled fit); a bad one
+    is reported in the summary and the rest go on."""
+    from ._errors import InputError
+
+    names = [Path(p).resolve().name for p in paths]
+    if len(set(names)) != len(names):
+        raise InputError("two datasets have the same folder name; their results would share "
+                         "a file in --out-dir", field="DATASET")
+    quiet = argparse.Namespace(**{**vars(args), "quiet": True})
+    rows = []
+    for i, (path, name) in enumerate(zip(paths, names), 1):
+        if not args.quiet:
+            print(f"[{i}/{len(paths)}] fitting {path}", file=sys.stderr, flush=True)
+        try:
+            code = _fit_one(quiet, path, out_dir / f"{name}.json")
+            doc = json.loads((out_dir / f"{name}.json").read_text())
+            rows.append((path, code, f"{doc['params']['model']}, rmse {doc['rmse']:.4g}, "
+                                     f"{doc['steps']} steps" + ("" if doc["converged"]
+                                                                else ", NOT converged")))
+        except InputError as error:
+            rows.append((path, EXIT_BAD_INPUT, f"error: {error}"))
+    print(f"{'dataset':<32} {'exit':>4}  result")
+    for path, code, text in rows:
+        print(f"{path:<32} {code:>4}  {text}")
+    failed = sum(code == EXIT_BAD_INPUT for _, code, _ in rows)
+    print(f"{len(rows) - failed} of {len(rows)} fitted; results in {out_dir}"
+          + (f"; {failed} with bad input (exit 2)" if failed else ""))
+    return max(code for _, code, _ in rows)
+
+
+def _fit_one(args, path: str, out: Path) -> int:
     import numpy as np
 
     import phongfit
 
     from ._imageio import atomic_write_text, write_image
 
-    dataset = phongfit.load_dataset(args.dataset)
+    dataset = phongfit.load_dataset(path)
     if not args.quiet:
-        print(f"fitting {args.dataset}: {len(dataset.images)} image(s), "
+        print(f"fitting {path}: {len(dataset.images)} image(s), "
               f"{dataset.scene.num_lights} light(s)", file=sys.stderr, flush=True)
     progress = Progress(args.quiet)
     # A host callback keeps JAX from caching the compiled fit on disk, so the loss history is
@@ -147,7 +212,7 @@ def run_fit(args) -> int:
         with Heartbeat(args.quiet or watch):
             result = phongfit.fit(dataset, model=args.model, texture=args.texture,
                                   callback=progress if watch else None, **options)
-    doc = {"phongfit_version": phongfit.__version__, "dataset": str(args.dataset),
+    doc = {"phongfit_version": phongfit.__version__, "dataset": str(path),
            **result.to_dict(), "loss_history": progress.losses}
     if choice is not None:
         doc["model_selection"] = choice.to_dict()
@@ -155,8 +220,6 @@ def run_fit(args) -> int:
             print(f"model choice by {choice.criterion}: "
                   + ", ".join(f"{s['model']} {s['score']:.6g}" for s in choice.scores)
                   + f" -> {result.model}")
-    # The dataset is never written to: the default result goes to the working folder.
-    out = Path(args.out or "result.json")
     with _Interrupts.writing_outputs():
         if args.texture:
             albedo = out.with_name(out.stem + "_albedo.exr")
@@ -384,8 +447,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="store_true", help="print the version")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     fit = commands.add_parser("fit", help="fit a dataset and write the result JSON")
-    fit.add_argument("dataset")
-    fit.add_argument("--out", help="result file (default: result.json)")
+    fit.add_argument("dataset", nargs="+", metavar="DATASET",
+                     help="a dataset folder; several (or a quoted wildcard) are fitted one "
+                          "after another, one result each in --out-dir")
+    fit.add_argument("--out", help="result file (default: result.json; the dataset is never "
+                                   "written to)")
+    fit.add_argument("--out-dir", metavar="DIR",
+                     help="with several datasets: the folder for their results, DIR/NAME.json "
+                          "(default: results)")
     fit.add_argument("--known", action="append", metavar="KEY=VALUE",
                      help="a known value, e.g. Ia=0.3 or IL=[[0.7,0.7,0.7],null] or IL[1]=0.5")
     fit.add_argument("--model", default="phong",
