@@ -199,6 +199,8 @@ def _fit_one(args, path: str, out: Path) -> int:
     options = dict(known=_parse_known(args.known), solver=args.solver, gauge=not args.no_gauge)
     if args.holdout is not None:
         options["holdout"] = args.holdout
+    if args.devices is not None:
+        options["devices"] = args.devices
     choice = None
     if args.texture and (args.model == "auto" or get_model(args.model).linear_diffuse is None):
         textured = [m for m in MODELS if get_model(m).linear_diffuse is not None]
@@ -474,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--holdout", type=int, metavar="K",
                      help="leave every K-th image out of the fit and report the error "
                           "predicting them (in the result's holdout)")
+    fit.add_argument("--devices", type=int, metavar="N",
+                     help="split the pixels over N devices (default: every visible one; the "
+                          "result records how many)")
     fit.add_argument("--quiet", action="store_true")
     fit.set_defaults(run=run_fit)
     render = commands.add_parser("render", help="render a dataset's images with parameters")

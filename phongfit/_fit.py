@@ -30,6 +30,7 @@ from ._report import (
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._scene import Scene
+from ._shard import device_count, shard_pixels
 from ._solve import Solved, default_tolerances, make_solver, solve_from
 from .models import ModelData, NormalEquations, get_model
 
@@ -39,7 +40,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 1024,
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
-        texture: bool = False, holdout: int | None = None) -> FitResult:
+        texture: bool = False, holdout: int | None = None,
+        devices: int | None = None) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -74,6 +76,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       diffuse term is linear in one colour; two or more images with different lights;
       `phongfit.fit_textured`, which takes `gauge`, `saturation` and `max_steps` only).
 
+    - `devices`: how many devices the pixels are split over (default: every visible one,
+      `jax.devices()`; the result records how many were used).
     - `holdout`: with a `Dataset`, leave every `holdout`-th image out of the fit (images
       holdout-1, 2 holdout-1, ...) and report how well the fit predicts them
       (`FitResult.holdout`, `phongfit.evaluate`'s overall metrics and the files).
@@ -85,7 +89,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         options = dict(model=model, known=known, solver=solver, gauge=gauge,
                        saturation=saturation, loss=loss, loss_scale=loss_scale,
                        max_steps=max_steps, rtol=rtol, atol=atol, callback=callback,
-                       compare=compare, texture=texture)
+                       compare=compare, texture=texture, devices=devices)
         return _holding_out(scene, images, lights, mask, holdout, options)
     scene, images, lights, known, saturation = _unpack(scene, images, lights, known,
                                                        saturation)
@@ -93,7 +97,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         from ._texture import fit_textured
 
         for option, value, default in (("solver", solver, "lm"), ("loss", loss, "linear"),
-                                       ("mask", mask, None)):
+                                       ("mask", mask, None), ("devices", devices, None)):
             if value != default if default is not None else value is not None:
                 raise InputError(f"a textured fit takes no {option} option (it uses "
                                  "Levenberg-Marquardt on every pixel of the G-buffer's mask)",
@@ -111,6 +115,9 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
                                                 usable, saturation,
                                                 spec.ties(known, num_lights))
+    count = device_count(devices)
+    data, count = shard_pixels(data, count)
+    start_data, _ = shard_pixels(start_data, count)
     default_rtol, default_atol = default_tolerances(data.observed.dtype)
     rtol, atol = rtol or default_rtol, atol or default_atol
     optimiser = make_solver(solver, rtol, atol)
@@ -140,7 +147,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
         warnings=warnings,
         start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
-        IL_scale=_common_scale(spec, out.phi, data))
+        IL_scale=_common_scale(spec, out.phi, data), devices=count)
 
 
 def _common_scale(spec, phi, data) -> tuple[float, ...] | None:

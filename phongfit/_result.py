@@ -37,6 +37,7 @@ class FitResult:
     - `IL_scale`: with intensities known only relative to one another (`"IL_scale":
       "free"`), the fitted common RGB scale (each light's fitted IL over its given one;
       1 where a gauge fixed it); else None.
+    - `devices`: how many devices the fit's pixels were split over.
     - `holdout`: with `fit(..., holdout=K)`, the held-out images and the error predicting
       them (`rmse`, `relative_rmse`, `psnr`, `values`); else None.
     """
@@ -58,6 +59,7 @@ class FitResult:
     albedo_stderr: np.ndarray | None = None
     IL_scale: tuple[float, ...] | None = None
     holdout: dict | None = None
+    devices: int = 1
 
     @property
     def ok(self) -> bool:
@@ -98,4 +100,5 @@ class FitResult:
                 "covariance": [[json_float(v) for v in row] for row in self.covariance],
                 **({} if self.IL_scale is None
                    else {"IL_scale": [json_float(v) for v in self.IL_scale]}),
-                **({} if self.holdout is None else {"holdout": self.holdout})}
+                **({} if self.holdout is None else {"holdout": self.holdout}),
+                "devices": self.devices}
