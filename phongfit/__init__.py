@@ -23,6 +23,10 @@ from ._imageio import write_image as write_image
 from ._information import cramer_rao_bound as cramer_rao_bound
 from ._params import PhongParams as PhongParams
 from ._params import param_names as param_names
+from ._plan import Plan as Plan
+from ._plan import hemisphere as hemisphere
+from ._plan import plan as plan
+from ._plan import ring as ring
 from ._render import render as render
 from ._result import FitResult as FitResult
 from ._scene import DirectionalLight as DirectionalLight

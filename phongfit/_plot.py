@@ -48,3 +48,38 @@ def fit_figure(dataset, result, losses, path) -> None:
     fig.savefig(buffer, format="png", dpi=90)
     plt.close(fig)
     _atomic_write(Path(path), lambda tmp: tmp.write_bytes(buffer.getvalue()))
+
+
+def plan_figure(plan, candidates, path) -> None:
+    """Candidates on the hemisphere (x and y of their direction), coloured by the criterion
+    each gives alone (lower: more informative); the picks circled and numbered in order."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directions = np.array([np.asarray(_first(c).direction if hasattr(_first(c), "direction")
+                                      else _first(c).position, float) for c in candidates])
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    fig, ax = plt.subplots(figsize=(5, 4.4))
+    shown = ax.scatter(directions[:, 0], directions[:, 1], c=np.log10(plan.alone),
+                       cmap="viridis_r", s=30)
+    fig.colorbar(shown, ax=ax, label=f"log10 criterion {plan.criterion}, this light alone")
+    for order, c in enumerate(plan.chosen, 1):
+        ax.scatter(*directions[c, :2], s=160, facecolors="none", edgecolors="red")
+        ax.annotate(str(order), directions[c, :2], textcoords="offset points", xytext=(6, 6),
+                    color="red")
+    ax.add_patch(plt.Circle((0, 0), 1, fill=False, color="grey", lw=0.5))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_title(f"{len(plan.chosen)} picks for {', '.join(plan.target)}", fontsize=9)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    plt.close(fig)
+    _atomic_write(Path(path), lambda tmp: tmp.write_bytes(buffer.getvalue()))
+
+
+def _first(candidate):
+    return candidate[0] if isinstance(candidate, tuple | list) else candidate

@@ -28,24 +28,34 @@ def json_float(value: float):
     return float(value) if np.isfinite(value) else None
 
 
-def covariance(jtj, ssr, values_used, phi, fitted, tol):
-    """`sigma^2 (J^T J)^+` over the `fitted` entries, in the scaled coordinates where the null
-    directions were found; entries along null directions get infinite variance."""
+def information_inverse(jtj, phi, fitted, tol):
+    """`((J^T J)^+, rank)` over the `fitted` entries, in the scaled coordinates where the null
+    directions are found; entries along null directions get infinite variance."""
     scale = np.maximum(np.abs(phi[fitted]), 1e-3)
     scaled = jtj[np.ix_(fitted, fitted)] * scale[:, None] * scale[None, :]
     values, vectors = np.linalg.eigh(scaled)
     keep = np.sqrt(np.clip(values, 0, None)) > tol * np.sqrt(max(values.max(), 1e-300))
-    sigma2 = ssr / max(values_used - int(keep.sum()), 1)
     inverse = (vectors[:, keep] / values[keep]) @ vectors[:, keep].T
-    cov = sigma2 * inverse * scale[:, None] * scale[None, :]
+    inverse = inverse * scale[:, None] * scale[None, :]
     # Any parameter with a part in a null direction has infinite variance; a part of 1% of
     # the direction (weight 1e-4) is far above rounding. A looser cut left parameters that
     # share a null direction with several others (Strauss's c, s and m without a highlight)
     # with a pseudo-inverse variance of 1e-26 instead.
     null_weight = np.sum(vectors[:, ~keep] ** 2, axis=1)
     undetermined = null_weight > 1e-4
-    cov[undetermined, :] = np.inf
-    cov[:, undetermined] = np.inf
+    inverse[undetermined, :] = np.inf
+    inverse[:, undetermined] = np.inf
+    return inverse, int(keep.sum())
+
+
+def covariance(jtj, ssr, values_used, phi, fitted, tol):
+    """`sigma^2 (J^T J)^+` over the `fitted` entries (`information_inverse`), sigma^2 the
+    residual variance."""
+    inverse, rank = information_inverse(jtj, phi, fitted, tol)
+    sigma2 = ssr / max(values_used - rank, 1)
+    infinite = np.isinf(inverse)
+    cov = sigma2 * np.where(infinite, 0, inverse)  # sigma^2 = 0 (exact data) times inf
+    cov[infinite] = np.inf
     return cov, sigma2
 
 
