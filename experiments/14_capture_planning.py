@@ -1,0 +1,151 @@
+"""Experiment 14: does `phongfit.plan` predict how certain a fit will be, and do its designs
+beat the ones users pick without it?
+
+1. Predicted against realised: a 32² glossy Phong sphere (data_synth, pinhole camera), 60
+   hemisphere candidates, 6 planned images for h and rs (criterion A, noise 0.01, Ia and IL
+   known); the design is rendered and fitted under 200 noise draws, and the spread of every
+   target parameter is set against the predicted standard error (goal: within 10%).
+2. Planned against a ring (6 lights at 45 degrees) and against random designs (a new random 6
+   of the candidates for every draw), same images, noise and known values, for a glossy Phong,
+   a rough Strauss and a metal GGX material: the realised RMS relative error of the targets
+   (h and rs; Strauss s and m; GGX roughness and metallic) over the draws, and the ratio to
+   the planned design's.
+3. Cost: planning time for 50 and 200 candidates on 32² and 64², against one warm fit of the
+   planned design.
+
+Writes experiments/results/14_capture_planning.md.
+Run: `python experiments/14_capture_planning.py` (several minutes on 2 cores).
+"""
+
+import datetime
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import publish  # noqa: E402
+
+NOISE, IMAGES = 0.01, 6
+
+
+def materials(pf):
+    return {
+        "phong": (pf.PhongParams([0.1, 0.08, 0.06], [0.5, 0.35, 0.25], [0.45, 0.45, 0.5], 60.0,
+                                 0.3, [[1.0] * 3]), ["h", "rs"]),
+        "strauss": (pf.StraussParams([0.8, 0.5, 0.3], 0.35, 0.2, 0.0, 0.3, [[1.0] * 3]),
+                    ["s", "m"]),
+        "ggx": (pf.GGXParams([0.9, 0.7, 0.4], 0.3, 0.9, [0.05] * 3, 0.3, [[1.0] * 3]),
+                ["roughness", "metallic"]),
+    }
+
+
+def design_fit(pf, scene, lights, params, model, rng):
+    """Render the design (one image per light), add noise, fit with Ia and IL known."""
+    spec = pf.get_model(model)
+    sc = pf.Scene(scene.camera, lights, scene.gbuffer)
+    fields = {f: getattr(params, f) for f in spec.fields()}
+    truth = spec.params_type(**{**fields, "IL": np.tile(np.asarray(params.IL)[0],
+                                                        (len(lights), 1))})
+    on = [[k] for k in range(len(lights))]
+    images = [np.asarray(pf.render(truth, sc, lights=o, model=model))
+              + rng.normal(0, NOISE, (*scene.gbuffer.shape, 3)) for o in on]
+    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    result = pf.fit(sc, images, lights=on, model=model, known=known, saturation=None,
+                    compare=False)
+    return result, truth
+
+
+def target_values(pf, model, params, target, num_lights):
+    spec = pf.get_model(model)
+    names = spec.names(num_lights)
+    vector = np.asarray(spec.to_vector(params))
+    return {n: vector[i] for i, n in enumerate(names) if n.split(".")[0] in target}
+
+
+def main():
+    code = results_commit()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import data_synth as ds
+    import phongfit as pf
+
+    scene = ds.make_scene("sphere", size=32, num_lights=1, seed=0).phongfit_scene()
+    axis = pf._plan.view_axis(scene)
+    candidates = pf.hemisphere(60, axis=axis)
+    lines = ["# Experiment 14: capture planning", "",
+             f"commit {code}, {platform.machine()} {platform.system()} ({os.cpu_count()} "
+             f"cores), JAX {jax.__version__}, float64, {datetime.date.today()}", "",
+             "## 1. Predicted against realised (phong, 200 noise draws)", "",
+             "| parameter | predicted stderr | realised spread | ratio |", "|---|---|---|---|"]
+    params, target = materials(pf)["phong"]
+    plan = pf.plan(scene, candidates, prior=params, images=IMAGES, target=target, noise=NOISE)
+    lights = [candidates[c] for c in plan.chosen]
+    rng = np.random.default_rng(0)
+    draws = []
+    for _ in range(200):
+        result, truth = design_fit(pf, scene, lights, params, "phong", rng)
+        draws.append(target_values(pf, "phong", result.params, target, IMAGES))
+    predicted = dict(zip(plan.names, plan.stderr[-1]))
+    worst = 0.0
+    for name in draws[0]:
+        spread = float(np.std([d[name] for d in draws], ddof=1))
+        ratio = spread / predicted[name]
+        worst = max(worst, abs(ratio - 1))
+        lines.append(f"| {name} | {predicted[name]:.4g} | {spread:.4g} | {ratio:.3f} |")
+    lines += ["", f"Largest departure from 1: {worst:.3f} (goal <= 0.10: "
+                  f"{'met' if worst <= 0.10 else 'not met'}; with 200 draws a spread has a "
+                  "sampling error near 5%).", "",
+              "## 2. Planned against a ring and random designs (6 images each)", "",
+              "| model | targets | draws | planned | ring 45° | random | ring / planned | "
+              "random / planned |", "|---|---|---|---|---|---|---|---|"]
+    ring = pf.ring(IMAGES, 45.0, axis=axis)
+    for model, (params, target) in materials(pf).items():
+        draws = 200 if model == "phong" else 30
+        plan = pf.plan(scene, candidates, prior=params, images=IMAGES, target=target,
+                       noise=NOISE, model=model)
+        planned = [candidates[c] for c in plan.chosen]
+        errors = {"planned": [], "ring": [], "random": []}
+        rng = np.random.default_rng(1)
+        for _ in range(draws):
+            pick = rng.choice(len(candidates), IMAGES, replace=False)
+            for name, lights in (("planned", planned), ("ring", ring),
+                                 ("random", [candidates[c] for c in pick])):
+                result, truth = design_fit(pf, scene, lights, params, model, rng)
+                got = target_values(pf, model, result.params, target, IMAGES)
+                true = target_values(pf, model, truth, target, IMAGES)
+                errors[name] += [(got[n] - true[n]) / true[n] for n in got]
+        rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+        lines.append(f"| {model} | {', '.join(target)} | {draws} | {rms['planned']:.3g} | "
+                     f"{rms['ring']:.3g} | {rms['random']:.3g} | "
+                     f"{rms['ring'] / rms['planned']:.2f} | "
+                     f"{rms['random'] / rms['planned']:.2f} |")
+    lines += ["", "RMS over draws and target entries of (fitted - true) / true.", "",
+              "## 3. Planning time (phong, 6 images, targets h and rs)", "",
+              "| size | candidates | plan (s) | one warm fit of the design (s) |",
+              "|---|---|---|---|"]
+    params, target = materials(pf)["phong"]
+    for size in (32, 64):
+        sized = ds.make_scene("sphere", size=size, num_lights=1, seed=0).phongfit_scene()
+        for count in (50, 200):
+            cands = pf.hemisphere(count, axis=axis)
+            pf.plan(sized, cands, prior=params, images=IMAGES, target=target)  # compile
+            start = time.perf_counter()
+            plan = pf.plan(sized, cands, prior=params, images=IMAGES, target=target)
+            planning = time.perf_counter() - start
+            lights = [cands[c] for c in plan.chosen]
+            design_fit(pf, sized, lights, params, "phong", np.random.default_rng(2))
+            start = time.perf_counter()
+            design_fit(pf, sized, lights, params, "phong", np.random.default_rng(3))
+            fitting = time.perf_counter() - start
+            lines.append(f"| {size}² | {count} | {planning:.2f} | {fitting:.2f} |")
+    publish("14_capture_planning", lines)
+
+
+if __name__ == "__main__":
+    main()
