@@ -7,9 +7,12 @@ beat the ones users pick without it?
    target parameter is set against the predicted standard error (goal: within 10%).
 2. Planned against a ring (6 lights at 45 degrees) and against random designs (a new random 6
    of the candidates for every draw), same images, noise and known values, for a glossy Phong,
-   a rough Strauss and a metal GGX material: the realised RMS relative error of the targets
-   (h and rs; Strauss s and m; GGX roughness and metallic) over the draws, and the ratio to
-   the planned design's.
+   a rough Strauss and a metal GGX material, on the sphere and on a flat sample (a 2x2 plane
+   seen from 2.5 units at 30 degrees, pinhole, where a highlight shows only for lights near
+   the mirror direction): the realised RMS relative error of the targets (h and rs; Strauss s
+   and m; GGX roughness and metallic) over the draws, the predicted one (the Cramer-Rao bound
+   of each design; for random designs the mean over draws), and the ratios to the planned
+   design's.
 3. Cost: planning time for 50 and 200 candidates on 32² and 64², against one warm fit of the
    planned design.
 
@@ -60,6 +63,32 @@ def design_fit(pf, scene, lights, params, model, rng):
     return result, truth
 
 
+def flat_sample(pf, size=32):
+    """A 2x2 plane (z = 0), normal +z, seen by a pinhole at 30 degrees from the normal."""
+    y, x = np.mgrid[1:-1:size * 1j, -1:1:size * 1j]
+    position = np.stack([x, y, np.zeros_like(x)], -1)
+    normal = np.broadcast_to([0.0, 0, 1], position.shape)
+    eye = 2.5 * np.array([0, -np.sin(np.radians(30)), np.cos(np.radians(30))])
+    gbuffer = pf.GBuffer(position, normal, np.ones((size, size), bool))
+    return pf.Scene(pf.EyeCamera(eye), [pf.DirectionalLight([0, 0, 1])], gbuffer)
+
+
+def predicted_rms(pf, scene, lights, params, model, target):
+    """The Cramer-Rao bound's RMS relative standard error over the target entries."""
+    spec = pf.get_model(model)
+    sc = pf.Scene(scene.camera, lights, scene.gbuffer)
+    fields = {f: getattr(params, f) for f in spec.fields()}
+    truth = spec.params_type(**{**fields, "IL": np.tile(np.asarray(params.IL)[0],
+                                                        (len(lights), 1))})
+    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    bound = pf.cramer_rao_bound(sc, truth, sigma=NOISE, model=model,
+                                lights=[[k] for k in range(len(lights))], known=known)
+    values = target_values(pf, model, truth, target, len(lights))
+    names = spec.names(len(lights))
+    rel = [bound[names.index(n), names.index(n)] / v**2 for n, v in values.items()]
+    return float(np.sqrt(np.mean(rel)))
+
+
 def target_values(pf, model, params, target, num_lights):
     spec = pf.get_model(model)
     names = spec.names(num_lights)
@@ -102,30 +131,41 @@ def main():
                   f"{'met' if worst <= 0.10 else 'not met'}; with 200 draws a spread has a "
                   "sampling error near 5%).", "",
               "## 2. Planned against a ring and random designs (6 images each)", "",
-              "| model | targets | draws | planned | ring 45° | random | ring / planned | "
-              "random / planned |", "|---|---|---|---|---|---|---|---|"]
-    ring = pf.ring(IMAGES, 45.0, axis=axis)
-    for model, (params, target) in materials(pf).items():
-        draws = 200 if model == "phong" else 30
-        plan = pf.plan(scene, candidates, prior=params, images=IMAGES, target=target,
-                       noise=NOISE, model=model)
-        planned = [candidates[c] for c in plan.chosen]
-        errors = {"planned": [], "ring": [], "random": []}
-        rng = np.random.default_rng(1)
-        for _ in range(draws):
-            pick = rng.choice(len(candidates), IMAGES, replace=False)
-            for name, lights in (("planned", planned), ("ring", ring),
-                                 ("random", [candidates[c] for c in pick])):
-                result, truth = design_fit(pf, scene, lights, params, model, rng)
-                got = target_values(pf, model, result.params, target, IMAGES)
-                true = target_values(pf, model, truth, target, IMAGES)
-                errors[name] += [(got[n] - true[n]) / true[n] for n in got]
-        rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-        lines.append(f"| {model} | {', '.join(target)} | {draws} | {rms['planned']:.3g} | "
-                     f"{rms['ring']:.3g} | {rms['random']:.3g} | "
-                     f"{rms['ring'] / rms['planned']:.2f} | "
-                     f"{rms['random'] / rms['planned']:.2f} |")
-    lines += ["", "RMS over draws and target entries of (fitted - true) / true.", "",
+              "| geometry | model | targets | draws | planned | ring 45° | random | "
+              "ring / planned | random / planned |", "|---|---|---|---|---|---|---|---|---|"]
+    for geometry, where in (("sphere", scene), ("flat sample", flat_sample(pf))):
+        where_axis = pf._plan.view_axis(where)
+        where_candidates = pf.hemisphere(60, axis=where_axis)
+        ring = pf.ring(IMAGES, 45.0, axis=where_axis)
+        for model, (params, target) in materials(pf).items():
+            draws = 100 if model == "phong" else 20
+            plan = pf.plan(where, where_candidates, prior=params, images=IMAGES,
+                           target=target, noise=NOISE, model=model)
+            planned = [where_candidates[c] for c in plan.chosen]
+            errors = {"planned": [], "ring": [], "random": []}
+            predicted = {"planned": predicted_rms(pf, where, planned, params, model, target),
+                         "ring": predicted_rms(pf, where, ring, params, model, target),
+                         "random": []}
+            rng = np.random.default_rng(1)
+            for _ in range(draws):
+                pick = [where_candidates[c] for c in rng.choice(len(where_candidates), IMAGES,
+                                                                replace=False)]
+                predicted["random"].append(predicted_rms(pf, where, pick, params, model,
+                                                         target))
+                for name, lights in (("planned", planned), ("ring", ring), ("random", pick)):
+                    result, truth = design_fit(pf, where, lights, params, model, rng)
+                    got = target_values(pf, model, result.params, target, IMAGES)
+                    true = target_values(pf, model, truth, target, IMAGES)
+                    errors[name] += [(got[n] - true[n]) / true[n] for n in got]
+            predicted["random"] = float(np.mean(predicted["random"]))
+            rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+            cell = {k: f"{rms[k]:.3g} ({predicted[k]:.3g})" for k in rms}
+            lines.append(f"| {geometry} | {model} | {', '.join(target)} | {draws} | "
+                         f"{cell['planned']} | {cell['ring']} | {cell['random']} | "
+                         f"{rms['ring'] / rms['planned']:.2f} | "
+                         f"{rms['random'] / rms['planned']:.2f} |")
+    lines += ["", "Realised RMS over draws and target entries of (fitted - true) / true; in "
+                  "brackets the predicted one (Cramer-Rao bound of the design).", "",
               "## 3. Planning time (phong, 6 images, targets h and rs)", "",
               "| size | candidates | plan (s) | one warm fit of the design (s) |",
               "|---|---|---|---|"]

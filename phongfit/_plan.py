@@ -97,7 +97,8 @@ class Plan:
     - `stderr`: per image added (row i: the first i + 1 picks), the predicted standard error
       of every free parameter (`inf` where undetermined), for the first prior material.
     - `determined`: per image added, the target parameters the design determines by then.
-    - `criterion`, `scores`: the criterion's name, and its value after each image.
+    - `criterion`, `scores`: the criterion's name, and its value after each image of the
+      greedy build (with the weak prior); the last is the exact value of the final design.
     - `alone`: per candidate, the criterion with that candidate alone (with the weak prior;
       lower: more informative), for the figure.
     """
@@ -270,8 +271,7 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
     names = tuple(np.asarray(spec.names(len(flat)))[free])
     chosen_target = _target(target, names)
     scores, chosen = _select(blocks, thetas, chosen_target, criterion, images)
-    alone = np.array([_mean_score(blocks, thetas, [c], chosen_target, criterion)
-                      for c in range(len(lights))])
+    alone = _with_each(blocks, thetas, [], chosen_target, criterion)
     stderr, determined = _along_the_way(blocks[0], thetas[0], chosen, chosen_target, names,
                                         null_tolerance(np.float64))
     final = [_score(sum(b[chosen]), t, chosen_target, criterion, False)
@@ -303,31 +303,43 @@ def _target(target, names: tuple[str, ...]) -> list[int]:
     return out
 
 
-def _mean_score(blocks, thetas, picks, target, criterion) -> float:
-    return float(np.mean([_score(b[picks].sum(0), t, target, criterion, True)
-                          for b, t in zip(blocks, thetas)]))
+def _with_each(blocks, thetas, picks, target, criterion) -> np.ndarray:
+    """Per candidate c, the mean (weakly regularised) criterion of `picks` plus c: one
+    batched inverse over every candidate."""
+    total = 0.0
+    for b, theta in zip(blocks, thetas):
+        weak = np.diag(1 / (WEAK_PRIOR * np.maximum(np.abs(theta), 1e-3)) ** 2)
+        cov = np.linalg.inv(b[picks].sum(0) + weak + b)  # candidates, p, p
+        size = np.maximum(np.abs(theta[target]), 1e-3)
+        relative = cov[:, target][:, :, target] / np.outer(size, size)
+        if criterion == "A":
+            total = total + np.trace(relative, axis1=1, axis2=2)
+        elif criterion == "D":
+            sign, logdet = np.linalg.slogdet(relative)
+            total = total + np.where(sign > 0, logdet, np.inf)
+        else:
+            total = total + np.sqrt(np.max(np.diagonal(relative, axis1=1, axis2=2), axis=1))
+    return total / len(blocks)
 
 
 def _select(blocks, thetas, target, criterion, images):
     """Greedy picks, then exchanges while the (weakly regularised) criterion drops."""
-    count = blocks[0].shape[0]
     chosen, scores = [], []
     for _ in range(images):
-        best = min((c for c in range(count) if c not in chosen),
-                   key=lambda c: _mean_score(blocks, thetas, chosen + [c], target, criterion))
-        chosen.append(best)
-        scores.append(_mean_score(blocks, thetas, chosen, target, criterion))
+        trial = _with_each(blocks, thetas, chosen, target, criterion)
+        trial[chosen] = np.inf
+        chosen.append(int(np.argmin(trial)))
+        scores.append(float(trial[chosen[-1]]))
     improved = True
     while improved:
         improved = False
         for i in range(len(chosen)):
-            for c in range(count):
-                if c in chosen:
-                    continue
-                trial = chosen[:i] + [c] + chosen[i + 1:]
-                score = _mean_score(blocks, thetas, trial, target, criterion)
-                if score < scores[-1] * (1 - 1e-9):
-                    chosen, scores[-1], improved = trial, score, True
+            others = chosen[:i] + chosen[i + 1:]
+            trial = _with_each(blocks, thetas, others, target, criterion)
+            trial[chosen] = np.inf
+            best = int(np.argmin(trial))
+            if trial[best] < scores[-1] * (1 - 1e-9):
+                chosen[i], scores[-1], improved = best, float(trial[best]), True
     return scores, chosen
 
 

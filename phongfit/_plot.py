@@ -21,26 +21,37 @@ def fit_figure(dataset, result, losses, path) -> None:
     rows = len(dataset.images)
     fig, axes = plt.subplots(rows + 1, 3, figsize=(9, 3 * (rows + 1)), squeeze=False)
     mask = np.asarray(dataset.scene.gbuffer.mask)
+    colours = plt.get_cmap("coolwarm").copy()
+    colours.set_bad("gold")  # pixels the fit left out (saturated, non-finite)
     for i, entry in enumerate(dataset.images):
         # A textured fit is drawn with its albedo: the global rd is only its mean.
         fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights,
                                    model=result.model, albedo=getattr(result, "albedo", None)))
+        level = np.inf if entry.saturation is None else entry.saturation
+        used = mask & np.all(np.isfinite(entry.pixels) & (entry.pixels < level), axis=-1)
         residual = np.where(mask[..., None], entry.pixels - fitted, 0).mean(-1)
-        limit = max(np.abs(residual).max(), 1e-12)
+        limit = max(np.abs(residual[used]).max(initial=0), 1e-12)
+        residual = np.ma.masked_where(mask & ~used, residual)
         for ax, image, title in ((axes[i, 0], srgb_encode(np.clip(entry.pixels, 0, 1)),
                                   f"observed {entry.file}"),
                                  (axes[i, 1], srgb_encode(np.clip(fitted, 0, 1)), "fitted")):
             ax.imshow(image)
             ax.set_title(title, fontsize=9)
-        shown = axes[i, 2].imshow(residual, cmap="coolwarm", vmin=-limit, vmax=limit)
-        axes[i, 2].set_title("residual (mean over RGB)", fontsize=9)
+        shown = axes[i, 2].imshow(residual, cmap=colours, vmin=-limit, vmax=limit)
+        left = int((mask & ~used).sum())
+        axes[i, 2].set_title("residual (mean over RGB)" + (f"; {left} left out, gold"
+                                                           if left else ""), fontsize=9)
         fig.colorbar(shown, ax=axes[i, 2], fraction=0.046)
         for ax in axes[i]:
             ax.set_axis_off()
     loss_ax = axes[rows, 0]
-    loss_ax.semilogy(np.maximum(np.asarray(losses, float), 1e-300), marker=".")
+    # The quantity the result reports as rmse: sqrt(sum of squared residuals / values used).
+    values = max(result.pixels.get("values_used", 1), 1)
+    loss_ax.semilogy(np.sqrt(np.maximum(np.asarray(losses, float), 1e-300) / values),
+                     marker=".")
+    loss_ax.axhline(result.rmse, color="grey", lw=0.5)
     loss_ax.set_xlabel("solver evaluation")
-    loss_ax.set_ylabel("sum of squared residuals")
+    loss_ax.set_ylabel("rmse")
     for ax in axes[rows, 1:]:
         ax.set_axis_off()
     fig.tight_layout()

@@ -227,3 +227,57 @@ def test_a_dataset_without_version_2_keys_stays_version_1(tmp_path):
     base = scene(size=12)
     pf.save_dataset(tmp_path / "d", base, [np.asarray(pf.render(truth(), base))])
     assert json.loads((tmp_path / "d" / "scene.json").read_text())["format"] == 1
+
+
+def _gold_pixels(path) -> int:
+    image = pf.read_image(path, "srgb")  # the figure's 8-bit codes, as they are
+    gold = np.array([255, 215, 0]) / 255
+    return int(np.all(np.abs(image - gold) < 0.02, axis=-1).sum())
+
+
+def test_the_plot_marks_left_out_pixels_in_gold(tmp_path):
+    """A PNG sphere overexposed enough to clip: the figure shows its saturated pixels in
+    gold, and a dataset without clipped pixels has none."""
+    from phongfit._cli import main
+
+    sc = scene(size=24)
+    for name, gain in (("clipped", 3.0), ("clean", 0.5)):
+        images = [np.asarray(pf.render(truth(), sc, lights=[k])) * gain for k in range(3)]
+        pf.save_dataset(tmp_path / name, sc, images, lights=[[0], [1], [2]],
+                        known={"Ia": 0.3, "IL": [[0.7 * gain] * 3, None, None]})
+        assert main(["fit", str(tmp_path / name), "--quiet", "--out",
+                     str(tmp_path / f"{name}.json"), "--plot",
+                     str(tmp_path / f"{name}.png")]) in (0, 1)
+    assert _gold_pixels(tmp_path / "clipped.png") > 50
+    assert _gold_pixels(tmp_path / "clean.png") == 0
+
+
+def test_the_plot_of_a_textured_fit_draws_the_albedo(tmp_path):
+    """--plot --texture: the fitted panel is rendered with the albedo map, so a checkerboard
+    albedo leaves a residual near zero (the global mean rd would leave the pattern)."""
+    from phongfit._cli import main
+
+    sc = scene(size=24)
+    rows, cols = np.indices((24, 24))
+    albedo = np.where(((rows // 6 + cols // 6) % 2)[..., None] == 0, [0.7, 0.5, 0.3],
+                      [0.2, 0.3, 0.5])
+    images = [np.asarray(pf.render(truth(), sc, lights=[k], albedo=albedo)) for k in range(3)]
+    pf.save_dataset(tmp_path / "d", sc, images, lights=[[0], [1], [2]], files=[
+        f"{k}.npy" for k in range(3)], known={"Ia": 0.3, "IL": [[0.7] * 3, None, None]})
+    from phongfit import _plot
+
+    drawn = {}
+    original = _plot.render
+
+    def spy(params, scene, **kwargs):
+        drawn.setdefault("albedo", kwargs.get("albedo"))
+        return original(params, scene, **kwargs)
+
+    _plot.render = spy
+    try:
+        assert main(["fit", str(tmp_path / "d"), "--texture", "--quiet", "--out",
+                     str(tmp_path / "r.json"), "--plot", str(tmp_path / "f.png")]) == 0
+    finally:
+        _plot.render = original
+    mask = np.asarray(sc.gbuffer.mask)
+    np.testing.assert_allclose(np.asarray(drawn["albedo"])[mask], albedo[mask], rtol=1e-6)
