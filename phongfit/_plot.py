@@ -21,8 +21,8 @@ def fit_figure(dataset, result, losses, path) -> None:
     rows = len(dataset.images)
     fig, axes = plt.subplots(rows + 1, 3, figsize=(9, 3 * (rows + 1)), squeeze=False)
     mask = np.asarray(dataset.scene.gbuffer.mask)
-    colours = plt.get_cmap("coolwarm").copy()
-    colours.set_bad("gold")  # pixels the fit left out (saturated, non-finite)
+    # Pixels the fit left out (saturated, non-finite) are drawn in gold.
+    colours = plt.get_cmap("coolwarm").with_extremes(bad="gold")
     for i, entry in enumerate(dataset.images):
         # A textured fit is drawn with its albedo: the global rd is only its mean.
         fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights,

@@ -230,7 +230,7 @@ def test_a_dataset_without_version_2_keys_stays_version_1(tmp_path):
 
 
 def _gold_pixels(path) -> int:
-    image = pf.read_image(path, "srgb")  # the figure's 8-bit codes, as they are
+    image = pf.read_image(path, "linear")  # the figure's 8-bit codes / 255, undecoded
     gold = np.array([255, 215, 0]) / 255
     return int(np.all(np.abs(image - gold) < 0.02, axis=-1).sum())
 
@@ -279,5 +279,7 @@ def test_the_plot_of_a_textured_fit_draws_the_albedo(tmp_path):
                      str(tmp_path / "r.json"), "--plot", str(tmp_path / "f.png")]) == 0
     finally:
         _plot.render = original
-    mask = np.asarray(sc.gbuffer.mask)
-    np.testing.assert_allclose(np.asarray(drawn["albedo"])[mask], albedo[mask], rtol=1e-6)
+    # Where the albedo is determined (lit by some light; its stderr map is -1 elsewhere).
+    lit = pf.read_image(tmp_path / "r_albedo_stderr.exr")[..., 0] >= 0
+    assert lit.sum() > 0.9 * np.asarray(sc.gbuffer.mask).sum()
+    np.testing.assert_allclose(np.asarray(drawn["albedo"])[lit], albedo[lit], rtol=1e-6)

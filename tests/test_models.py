@@ -101,13 +101,29 @@ def test_cli_fits_and_renders_with_the_model_named(tmp_path):
 
 
 def test_model_auto_picks_the_model_the_images_were_made_with():
+    """Among the Phong family (whose lobes differ least), by held-out error and by BIC (all
+    five models: the slow test below, and test_strauss's `--model auto`)."""
     sc = scene()
     params = truth(h=20.0)
     lights = [[0, 1], [1, 2], [0, 2]]
+    family = ("phong", "blinn-phong", "normalized-phong")
     for model in ("blinn-phong", "phong"):
         images = [pf.render(params, sc, lights=on, model=model) for on in lights]
-        choice = pf.select_model(sc, images, lights=lights, known=known_for(params))
+        choice = pf.select_model(sc, images, lights=lights, known=known_for(params),
+                                 candidates=family)
         assert choice.criterion == "held-out rmse" and choice.best.model == model
         assert [s["model"] for s in choice.scores][0] == model
-        single = pf.select_model(sc, images[0], lights=[lights[0]], known=known_for(params))
+        single = pf.select_model(sc, images[0], lights=[lights[0]], known=known_for(params),
+                                 candidates=family)
         assert single.criterion == "bic" and single.best.model == model
+
+
+@pytest.mark.slow
+def test_model_auto_among_all_five_models():
+    params = truth(h=20.0)
+    lights = [[0, 1], [1, 2], [0, 2]]
+    small = scene(size=16)
+    images = [pf.render(params, small, lights=on, model="blinn-phong") for on in lights]
+    choice = pf.select_model(small, images, lights=lights, known=known_for(params))
+    assert sorted(s["model"] for s in choice.scores) == sorted(pf.MODELS)
+    assert choice.best.model == "blinn-phong"
