@@ -267,11 +267,18 @@ def _read_params(path: Path, kind: str):
 def run_render(args) -> int:
     import phongfit
 
+    from ._evaluate import light_intensities
     from ._imageio import write_image
 
     dataset = phongfit.load_dataset(args.dataset)
     params, model = _read_params(Path(args.params), "parameter")
     model = args.model or model
+    # The material from the file; each light's intensity from the dataset's own known values
+    # (times a result's fitted IL_scale where they are relative), else from the file.
+    doc = json.loads(Path(args.params).read_text())
+    doc = doc if isinstance(doc, dict) else {}
+    params, _ = light_intensities(dataset, params, model=model, IL_scale=doc.get("IL_scale"),
+                                  stderr=doc.get("stderr"))
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)

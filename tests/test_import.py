@@ -204,6 +204,12 @@ def test_evaluate_measures_held_out_images_as_by_hand(capture, tmp_path):
     assert 0.01 < measured["overall"]["relative_rmse"] < 0.2  # the noise shows
     residual = pf.read_image(tmp_path / "m_residuals" / "002.exr")
     assert np.all(np.isnan(residual[~mask])) and np.all(np.isfinite(residual[mask]))
+    # render takes the lights the same way: the held-out images, as predicted here.
+    assert main(["render", str(tmp_path / "test"), "--params", str(result), "--out",
+                 str(tmp_path / "r"), "--format", "npy", "--quiet"]) == 0
+    np.testing.assert_allclose(np.load(tmp_path / "r" / "004.npy"),
+                               np.asarray(pf.render(lit, dataset.scene, lights=[3])),
+                               rtol=1e-12, atol=1e-15)
 
 
 def test_evaluate_names_a_light_known_nowhere(capture, tmp_path, capsys):

@@ -9,7 +9,6 @@ import textwrap
 
 import jax
 import numpy as np
-from helpers import scene, truth
 
 import phongfit as pf
 from phongfit import _linalg
@@ -27,7 +26,6 @@ def _record_eigh_shapes(monkeypatch):
         return bind(operand, **params)
 
     monkeypatch.setattr(primitive, "bind", recording_bind)
-    jax.clear_caches()
     return shapes
 
 
@@ -45,18 +43,39 @@ def test_eigh_helper_matches_numpy_and_never_binds_a_batch(monkeypatch):
     assert shapes and all(len(s) == 2 for s in shapes), shapes
 
 
-def test_no_fit_binds_a_batched_eigh(monkeypatch):
-    shapes = _record_eigh_shapes(monkeypatch)
+_NO_BATCHED_EIGH = textwrap.dedent("""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    from helpers import scene, truth
+    import phongfit as pf
+
+    primitive = jax._src.lax.linalg.eigh_p
+    shapes, bind = [], primitive.bind
+    def recording_bind(operand, **params):
+        shapes.append(tuple(operand.shape))
+        return bind(operand, **params)
+    primitive.bind = recording_bind
     sc = scene(size=16)
-    params = truth()
-    images = [pf.render(params, sc, lights=[k]) for k in range(3)]
+    images = [pf.render(truth(), sc, lights=[k]) for k in range(3)]
     lights = [[0], [1], [2]]
     for model in pf.MODELS:
         pf.fit(sc, images, lights=lights, model=model,
                known={"Ia": 0.3} if model != "strauss" else None)
     pf.fit_textured(sc, images, lights=lights, known={"Ia": 0.3})
+    print(sorted(set(shapes)))
+""")
+
+
+def test_no_fit_binds_a_batched_eigh():
+    """Every fit path traced in a fresh process (so that nothing comes from a cache of
+    compiled functions, and clearing the caches does not slow the rest of the suite)."""
+    env = {**os.environ, "PYTHONPATH": os.path.dirname(__file__)}
+    run = subprocess.run([sys.executable, "-c", _NO_BATCHED_EIGH], capture_output=True,
+                         text=True, timeout=600, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    shapes = eval(run.stdout.strip().splitlines()[-1])
     assert shapes, "no eigh was traced: the recorder is not hooked in"
-    assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {sorted(set(shapes))}"
+    assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {shapes}"
 
 
 _MANY_IMAGES = textwrap.dedent("""
