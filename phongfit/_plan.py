@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._data import light_slots
 from ._errors import InputError
 from ._identify import null_tolerance
 from ._observe import lights_per_image, model_data
@@ -154,16 +155,16 @@ def _priors(prior, spec):
 
 
 def _check_in_range(spec, sample, i: int) -> None:
-    """A prior material must lie inside the model's range (a fit could never reach it)."""
-    values = spec.split(np.asarray(spec.to_vector(sample), float), int(
-        np.shape(sample.IL)[0]))
-    for field, value in values.items():
-        value, kind = np.asarray(value), spec.ranges[field]
-        bad = (~np.isfinite(value) | (value < (1 if kind == "at least one" else 0))
-               | ((value > 1) if kind == "unit" else False))
-        if np.any(bad):
-            raise InputError(f"{field} = {value.tolist()} is outside the {spec.name} "
-                             f"model's range ({kind})", field=f"prior[{i}].{field}")
+    """A prior material must lie inside the model's range (a fit could never reach it): the
+    check `parse_known` makes of known values."""
+    doc = spec.to_dict(sample)
+    doc.pop("model")
+    try:
+        spec.parse_known(doc, len(doc["IL"]))
+    except InputError as error:
+        field = error.field.removeprefix("known.") if error.field else "value"
+        raise InputError(f"outside the {spec.name} model's range: {error.message}",
+                         field=f"prior[{i}].{field}") from None
 
 
 @eqx.filter_jit
@@ -181,10 +182,8 @@ def _per_candidate(model, data, slots, slot_weight, lights_on):
     return jax.lax.map(one, (slots, slot_weight, lights_on))
 
 
-def _information(spec, scene, params, lights, known, images_lights):
+def _information(spec, scene, params, known, images_lights):
     """Per candidate, `J_c^T J_c` over the flat vector, at `params`."""
-    from ._data import light_slots
-
     num_lights = scene.num_lights
     values, free = spec.parse_known(known, num_lights)
     lights_on = lights_per_image(images_lights, len(images_lights), num_lights)
@@ -265,7 +264,7 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
         params = _with_lights(spec, sample, len(flat), intensity)
         given = known if known is not None else {
             "Ia": np.asarray(params.Ia).tolist(), "IL": np.asarray(params.IL).tolist()}
-        info, free, phi = _information(spec, design, params, flat, given, index)
+        info, free, phi = _information(spec, design, params, given, index)
         blocks.append(info[:, free][:, :, free] / noise**2)
         thetas.append(phi[free])
     names = tuple(np.asarray(spec.names(len(flat)))[free])
