@@ -39,6 +39,7 @@ def test_mitsuba_snippet_holds_the_ggx_values():
     assert f'name="metallic" value="{float(truth.metallic):.9g}"' in xml
 
 
+@pytest.mark.slow  # heavy; a GGX result's export round trip is in the default run
 def test_a_ggx_lobe_given_as_another_model_is_matched_exactly_and_a_phong_lobe_says_its_error():
     """The least-squares match recovers GGX parameters from GGX's own images (so it fits the
     lobe, not something else); a Phong lobe, which GGX cannot make exactly, reports a

@@ -14,23 +14,7 @@ import phongfit as pf
 from phongfit import _linalg
 
 
-def _record_eigh_shapes(monkeypatch):
-    """Record the operand shape of every `eigh` primitive bound while tracing, batched ones
-    from `jax.vmap` included (they are bound by the batching rule with the batch axis)."""
-    primitive = jax._src.lax.linalg.eigh_p
-    shapes = []
-    bind = primitive.bind
-
-    def recording_bind(operand, **params):
-        shapes.append(tuple(operand.shape))
-        return bind(operand, **params)
-
-    monkeypatch.setattr(primitive, "bind", recording_bind)
-    return shapes
-
-
-def test_eigh_helper_matches_numpy_and_never_binds_a_batch(monkeypatch):
-    shapes = _record_eigh_shapes(monkeypatch)
+def test_eigh_helper_matches_numpy():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(2, 3, 5, 5))
     a = a + np.swapaxes(a, -1, -2)
@@ -40,7 +24,6 @@ def test_eigh_helper_matches_numpy_and_never_binds_a_batch(monkeypatch):
     np.testing.assert_allclose(nested_values, values, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(vectors @ (values[..., None] * np.swapaxes(vectors, -1, -2)),
                                a, atol=1e-10)
-    assert shapes and all(len(s) == 2 for s in shapes), shapes
 
 
 _NO_BATCHED_EIGH = textwrap.dedent("""
@@ -55,6 +38,13 @@ _NO_BATCHED_EIGH = textwrap.dedent("""
         shapes.append(tuple(operand.shape))
         return bind(operand, **params)
     primitive.bind = recording_bind
+    import numpy as np
+    from phongfit import _linalg
+    a = np.random.default_rng(0).normal(size=(2, 3, 5, 5))
+    _linalg.eigh(a + np.swapaxes(a, -1, -2))
+    jax.vmap(jax.vmap(_linalg.eigh))(a + np.swapaxes(a, -1, -2))
+    print(sorted(set(shapes)))
+    shapes.clear()
     sc = scene(size=16)
     images = [pf.render(truth(), sc, lights=[k]) for k in range(3)]
     lights = [[0], [1], [2]]
@@ -67,15 +57,17 @@ _NO_BATCHED_EIGH = textwrap.dedent("""
 
 
 def test_no_fit_binds_a_batched_eigh():
-    """Every fit path traced in a fresh process (so that nothing comes from a cache of
-    compiled functions, and clearing the caches does not slow the rest of the suite)."""
+    """The helper, alone and under nested vmap, and then every fit path, traced in a fresh
+    process (so that nothing comes from a cache of traced functions, which would leave the
+    recorder nothing to see)."""
     env = {**os.environ, "PYTHONPATH": os.path.dirname(__file__)}
     run = subprocess.run([sys.executable, "-c", _NO_BATCHED_EIGH], capture_output=True,
                          text=True, timeout=600, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
-    shapes = eval(run.stdout.strip().splitlines()[-1])
-    assert shapes, "no eigh was traced: the recorder is not hooked in"
-    assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {shapes}"
+    helper, fits = (eval(line) for line in run.stdout.strip().splitlines()[-2:])
+    for shapes in (helper, fits):
+        assert shapes, "no eigh was traced: the recorder is not hooked in"
+        assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {shapes}"
 
 
 _MANY_IMAGES = textwrap.dedent("""

@@ -272,6 +272,8 @@ print(float(t.params.h), float(np.abs(t.albedo - albedo)[seen].max()))
 """
 
 
+# Heavy; float32 of every model is in test_protocol, the textured fit in test_texture.
+@pytest.mark.slow
 def test_float32_strauss_and_textured_fits_recover_the_truth():
     env = {**os.environ, "JAX_ENABLE_X64": "0"}
     proc = subprocess.run([sys.executable, "-c", FLOAT32_MODELS_SCRIPT], capture_output=True,

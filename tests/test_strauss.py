@@ -134,6 +134,7 @@ def test_without_a_highlight_smoothness_and_metalness_are_reported_undetermined(
     assert any("highlight" in message for message in result.identifiability.messages)
 
 
+@pytest.mark.slow  # heavy; the pin by absolute intensities is in test_capture
 def test_a_fit_pinned_by_known_intensities_says_a_simpler_model_fits_far_better():
     """A bright plastic given with absolute intensities half their true value: Phong's rd
     doubles to match, but Strauss's c and rd are at most 1, so its colour ends at the bound
