@@ -5,13 +5,12 @@ linear PNGs, and the ground-truth normals as a MATLAB file."""
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 import phongfit
+from phongfit._imageio import atomic_folder
 
 from ._geometry import Orthographic
 from ._synth import MATERIALS, Sensor, make_params, make_scene, random_params, render_images
@@ -47,9 +46,7 @@ def write_diligent(out, shape="sphere", *, size=64, num_lights=8, noise=0.0, see
     images = render_images(scene, truth, [[k] for k in range(num_lights)], sensor,
                            seed=seed + 1, model=model)
     names = [f"{k + 1:03d}.png" for k in range(num_lights)]
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
-    try:
+    with atomic_folder(root) as tmp:
         (tmp / "filenames.txt").write_text("\n".join(names) + "\n")
         rows = lambda a: "\n".join(" ".join(f"{v:.17g}" for v in r) for r in a) + "\n"  # noqa: E731
         (tmp / "light_directions.txt").write_text(
@@ -63,10 +60,4 @@ def write_diligent(out, shape="sphere", *, size=64, num_lights=8, noise=0.0, see
             phongfit.write_image(tmp / name, image, encoding="linear", bits=16)
         doc = phongfit.get_model(model).to_dict(truth)
         (tmp / "truth.json").write_text(json.dumps(doc, indent=2) + "\n")
-        if root.exists():
-            shutil.rmtree(root)
-        tmp.rename(root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return root

@@ -47,17 +47,24 @@ def materials(pf):
     }
 
 
-def design_fit(pf, scene, lights, params, model, rng):
-    """Render the design (one image per light), add noise, fit with Ia and IL known."""
+def design(pf, scene, lights, params, model):
+    """`(scene, truth, known)` of a design: one image per light, each light at the prior's
+    first intensity, Ia and every IL known."""
     spec = pf.get_model(model)
     sc = pf.Scene(scene.camera, lights, scene.gbuffer)
     fields = {f: getattr(params, f) for f in spec.fields()}
     truth = spec.params_type(**{**fields, "IL": np.tile(np.asarray(params.IL)[0],
                                                         (len(lights), 1))})
+    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    return sc, truth, known
+
+
+def design_fit(pf, scene, lights, params, model, rng):
+    """Render the design (one image per light), add noise, fit with Ia and IL known."""
+    sc, truth, known = design(pf, scene, lights, params, model)
     on = [[k] for k in range(len(lights))]
     images = [np.asarray(pf.render(truth, sc, lights=o, model=model))
               + rng.normal(0, NOISE, (*scene.gbuffer.shape, 3)) for o in on]
-    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
     result = pf.fit(sc, images, lights=on, model=model, known=known, saturation=None,
                     compare=False)
     return result, truth
@@ -76,11 +83,7 @@ def flat_sample(pf, size=32):
 def predicted_rms(pf, scene, lights, params, model, target):
     """The Cramer-Rao bound's RMS relative standard error over the target entries."""
     spec = pf.get_model(model)
-    sc = pf.Scene(scene.camera, lights, scene.gbuffer)
-    fields = {f: getattr(params, f) for f in spec.fields()}
-    truth = spec.params_type(**{**fields, "IL": np.tile(np.asarray(params.IL)[0],
-                                                        (len(lights), 1))})
-    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    sc, truth, known = design(pf, scene, lights, params, model)
     bound = pf.cramer_rao_bound(sc, truth, sigma=NOISE, model=model,
                                 lights=[[k] for k in range(len(lights))], known=known)
     values = target_values(pf, model, truth, target, len(lights))

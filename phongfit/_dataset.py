@@ -5,8 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
-import tempfile
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -14,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InputError
-from ._imageio import FORMATS, read_image_and_range, write_image
+from ._imageio import FORMATS, atomic_folder, read_image_and_range, write_image
 from ._params import PhongParams
 from ._scene import (
     DirectionalLight,
@@ -296,9 +294,7 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     if saturation is not None or "IL_scale" in (known or {}) or any(
             "falloff" in light for light in light_json):
         doc["format"] = 2  # it uses keys a version-1 reader would miss
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}."))
-    try:
+    with atomic_folder(root) as tmp:
         g = scene.gbuffer
         arrays = {"position": np.asarray(g.position), "normal": np.asarray(g.normal),
                   "mask": np.asarray(g.mask)}
@@ -314,12 +310,6 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
         (tmp / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
         if truth is not None:
             (tmp / "truth.json").write_text(json.dumps(truth.to_dict(), indent=2) + "\n")
-        if root.exists():
-            shutil.rmtree(root)
-        tmp.rename(root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return root
 
 
