@@ -23,6 +23,10 @@ import numpy as np
 
 _SCALE_FLOOR = 1e-3
 _COMPONENT = 0.01  # a weight of 1e-4 in a null direction: the cut `covariance` uses
+# A direction of the computed null space that the gauges leave: its part outside the gauges'
+# span has length ~1; a direction inside that span leaves only rounding (about eps / gap, up to
+# 1e-2 in float32 with many pixels), so half way between the two tells them apart.
+_OUTSIDE_GAUGES = 0.5
 
 
 def null_tolerance(dtype) -> float:
@@ -105,7 +109,7 @@ def _describe(null: np.ndarray, names: np.ndarray, lights_used, highlight_fields
     if null.size == 0:
         return [], []
     u, s, _ = np.linalg.svd(null, full_matrices=False)
-    basis = u[:, s > 1e-6]
+    basis = u[:, s > _OUTSIDE_GAUGES]
     weight = np.sqrt(np.sum(basis**2, axis=1))
     involved = [str(n) for n, w in zip(names, weight) if w > _COMPONENT]
     if not involved:

@@ -161,6 +161,33 @@ def test_identifiability_report_names_what_one_image_with_nothing_known_leaves_o
     assert not free.identifiability.gauges
 
 
+def test_gauged_null_directions_leave_nothing_undetermined_at_float32_rounding():
+    """The computed null space of a float32 normal matrix is the gauges' span only up to
+    rounding (seen: a 96-image relative-intensity capture had every parameter reported
+    undetermined in float32): what the gauges span, rotated by rounding, stays gauged; a
+    direction genuinely outside them is still reported."""
+    from phongfit._identify import analyse
+    from phongfit.models import Gauge
+    rng = np.random.default_rng(0)
+    names = ["a", "b", "c", "d", "e"]
+    gauge = np.array([1.0, -1.0, 0, 0, 0])  # a*b shows, not a and b apart
+    a = rng.normal(size=(40, 5))
+    a -= np.outer(a @ gauge, gauge) / (gauge @ gauge)
+    a[:, 3] *= 0.05  # a weakly seen parameter: a small gap above the null eigenvalue
+    noise = rng.normal(size=(5, 5)) * 1e-5
+    jtj = a.T @ a + noise + noise.T  # the null eigenvalue lifted and turned by rounding
+    phi, free = np.ones(5), np.ones(5, bool)
+    candidates = [Gauge(direction=gauge, fixes=0, sentence="a = 1")]
+    report, applied = analyse(jtj, phi, free, names=names, candidates=candidates,
+                              lights_used=[True], tol=1e-3, gauge=True)
+    assert len(applied) == 1 and report.determined, report
+    jtj_e = jtj.copy()
+    jtj_e[4, :] = jtj_e[:, 4] = 0  # e shows in no pixel
+    report, _ = analyse(jtj_e, phi, free, names=names, candidates=candidates,
+                        lights_used=[True], tol=1e-3, gauge=True)
+    assert report.undetermined == ("e",), report
+
+
 FLOAT32_SCRIPT = """
 import sys
 sys.path.insert(0, "tests")
