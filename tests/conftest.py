@@ -1,6 +1,13 @@
-"""Suite-wide JAX settings: float64, strict dtype promotion, seeded randomness."""
+"""Suite-wide JAX settings: float64, strict dtype promotion, seeded randomness; and one
+fresh float32 process that fits every model (`float32_fits`), shared by the tests that need
+one."""
 
+import os
 import random
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -14,3 +21,59 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 def _seed():
     random.seed(0)
     np.random.seed(0)
+
+
+# Every model of the protocol fitted in float32 in a fresh process, with every bind of
+# eigh recorded: a fresh process, so that no cache of traced functions hides a bind from
+# the recorder. Each fit path is compiled once here for the two tests that read it
+# (test_protocol's float32 recovery, test_many_images' no batched eigh).
+_FLOAT32_FITS = textwrap.dedent("""
+    import jax
+    import numpy as np
+    from helpers import MODEL_CASES, MODEL_LIGHTS, scene
+    import phongfit as pf
+    from phongfit import _linalg
+
+    primitive = jax._src.lax.linalg.eigh_p
+    shapes, bind = [], primitive.bind
+    def recording_bind(operand, **params):
+        shapes.append(tuple(operand.shape))
+        return bind(operand, **params)
+    primitive.bind = recording_bind
+    a = np.random.default_rng(0).normal(size=(2, 3, 5, 5)).astype(np.float32)
+    _linalg.eigh(a + np.swapaxes(a, -1, -2))
+    jax.vmap(jax.vmap(_linalg.eigh))(a + np.swapaxes(a, -1, -2))
+    print("helper", sorted(set(shapes)))
+    shapes.clear()
+    sc = scene(size=20)
+    lights = list(MODEL_LIGHTS)
+    for name, params, known in MODEL_CASES:
+        spec = pf.get_model(name)
+        params = spec.from_dict(spec.to_dict(params))
+        images = [np.asarray(pf.render(params, sc, model=name, lights=on)) for on in lights]
+        r = pf.fit(sc, images, model=name, lights=lights, known=known)
+        a, b = (np.asarray(spec.to_vector(p), float) for p in (r.params, params))
+        error = np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3))
+        print("fit", name, str(r.params.IL.dtype), r.ok, error)
+        if name == "phong":
+            pf.fit_textured(sc, images, lights=lights, known=known)
+    print("fits", sorted(set(shapes)))
+""")
+
+
+@pytest.fixture(scope="session")
+def float32_fits() -> dict:
+    """`{"helper": eigh shapes, "fits": eigh shapes, "rows": [(model, dtype, ok, error)]}`
+    from `_FLOAT32_FITS`."""
+    env = {**os.environ, "JAX_ENABLE_X64": "0", "PYTHONPATH": str(Path(__file__).parent)}
+    run = subprocess.run([sys.executable, "-c", _FLOAT32_FITS], capture_output=True,
+                         text=True, timeout=600, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = {"rows": []}
+    for line in run.stdout.strip().splitlines():
+        tag, rest = line.split(" ", 1)
+        if tag == "fit":
+            out["rows"].append(rest.split())
+        elif tag in ("helper", "fits"):
+            out[tag] = eval(rest)
+    return out

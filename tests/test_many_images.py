@@ -26,46 +26,11 @@ def test_eigh_helper_matches_numpy():
                                a, atol=1e-10)
 
 
-_NO_BATCHED_EIGH = textwrap.dedent("""
-    import jax
-    jax.config.update("jax_enable_x64", True)
-    from helpers import scene, truth
-    import phongfit as pf
-
-    primitive = jax._src.lax.linalg.eigh_p
-    shapes, bind = [], primitive.bind
-    def recording_bind(operand, **params):
-        shapes.append(tuple(operand.shape))
-        return bind(operand, **params)
-    primitive.bind = recording_bind
-    import numpy as np
-    from phongfit import _linalg
-    a = np.random.default_rng(0).normal(size=(2, 3, 5, 5))
-    _linalg.eigh(a + np.swapaxes(a, -1, -2))
-    jax.vmap(jax.vmap(_linalg.eigh))(a + np.swapaxes(a, -1, -2))
-    print(sorted(set(shapes)))
-    shapes.clear()
-    sc = scene(size=16)
-    images = [pf.render(truth(), sc, lights=[k]) for k in range(3)]
-    lights = [[0], [1], [2]]
-    for model in pf.MODELS:
-        pf.fit(sc, images, lights=lights, model=model,
-               known={"Ia": 0.3} if model != "strauss" else None)
-    pf.fit_textured(sc, images, lights=lights, known={"Ia": 0.3})
-    print(sorted(set(shapes)))
-""")
-
-
-def test_no_fit_binds_a_batched_eigh():
-    """The helper, alone and under nested vmap, and then every fit path, traced in a fresh
-    process (so that nothing comes from a cache of traced functions, which would leave the
-    recorder nothing to see)."""
-    env = {**os.environ, "PYTHONPATH": os.path.dirname(__file__)}
-    run = subprocess.run([sys.executable, "-c", _NO_BATCHED_EIGH], capture_output=True,
-                         text=True, timeout=600, env=env)
-    assert run.returncode == 0, run.stderr[-3000:]
-    helper, fits = (eval(line) for line in run.stdout.strip().splitlines()[-2:])
-    for shapes in (helper, fits):
+def test_no_fit_binds_a_batched_eigh(float32_fits):
+    """The helper, alone and under nested vmap, and then every fit path (every model, and
+    the textured fit), traced in a fresh process (`conftest.float32_fits`: nothing comes
+    from a cache of traced functions, which would leave the recorder nothing to see)."""
+    for shapes in (float32_fits["helper"], float32_fits["fits"]):
         assert shapes, "no eigh was traced: the recorder is not hooked in"
         assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {shapes}"
 

@@ -3,9 +3,6 @@ gradients, its normal equations (its own path and the default blockwise one) aga
 Jacobian, noise-free recovery from the default start, no recompilation, float32, the
 identifiability report, and left-out pixels."""
 
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -188,29 +185,9 @@ def test_gauged_null_directions_leave_nothing_undetermined_at_float32_rounding()
     assert report.undetermined == ("e",), report
 
 
-FLOAT32_SCRIPT = """
-import sys
-sys.path.insert(0, "tests")
-import numpy as np
-import phongfit as pf
-from helpers import MODEL_CASES, MODEL_LIGHTS, scene
-sc = scene(size=20)
-for name, params, known in MODEL_CASES:
-    params = pf.get_model(name).from_dict(pf.get_model(name).to_dict(params))
-    images = [np.asarray(pf.render(params, sc, model=name, lights=on)) for on in MODEL_LIGHTS]
-    r = pf.fit(sc, images, model=name, lights=list(MODEL_LIGHTS), known=known)
-    spec = pf.get_model(name)
-    a, b = (np.asarray(spec.to_vector(p), float) for p in (r.params, params))
-    print(name, str(r.params.IL.dtype), r.ok, np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3)))
-"""
-
-
-def test_float32_fits_of_every_model_recover_the_truth():
-    env = {**os.environ, "JAX_ENABLE_X64": "0"}
-    proc = subprocess.run([sys.executable, "-c", FLOAT32_SCRIPT], capture_output=True,
-                          text=True, timeout=600, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = [line.split() for line in proc.stdout.strip().splitlines()]
+def test_float32_fits_of_every_model_recover_the_truth(float32_fits):
+    """In a fresh float32 process (`conftest.float32_fits`)."""
+    rows = float32_fits["rows"]
     assert [row[0] for row in rows] == IDS
     for name, dtype, ok, error in rows:
         assert dtype == "float32" and ok == "True", (name, ok)
