@@ -48,7 +48,10 @@ class AbstractReflectanceModel(eqx.Module):
     `defaults` (values known unless the user frees them, e.g. Strauss's opaque t = 0),
     `gauge_candidates` (structural null directions with the value that fixes each),
     `highlight` (for the start's pixel subsample) and `highlight_fields` (what a missing
-    highlight leaves undetermined).
+    highlight leaves undetermined), `channel_separable` (True where each RGB parameter's
+    channel-c entry changes only channel c of the colour, as when every product is per
+    channel: the default normal equations then need one tangent per RGB parameter, not
+    three).
     """
 
     name: ClassVar[str]
@@ -58,6 +61,7 @@ class AbstractReflectanceModel(eqx.Module):
     highlight_fields: ClassVar[tuple[str, ...]] = ()
     linear_diffuse: ClassVar[str | None] = None
     simpler: ClassVar[str | None] = None
+    channel_separable: ClassVar[bool] = False
     gltf: ClassVar[bool] = False  # its parameters are glTF's metallic-roughness, as they are
     light_fields: ClassVar[tuple[str, ...]]
 

@@ -105,6 +105,7 @@ class GGX(AbstractReflectanceModel):
                                         "IL": POSITIVE}
     simpler: ClassVar[str | None] = "phong"
     gltf: ClassVar[bool] = True
+    channel_separable: ClassVar[bool] = True
     light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
                                                "lit")
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")

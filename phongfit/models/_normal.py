@@ -1,7 +1,14 @@
 """The default normal-equations path: J^T J, J^T r and |r|^2 by forward-mode differentiation
 of the model's `shade`, image by image over the lights on in it, one block of pixels at a
 time, so that memory is (local parameters x block), never (free parameters x values), and
-the cost is linear in the pixels times the lights on."""
+the cost is linear in the pixels times the lights on.
+
+For a model whose RGB parameters each change only their own channel
+(`channel_separable`), the three entries of an RGB parameter share one tangent (its
+channel-c output is the derivative by its channel-c entry: a compressed Jacobian, as in
+Curtis, Powell and Reid 1974), and each channel's Gram matrix has only the parameters that
+reach it: for GGX 6 tangents and three 6 x 6 products per pixel instead of 14 and one
+14 x 14 x 3."""
 
 from __future__ import annotations
 
@@ -31,21 +38,46 @@ def local_index(model, data: ModelData):
     return jnp.concatenate(parts, axis=1)
 
 
+def tangent_groups(model, num_lights: int, width: int) -> np.ndarray:
+    """`(groups, 3)`: for each tangent of the compressed Jacobian, the local entry (in
+    `local_index`'s order) whose derivative its channel c output is. An RGB parameter of a
+    `channel_separable` model is one group (its three entries); every other entry is a
+    group of its own, the same entry in all three channels."""
+    rows, at = [], 0
+    for field in model.fields():
+        shape = (width, 3) if field == "IL" else model.index(field, num_lights).shape
+        size = int(np.prod(shape))
+        entries = at + np.arange(size)
+        if model.channel_separable and shape and shape[-1] == 3:
+            rows.extend(entries.reshape(-1, 3))
+        else:
+            rows.extend(np.stack([entries] * 3, axis=1))
+        at += size
+    return np.asarray(rows, np.int32).reshape(-1, 3)
+
+
 def blockwise_normal_equations(model, phi, data: ModelData):
     """`(J^T J, J^T r, |r|^2)` over the physical parameters (rows and columns of known
     entries 0). Image by image, over its local parameters (the IL of its own lights only),
     a block of pixels at a time; each image's sums are added into the global ones."""
     width = data.slots.shape[1]
     index = local_index(model, data)
+    groups = tangent_groups(model, data.num_lights, width)
+    local = index.shape[1]
+    # seeds[g, q]: tangent g moves local entry q (one per channel it stands for)
+    seeds = np.zeros((groups.shape[0], local))
+    for g, entries in enumerate(groups):
+        seeds[g, entries] = 1
+    seeds = jnp.asarray(seeds, phi.dtype)
+    groups = jnp.asarray(groups)
     free = jnp.asarray(np.asarray(data.free))
-    eye = jnp.eye(index.shape[1], dtype=phi.dtype)
     terms, observed, weight = _blocks(data)
     per_image = (index, data.slots, data.slot_weight, jnp.moveaxis(observed, 1, 0),
                  jnp.moveaxis(weight, 1, 0))
 
     def image(totals, inputs):
         where, slots, on, observed, weight = inputs
-        tangents = eye * free[where][:, None].astype(phi.dtype)  # known entries: no column
+        tangents = seeds * free[where][None, :].astype(phi.dtype)  # known entries: none
 
         def block(sums, chunk):
             local_terms, observed, weight = chunk
@@ -56,12 +88,17 @@ def blockwise_normal_equations(model, phi, data: ModelData):
 
             value, linear = jax.linearize(shade, phi[where])
             root = jnp.sqrt(weight)
-            jac = (jax.vmap(linear)(tangents) * root).reshape(tangents.shape[0], -1)
-            residual = ((value - observed) * root).reshape(-1)
+            jac = jax.vmap(linear)(tangents) * root  # (groups, pixels, 3)
+            residual = (value - observed) * root
             jtj, jtr, ssr = sums
-            return (jtj + jac @ jac.T, jtr + jac @ residual, ssr + residual @ residual), None
+            for c in range(3):  # channel c: the entries groups[:, c]
+                j = jac[:, :, c]
+                rows = groups[:, c]
+                jtj = jtj.at[rows[:, None], rows[None, :]].add(j @ j.T)
+                jtr = jtr.at[rows].add(j @ residual[:, c])
+            return (jtj, jtr, ssr + jnp.sum(residual**2)), None
 
-        zeros = (jnp.zeros_like(eye), jnp.zeros(eye.shape[0], phi.dtype),
+        zeros = (jnp.zeros((local, local), phi.dtype), jnp.zeros(local, phi.dtype),
                  jnp.zeros((), phi.dtype))
         (jtj, jtr, ssr), _ = jax.lax.scan(block, zeros, (terms, observed, weight))
         all_jtj, all_jtr, all_ssr = totals

@@ -40,6 +40,7 @@ class _PhongFamily(AbstractReflectanceModel):
     """What the three lobes share; each final class below names its lobe."""
 
     params_type: ClassVar[type] = PhongParams
+    channel_separable: ClassVar[bool] = True
     ranges: ClassVar[dict[str, str]] = {"ra": POSITIVE, "rd": POSITIVE, "rs": POSITIVE,
                                         "h": AT_LEAST_ONE, "Ia": POSITIVE, "IL": POSITIVE}
     light_fields: ClassVar[tuple[str, ...]] = ("diffuse", "spec_weight", "log_base")

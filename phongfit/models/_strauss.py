@@ -40,6 +40,7 @@ class Strauss(AbstractReflectanceModel):
 
     name: ClassVar[str] = "strauss"
     params_type: ClassVar[type] = StraussParams
+    channel_separable: ClassVar[bool] = True
     ranges: ClassVar[dict[str, str]] = {"c": UNIT, "s": UNIT, "m": UNIT, "t": UNIT,
                                         "Ia": POSITIVE, "IL": POSITIVE}
     defaults: ClassVar[dict] = {"t": 0.0}
