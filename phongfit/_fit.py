@@ -218,7 +218,11 @@ def _unpack(scene, images, lights, known, saturation="auto"):
     return scene, images, lights, known, 1.0 if saturation == "auto" else saturation
 
 
-REFINE_STEPS = 4  # times max_steps, for refining each start on the subsample
+# Steps for refining each start on the subsample: enough for a start in the right basin to
+# converge (most take under 100) or to show it is ahead; a start in a poor basin can crawl
+# for a thousand (a metal start on a dielectric), and only the best one goes on, in the
+# final solve on every pixel, with the fit's max_steps.
+REFINE_STEPS = 128
 
 
 @eqx.filter_jit
@@ -233,10 +237,8 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
         phi0 = starts[0]
     else:
         def refine(start):
-            # On the subsample, so more steps are cheap; a smooth metal's ridge (metallic
-            # against base colour) takes a few hundred.
             phi, _, _ = solve_from(start, start_data, loose_solver,
-                                   max_steps=REFINE_STEPS * max_steps, normal_fn=normal_fn,
+                                   max_steps=min(REFINE_STEPS, max_steps), normal_fn=normal_fn,
                                    bounds=bounds)
             return phi, normal_fn(phi, start_data)[2]
 
