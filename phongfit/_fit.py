@@ -219,10 +219,11 @@ def _unpack(scene, images, lights, known, saturation="auto"):
 
 
 # Steps for refining each start on the subsample: enough for a start in the right basin to
-# converge (most take under 100) or to show it is ahead; a start in a poor basin can crawl
+# converge (most take under 100; a rough near-metal, a few hundred along the ridge of metallic
+# against base colour) or to show it is ahead; a start in a poor basin can crawl
 # for a thousand (a metal start on a dielectric), and only the best one goes on, in the
 # final solve on every pixel, with the fit's max_steps.
-REFINE_STEPS = 128
+REFINE_STEPS = 512
 
 
 @eqx.filter_jit

@@ -57,6 +57,10 @@ def lights_per_image(lights, count: int, num_lights: int) -> np.ndarray:
 
 START_PIXELS = 8192
 START_HIGHLIGHT_PIXELS = 2048
+# With many images the subsample keeps fewer pixels, so that it holds at most this many
+# pixel-images (8 images of START_PIXELS): a start costs the same for 8 images or 128, and
+# every image's highlight is still among the subsample's brightest pixels.
+START_VALUES = 8 * START_PIXELS
 
 
 def phong_data(scene, images, lights_on, known_values, free, usable, saturation,
@@ -112,25 +116,28 @@ def _start_data(data: ModelData, used: np.ndarray) -> ModelData:
     """The pixels the start searches h on: every pixel when there are few, else the
     brightest-highlight pixels (largest R.V) and an even sample of the rest."""
     geometry = data.geometry
-    chosen = start_rows(used, geometry.spec_weight, geometry.log_base)
+    chosen = start_rows(used, geometry.spec_weight, geometry.log_base, data.observed.shape[0])
     if chosen is None:
         return data
     take, valid = chosen
     return _take(data, jnp.asarray(take), jnp.asarray(valid))
 
 
-def start_rows(used: np.ndarray, spec_weight, log_base):
+def start_rows(used: np.ndarray, spec_weight, log_base, images: int = 1):
     """`(take, valid)`, rows of a pixel subsample padded to a bucketed size, or None where
     there are few pixels: the `START_HIGHLIGHT_PIXELS` of the highest lobe cosine
-    (`log_base`, where `spec_weight` > 0) and an even sample of the rest."""
+    (`log_base`, where `spec_weight` > 0) and an even sample of the rest; both cut in
+    proportion where `images` would make it more than `START_VALUES` pixel-images."""
     rows = np.flatnonzero(used)
-    if rows.size <= START_PIXELS:
+    share = min(1.0, START_VALUES / (START_PIXELS * max(images, 1)))
+    pixels, highlight = int(START_PIXELS * share), int(START_HIGHLIGHT_PIXELS * share)
+    if rows.size <= pixels:
         return None
     spec_weight, log_base = np.asarray(spec_weight), np.asarray(log_base)
     base = np.max(np.where(spec_weight > 0, log_base, -np.inf), axis=1)[rows]
-    top = np.argpartition(-base, START_HIGHLIGHT_PIXELS)[:START_HIGHLIGHT_PIXELS]
+    top = np.argpartition(-base, highlight)[:highlight]
     rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
-    stride = -(-rest.size // (START_PIXELS - START_HIGHLIGHT_PIXELS))
+    stride = -(-rest.size // (pixels - highlight))
     chosen = np.sort(rows[np.concatenate([top, rest[::stride]])])
     size = padded_size(chosen.size)
     take = np.zeros(size, dtype=np.int32)
@@ -199,7 +206,8 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     data = _data(terms, observed, weight, lights_on, values, free, ties)
     highlight = model.highlight(terms)
     used = weight.any(axis=0)
-    chosen = (start_rows(used, *map(np.asarray, highlight)) if highlight is not None
-              else start_rows(used, np.zeros((size, 1)), np.zeros((size, 1))))
+    images = observed.shape[0]
+    chosen = (start_rows(used, *map(np.asarray, highlight), images) if highlight is not None
+              else start_rows(used, np.zeros((size, 1)), np.zeros((size, 1)), images))
     start_data = data if chosen is None else _take_rows(data, *map(jnp.asarray, chosen))
     return data, start_data, counts, int(weight.sum()) * 3
