@@ -17,7 +17,7 @@ from ._errors import InputError
 from ._evaluate import evaluate
 from ._identify import null_tolerance
 from ._known import merge_known
-from ._observe import as_images, lights_per_image, model_data
+from ._observe import START_VALUES, as_images, lights_per_image, model_data
 from ._report import (
     at_bound,
     bound_notes,
@@ -218,12 +218,21 @@ def _unpack(scene, images, lights, known, saturation="auto"):
     return scene, images, lights, known, 1.0 if saturation == "auto" else saturation
 
 
-# Steps for refining each start on the subsample: enough for a start in the right basin to
-# converge (most take under 100; a rough near-metal, a few hundred along the ridge of metallic
-# against base colour) or to show it is ahead; a start in a poor basin can crawl
-# for a thousand (a metal start on a dielectric), and only the best one goes on, in the
-# final solve on every pixel, with the fit's max_steps.
+# Steps for refining each start on the subsample: up to 4x max_steps where the subsample is
+# small (a smooth or rough metal can take hundreds along the ridge of metallic against base
+# colour, and a start in a poor basin as many: the best start is only known at the end), but
+# no more than REFINE_WORK pixel-image-steps, so that a start in a poor basin (a metal start
+# on a dielectric crawled 1167 steps on 96 images) cannot cost more than a few fits; never
+# fewer than REFINE_STEPS. Only the best start goes on, in the final solve on every pixel.
+REFINE_MULTIPLE = 4
 REFINE_STEPS = 512
+REFINE_WORK = REFINE_STEPS * START_VALUES
+
+
+def refine_steps(start_data: ModelData, max_steps: int) -> int:
+    """The step limit for refining each start on `start_data` (static: from its shape)."""
+    values = start_data.observed.shape[0] * start_data.observed.shape[1]
+    return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values, 1)))
 
 
 @eqx.filter_jit
@@ -239,8 +248,8 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     else:
         def refine(start):
             phi, _, _ = solve_from(start, start_data, loose_solver,
-                                   max_steps=min(REFINE_STEPS, max_steps), normal_fn=normal_fn,
-                                   bounds=bounds)
+                                   max_steps=refine_steps(start_data, max_steps),
+                                   normal_fn=normal_fn, bounds=bounds)
             return phi, normal_fn(phi, start_data)[2]
 
         # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
