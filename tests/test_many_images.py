@@ -119,3 +119,39 @@ def test_compiles_do_not_grow_from_8_to_64_images():
     assert proc.returncode == 0, proc.stderr[-2000:]
     counts = [int(c) for c in proc.stdout.split()]
     assert counts[1] > 0 and counts[2] == counts[1], counts
+
+
+def test_the_start_subsample_holds_at_most_eight_images_of_pixels():
+    """One image keeps up to START_PIXELS rows (its brightest highlights among them); 96 images
+    keep a twelfth as many, still with the brightest; few pixels are kept whole."""
+    from phongfit._observe import START_PIXELS, START_VALUES, start_rows
+
+    rng = np.random.default_rng(0)
+    pixels = 50_000
+    used = np.ones(pixels, bool)
+    score = rng.uniform(-1, 0, (pixels, 2))
+    weight = np.ones((pixels, 2))
+    brightest = np.argsort(-score.max(axis=1))[:100]
+    for images, expected in ((1, START_PIXELS), (8, START_PIXELS),
+                             (96, START_VALUES // 96)):
+        take, valid = start_rows(used, weight, score, images)
+        kept = take[valid]
+        assert 0.95 * expected <= kept.size <= expected, (images, kept.size, expected)
+        assert set(brightest) <= set(kept.tolist()), images
+    assert start_rows(np.ones(600, bool), weight[:600], score[:600], 96) is None
+
+
+def test_the_refine_limit_bounds_the_work_of_a_start_on_many_images():
+    """A small subsample gets 4x max_steps (as many as a rough near-metal can need); a large
+    one at most REFINE_WORK pixel-image-steps, never under REFINE_STEPS."""
+    from types import SimpleNamespace
+
+    from phongfit._fit import REFINE_STEPS, REFINE_WORK, refine_steps
+
+    def limit(images, pixels, max_steps=1024):
+        return refine_steps(SimpleNamespace(observed=np.zeros((images, pixels, 3))),
+                            max_steps)
+
+    assert limit(1, 800) == 4 * 1024 and limit(1, 800, max_steps=10) == 40
+    assert limit(4, 8192) == REFINE_WORK // (4 * 8192) < 4 * 1024
+    assert limit(96, 768) == REFINE_STEPS

@@ -29,6 +29,26 @@ def _relative(fitted, true, name):
     return np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-3))
 
 
+def test_the_compressed_jacobian_has_one_tangent_per_rgb_parameter():
+    """GGX with 2 lights in an image's slots: base_color, roughness, metallic, ra, Ia and
+    two IL are 7 tangents, each RGB one standing for its three entries channel by channel;
+    a model that is not channel-separable gets one tangent per entry (17)."""
+    from phongfit.models._normal import tangent_groups
+
+    spec = pf.get_model("ggx")
+    groups = tangent_groups(spec, 3, 2)
+    assert groups.shape == (7, 3)
+    np.testing.assert_array_equal(groups[0], [0, 1, 2])  # base_color r, g, b
+    np.testing.assert_array_equal(groups[1], [3, 3, 3])  # roughness, every channel
+    np.testing.assert_array_equal(groups[-1], [14, 15, 16])  # the second slot's IL
+
+    class Coupled(type(spec)):
+        channel_separable = False
+
+    plain = tangent_groups(Coupled(), 3, 2)
+    np.testing.assert_array_equal(plain, np.stack([np.arange(17)] * 3, axis=1))
+
+
 @pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
 def test_gradients_match_finite_differences(case):
     name, params, _ = case
