@@ -1,6 +1,9 @@
 """What every experiment does with its results: print the table, write it and its figure
-under experiments/results/."""
+under experiments/results/, with where it came from (the commit, machine, JAX and date)."""
 
+import datetime
+import os
+import platform
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
@@ -16,10 +19,22 @@ def pyplot():
     return plt
 
 
+def provenance() -> str:
+    """One line: the commit the experiment started on (`STARTED`), the machine, JAX's
+    version and the date."""
+    import jax
+
+    devices = {d.platform for d in jax.devices()}
+    machine = (f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores, "
+               + ("CPU only" if devices == {"cpu"} else ", ".join(sorted(devices))))
+    return (f"Written by commit {STARTED} on {machine}, JAX {jax.__version__}, "
+            f"{datetime.date.today()}.")
+
+
 def publish(stem: str, lines, figure=None) -> Path:
-    """Print the Markdown table `lines`, write it to `results/STEM.md`, and call
-    `figure(path)` for `results/STEM.png` if given."""
-    text = "\n".join(lines) + "\n"
+    """Print the Markdown table `lines` with the `provenance` line, write it to
+    `results/STEM.md`, and call `figure(path)` for `results/STEM.png` if given."""
+    text = "\n".join([*lines, "", provenance()]) + "\n"
     print(text)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{stem}.md").write_text(text)
@@ -53,3 +68,6 @@ def commit() -> str:
                             ":(exclude,top)experiments/results"],
                            capture_output=True, text=True, cwd=here).stdout.strip()
     return head + ("+changes" if dirty else "")
+
+
+STARTED = commit()  # read when the experiment imports this module, before it runs
