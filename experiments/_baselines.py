@@ -85,8 +85,9 @@ def _loss(u, scene, target, mask, fixed, free):
     values = jnp.exp(u)
     values = jnp.where(free == 9, 1 + values, values)
     vector = fixed.at[free].set(values)
-    residual = (pf._render._render.__wrapped__(from_vector(vector), scene,
-                                               jnp.ones(scene.num_lights)) - target) * mask
+    residual = (pf._render._render.__wrapped__(pf.get_model("phong"), from_vector(vector),
+                                               scene, jnp.ones(scene.num_lights))
+                - target) * mask
     return jnp.sum(residual**2) / jnp.sum(mask * jnp.ones(3))
 
 
