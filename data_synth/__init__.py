@@ -14,6 +14,10 @@ from ._mesh import implicit_mesh as implicit_mesh
 from ._mesh import load_mesh as load_mesh
 from ._mesh import rasterize as rasterize
 from ._mesh import torus_function as torus_function
+from ._mesh_capture import MESH_SHAPES as MESH_SHAPES
+from ._mesh_capture import shape_mesh as shape_mesh
+from ._mesh_capture import view_cameras as view_cameras
+from ._mesh_capture import write_mesh_capture as write_mesh_capture
 from ._synth import LIGHT_PRESETS as LIGHT_PRESETS
 from ._synth import MATERIALS as MATERIALS
 from ._synth import SHAPES as SHAPES

@@ -49,6 +49,16 @@ class Pinhole:
     def phongfit_camera(self):
         return phongfit.EyeCamera(self.eye)
 
+    def opencv(self, size: int) -> dict:
+        """OpenCV `K`, world-to-camera `R`, `t` of this camera at `size` x `size` pixels,
+        whose pixel centre rays are `rays(size)`'s (OpenCV puts column j's centre at j)."""
+        right, up, forward = self.basis()
+        focal = size / (2 * np.tan(np.radians(self.fov) / 2))
+        K = [[focal, 0.0, size / 2 - 0.5], [0.0, focal, size / 2 - 0.5], [0.0, 0.0, 1.0]]
+        R = np.stack([right, -up, forward])
+        t = -R @ np.asarray(self.eye, float)
+        return {"K": K, "R": R.tolist(), "t": t.tolist()}
+
     def to_json(self):
         return {"eye": [float(v) for v in self.eye]}
 

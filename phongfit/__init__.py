@@ -35,6 +35,7 @@ from ._scene import EyeCamera as EyeCamera
 from ._scene import GBuffer as GBuffer
 from ._scene import PointLight as PointLight
 from ._scene import Scene as Scene
+from ._scene import ViewsCamera as ViewsCamera
 from ._select import ModelChoice as ModelChoice
 from ._select import select_model as select_model
 from ._srgb import srgb_decode as srgb_decode

@@ -54,7 +54,8 @@ def check(dataset, *, model: str = "phong", known=None) -> CheckReport:
     data, start_data, counts, _ = model_data(spec, scene, [e.pixels for e in dataset.images],
                                              lights_on, values, free, None,
                                              dataset.saturation,
-                                             spec.ties(known, scene.num_lights))
+                                             spec.ties(known, scene.num_lights),
+                                             dataset.usable())
     phi0, jtj = _at_start(spec, data, start_data)
     lights_used = lights_on.any(axis=0)
     report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free,

@@ -284,7 +284,8 @@ def run_render(args) -> int:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
-        image = phongfit.render(params, dataset.scene, lights=entry.lights, model=model)
+        image = dataset.scene.crop(phongfit.render(params, dataset.scene, lights=entry.lights,
+                                                   model=model), entry.view)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
@@ -372,6 +373,18 @@ def run_import_diligent(args) -> int:
     return EXIT_OK
 
 
+def run_import_mesh(args) -> int:
+    from .importers import import_mesh
+
+    path = import_mesh(args.mesh, args.cameras, args.lights, args.out,
+                       image_dir=args.image_dir, normals=args.normals,
+                       shadows=not args.no_shadows, encoding=args.encoding,
+                       overwrite=args.overwrite)
+    if not args.quiet:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
 def _register_import(commands) -> None:
     importer = commands.add_parser("import", help="convert a capture in another layout into "
                                                   "a dataset")
@@ -391,6 +404,34 @@ def _register_import(commands) -> None:
     diligent.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     diligent.add_argument("--quiet", action="store_true")
     diligent.set_defaults(run=run_import_diligent)
+    mesh = layouts.add_parser(
+        "mesh", help="a triangle mesh (OBJ, PLY, glTF/GLB) seen by calibrated pinhole cameras, "
+                     "with calibrated lights: one G-buffer per camera, shadows by ray casting "
+                     "(needs pip install 'phongfit[mesh]')")
+    mesh.add_argument("mesh", help="the mesh file, in world units")
+    mesh.add_argument("--cameras", required=True,
+                      help='a JSON file {"images": [{"file", "K", "R", "t", "lights"}]} '
+                           "(OpenCV intrinsics, world-to-camera R and t, the lights on), or "
+                           "a COLMAP folder with cameras.txt and images.txt")
+    mesh.add_argument("--lights", required=True,
+                      help='a JSON file {"lights": [...], "known": {...}} in the dataset '
+                           'format\'s terms (with COLMAP cameras, "images": {NAME: [lights]} '
+                           "too)")
+    mesh.add_argument("--out", required=True, help="dataset folder to write")
+    mesh.add_argument("--image-dir", help="folder of the image files (default: the cameras "
+                                          "file's folder, or the COLMAP folder)")
+    mesh.add_argument("--normals", choices=("smooth", "face"), default="smooth",
+                      help="smooth: the mesh's vertex normals interpolated across each "
+                           "triangle (default); face: each triangle's own")
+    mesh.add_argument("--no-shadows", action="store_true",
+                      help="leave out shadow rays (no visibility: every light reaches every "
+                           "point)")
+    mesh.add_argument("--encoding", choices=("srgb", "linear"),
+                      help="the images' encoding (default: their format's: sRGB for integer "
+                           "files, linear for float)")
+    mesh.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    mesh.add_argument("--quiet", action="store_true")
+    mesh.set_defaults(run=run_import_mesh)
 
 
 def run_evaluate(args) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -26,7 +27,7 @@ from ._scene import (
 from .models import MODELS, get_model, params_from_dict
 
 SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
-              "model", "saturation"}
+              "model", "saturation", "views"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +41,7 @@ class ImageEntry:
     encoding: str
     pixels: np.ndarray
     saturation: float | None = 1.0
+    view: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +59,17 @@ class Dataset:
     def saturation(self) -> list[float | None]:
         """Per image, the linear level at which it saturates (None: nowhere)."""
         return [entry.saturation for entry in self.images]
+
+    def usable(self) -> np.ndarray | None:
+        """Per image, the pixels of the stacked G-buffer its view sees `(images, H, W)`, for
+        a multi-view dataset; None for one view (every image sees every pixel)."""
+        if not self.scene.views:
+            return None
+        out = np.zeros((len(self.images), *self.scene.gbuffer.shape), bool)
+        for i, entry in enumerate(self.images):
+            row, height, width = self.scene.views[entry.view]
+            out[i, row:row + height, :width] = True
+        return out
 
 
 def _fail(message, field=None, file="scene.json"):
@@ -152,6 +165,47 @@ def _entries(data, file, num_lights):
     return entries
 
 
+def _views(data, root: Path, file: str, lights):
+    """The scene of a multi-view dataset (version 2 `views`), or of one camera."""
+    if "views" not in data:
+        if "camera" not in data:
+            _fail('needs "camera" (or "views")', file=file)
+        gbuffer_name = data.get("gbuffer", "gbuffer.npz")
+        if not isinstance(gbuffer_name, str):
+            _fail("expected a file name", "gbuffer", file)
+        return Scene(_camera(data["camera"], file), lights,
+                     _gbuffer(root / gbuffer_name, len(lights)))
+    both = sorted({"camera", "gbuffer"} & set(data))
+    if both:
+        _fail(f'give either "views" or {both}, not both', "views", file)
+    views = data["views"]
+    if not isinstance(views, list) or not views:
+        _fail('expected a non-empty list of {"camera": ..., "gbuffer": FILE}', "views", file)
+    pairs = []
+    for v, view in enumerate(views):
+        field = f"views[{v}]"
+        if not isinstance(view, dict) or "camera" not in view \
+                or not isinstance(view.get("gbuffer"), str):
+            _fail('expected {"camera": ..., "gbuffer": FILE}', field, file)
+        try:
+            camera = _camera(view["camera"], file)
+        except InputError as error:
+            _fail(error.message, f"{field}.camera", file)
+        pairs.append((camera, _gbuffer(root / view["gbuffer"], len(lights))))
+    return Scene.from_views(pairs, lights)
+
+
+def _image_view(entry, i: int, num_views: int, file: str) -> int:
+    view = entry.get("view", 0 if num_views == 1 else None)
+    if view is None:
+        _fail(f'the scene has {num_views} views: each image needs "view", the index of '
+              "the view it was taken from", f"images[{i}].view", file)
+    if isinstance(view, bool) or not isinstance(view, int) or not 0 <= view < num_views:
+        _fail(f"expected a view index 0 to {num_views - 1}, got {view!r}",
+              f"images[{i}].view", file)
+    return view
+
+
 def _saturation(value, file):
     if value is None:
         return None
@@ -181,15 +235,10 @@ def load_dataset(path) -> Dataset:
     extra = sorted(set(data) - SCENE_KEYS)
     if extra:
         warnings.warn(f"{file}: unknown keys {extra} are ignored", stacklevel=2)
-    if "camera" not in data or "lights" not in data:
-        _fail('needs "camera" and "lights"', file=file)
-    camera = _camera(data["camera"], file)
+    if "lights" not in data:
+        _fail('needs "lights"', file=file)
     lights = _lights(data["lights"], file)
-    gbuffer_name = data.get("gbuffer", "gbuffer.npz")
-    if not isinstance(gbuffer_name, str):
-        _fail("expected a file name", "gbuffer", file)
-    gbuffer = _gbuffer(root / gbuffer_name, len(lights))
-    scene = Scene(camera, lights, gbuffer)
+    scene = _views(data, root, file, lights)
     default_encoding = _encoding(data.get("encoding"), "encoding", file)
     level = _saturation(data.get("saturation"), file)
     entries = _entries(data, file, len(lights))
@@ -201,17 +250,22 @@ def load_dataset(path) -> Dataset:
                                                                   pair[1]),
                                 zip(entries, encodings)))
     images = []
-    for entry, encoding, (pixels, full_range) in zip(entries, encodings, decoded):
-        if pixels.shape[:2] != gbuffer.shape:
-            _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, the G-buffer is "
-                  f"{gbuffer.shape[0]}x{gbuffer.shape[1]}", file=str(root / entry["file"]))
+    for i, (entry, encoding, (pixels, full_range)) in enumerate(zip(entries, encodings,
+                                                                    decoded)):
+        view = _image_view(entry, i, scene.num_views, file)
+        shape = scene.view_shape(view)
+        if pixels.shape[:2] != shape:
+            of = f"view {view}'s G-buffer" if scene.views else "the G-buffer"
+            _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, {of} is "
+                  f"{shape[0]}x{shape[1]}", file=str(root / entry["file"]))
+        pixels = scene.lift(pixels, view)
         lights_on = entry.get("lights")
         # An integer file saturates at its maximum code (1 in linear units); a float file
         # holds HDR values, saturated only above the scene's level, if it gives one.
         saturates = level if full_range is None else min(1.0, level or 1.0)
         images.append(ImageEntry(entry["file"], None if lights_on is None else tuple(lights_on),
                                  encoding or _default_encoding(entry["file"]), pixels,
-                                 saturates))
+                                 saturates, view))
     known = data.get("known")
     _check_known(known, len(lights), file)
     known = known or {}
@@ -232,13 +286,38 @@ def _default_encoding(file: str) -> str:
     return "srgb" if Path(file).suffix.lower() == ".png" else "linear"
 
 
+def _floats(a) -> list[float]:
+    return [float(x) for x in np.asarray(a)]
+
+
 def scene_json(scene: Scene) -> tuple[dict, list]:
-    """The spec's `camera` and `lights` JSON of a `Scene`."""
-    floats = lambda a: [float(x) for x in np.asarray(a)]  # noqa: E731
-    camera = ({"eye": floats(scene.camera.eye)} if isinstance(scene.camera, EyeCamera)
-              else {"view_dir": floats(scene.camera.view_dir)})
-    lights = [_light_json(light, floats) for light in scene.lights]
+    """The spec's `camera` and `lights` JSON of a single-view `Scene`."""
+    if scene.views:
+        raise InputError("a multi-view scene has one camera per view (view_cameras)",
+                         field="camera")
+    camera = ({"eye": _floats(scene.camera.eye)} if isinstance(scene.camera, EyeCamera)
+              else {"view_dir": _floats(scene.camera.view_dir)})
+    lights = [_light_json(light, _floats) for light in scene.lights]
     return camera, lights
+
+
+def view_cameras(scene: Scene) -> list[dict]:
+    """The `camera` JSON of each view of a multi-view `Scene`."""
+    cameras = []
+    for row, _, _ in scene.views:
+        anchor = _floats(np.asarray(scene.camera.anchor)[row, 0])
+        distant = bool(np.asarray(scene.camera.distant)[row, 0])
+        cameras.append({"view_dir": anchor} if distant else {"eye": anchor})
+    return cameras
+
+
+def _gbuffer_arrays(scene: Scene, view: int) -> dict:
+    g = scene.gbuffer
+    arrays = {"position": np.asarray(g.position), "normal": np.asarray(g.normal),
+              "mask": np.asarray(g.mask)}
+    if g.visibility is not None:
+        arrays["visibility"] = np.asarray(g.visibility)
+    return {name: scene.crop(array, view) for name, array in arrays.items()}
 
 
 def _light_json(light, floats) -> dict:
@@ -252,8 +331,10 @@ def _light_json(light, floats) -> dict:
 
 def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
                  encoding: str = "srgb", bits: int | None = 16, known=None,
-                 truth=None, saturation: float | None = None, overwrite: bool = False) -> Path:
-    """Write a dataset folder: scene.json, gbuffer.npz, the images and truth.json.
+                 truth=None, saturation: float | None = None, overwrite: bool = False,
+                 views=None, copy: bool = False) -> Path:
+    """Write a dataset folder: scene.json, gbuffer.npz (or one G-buffer per view), the
+    images and truth.json.
 
     **Arguments:**
 
@@ -265,6 +346,10 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
       `StraussParams`), if any.
     - `saturation`: the linear level at which the images saturate, if they do below their
       format's (float files hold HDR values: without it, every value is data).
+    - `views`: for a multi-view scene (`Scene.from_views`), the view of each image; the
+      images are then view-sized (or stacked-frame, and cropped to their view).
+    - `copy`: `images` are paths of image files, copied as they are (an importer's
+      capture, byte for byte); `encoding` None then leaves each file its format's default.
 
     The folder is written beside its destination and renamed into place, so a reader never
     sees half a dataset."""
@@ -278,34 +363,48 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     for name in files:
         if Path(name).suffix.lower().lstrip(".") not in FORMATS:
             raise InputError(f"unsupported image format for {name!r}", field="files")
-    camera, light_json = scene_json(scene)
+    light_json = [_light_json(light, _floats) for light in scene.lights]
+    if scene.views:
+        views = [0] * len(images) if views is None else [int(v) for v in views]
+        if len(views) != len(images) or not all(0 <= v < len(scene.views) for v in views):
+            raise InputError(f"expected one view index (0 to {len(scene.views) - 1}) per "
+                             f"image ({len(images)}), got {views}", field="views")
+        if not copy:
+            images = [image if np.shape(image)[:2] == scene.view_shape(v)
+                      else scene.crop(np.asarray(image), v) for image, v in zip(images, views)]
+        layout = {"views": [{"camera": camera, "gbuffer": f"view_{v:03d}.npz"}
+                            for v, camera in enumerate(view_cameras(scene))]}
+    else:
+        layout = {"camera": scene_json(scene)[0], "gbuffer": "gbuffer.npz"}
     entries = []
-    for name, on in zip(files, lights):
+    for i, (name, on) in enumerate(zip(files, lights)):
         entry = {"file": name}
         if on is not None:
             entry["lights"] = [int(k) for k in on]
+        if scene.views:
+            entry["view"] = views[i]
         entries.append(entry)
-    doc = {"format": 1, "camera": camera, "lights": light_json, "gbuffer": "gbuffer.npz",
-           "images": entries, "encoding": encoding}
+    doc = {"format": 1, **layout, "lights": light_json, "images": entries,
+           "encoding": encoding}
     if known:
         doc["known"] = known
     if saturation is not None:
         doc["saturation"] = float(saturation)
-    if saturation is not None or "IL_scale" in (known or {}) or any(
+    if saturation is not None or "IL_scale" in (known or {}) or scene.views or any(
             "falloff" in light for light in light_json):
         doc["format"] = 2  # it uses keys a version-1 reader would miss
     with atomic_folder(root) as tmp:
-        g = scene.gbuffer
-        arrays = {"position": np.asarray(g.position), "normal": np.asarray(g.normal),
-                  "mask": np.asarray(g.mask)}
-        if g.visibility is not None:
-            arrays["visibility"] = np.asarray(g.visibility)
-        np.savez_compressed(tmp / "gbuffer.npz", **arrays)
+        for v in range(scene.num_views):
+            name = f"view_{v:03d}.npz" if scene.views else "gbuffer.npz"
+            np.savez_compressed(tmp / name, **_gbuffer_arrays(scene, v))
         integer = [_stored_as_integer(name, bits) for name in files]
         for name, image, is_int in zip(files, images, integer):
-            write_image(tmp / name, image, encoding=encoding if is_int else "linear",
-                        bits=bits if is_int else None)
-        if not any(integer):
+            if copy:
+                shutil.copyfile(image, tmp / name)
+            else:
+                write_image(tmp / name, image, encoding=encoding if is_int else "linear",
+                            bits=bits if is_int else None)
+        if not any(integer) or encoding is None:
             doc.pop("encoding")
         (tmp / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
         if truth is not None:

@@ -124,13 +124,15 @@ def evaluate(dataset, params, *, model: str | None = None, IL_scale=None,
                          field="params")
     params, sources = light_intensities(dataset, params, model=spec.name, IL_scale=IL_scale,
                                         stderr=stderr)
-    mask = np.asarray(dataset.scene.gbuffer.mask)
+    scene = dataset.scene
     levels = saturation_levels(dataset.saturation, len(dataset.images))
     rows, predicted, residuals, differences, observations = [], [], [], [], []
     for entry, level in zip(dataset.images, levels):
-        image = np.asarray(render(params, dataset.scene, lights=entry.lights,
-                                  model=spec.name), float)
-        observed = entry.pixels
+        # Each image at its own view (the whole G-buffer, for a single-view dataset).
+        image = scene.crop(np.asarray(render(params, scene, lights=entry.lights,
+                                             model=spec.name), float), entry.view)
+        observed = scene.crop(entry.pixels, entry.view)
+        mask = scene.crop(np.asarray(scene.gbuffer.mask), entry.view)
         usable = mask & np.all(np.isfinite(observed) & (observed < level), axis=-1)
         difference = image - observed
         rows.append({"file": entry.file, "lights": None if entry.lights is None

@@ -91,8 +91,15 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                        max_steps=max_steps, rtol=rtol, atol=atol, callback=callback,
                        compare=compare, texture=texture, devices=devices)
         return _holding_out(scene, images, lights, mask, holdout, options)
-    scene, images, lights, known, saturation = _unpack(scene, images, lights, known,
-                                                       saturation)
+    scene, images, lights, known, saturation, seen = _unpack(scene, images, lights, known,
+                                                             saturation)
+    if scene.views and seen is None and mask is None:
+        raise InputError("a multi-view scene's images each belong to one view: fit a "
+                         "Dataset (phongfit.load_dataset), whose images say their view, or "
+                         "give mask, per image the pixels its view sees", field="scene")
+    if texture and scene.views:
+        raise InputError("a textured fit takes one view: a multi-view dataset's pixels are "
+                         "different surface points in each view", field="texture")
     if texture:
         from ._texture import fit_textured
 
@@ -114,7 +121,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     usable = None if mask is None else np.asarray(mask, bool)
     data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
                                                 usable, saturation,
-                                                spec.ties(known, num_lights))
+                                                spec.ties(known, num_lights), seen)
     count = device_count(devices)
     data, count = shard_pixels(data, count)
     start_data, _ = shard_pixels(start_data, count)
@@ -134,7 +141,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     warnings = out.warnings
     if compare and spec.simpler is not None:
         warnings += _against_simpler(spec, out.rmse, data, dict(
-            scene=scene, images=images, lights=lights, known=known, mask=mask,
+            scene=scene, images=images, lights=lights, known=known,
+            mask=mask if seen is None else seen if mask is None else np.asarray(mask) & seen,
             saturation=saturation, max_steps=max_steps))
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
@@ -206,16 +214,17 @@ def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...
 
 
 def _unpack(scene, images, lights, known, saturation="auto"):
-    """`(scene, images, lights, known, saturation)`, from a `Dataset` when one is given
-    (`"auto"` saturation: its images' own levels; else 1)."""
+    """`(scene, images, lights, known, saturation, seen)`, from a `Dataset` when one is given
+    (`"auto"` saturation: its images' own levels; else 1). `seen`: per image, the pixels
+    its view sees (`Dataset.usable`), for a multi-view dataset; else None."""
     if images is None and hasattr(scene, "images") and hasattr(scene, "scene"):
         dataset = scene
         return (dataset.scene, [entry.pixels for entry in dataset.images],
                 [entry.lights for entry in dataset.images], merge_known(dataset.known, known),
-                dataset.saturation if saturation == "auto" else saturation)
+                dataset.saturation if saturation == "auto" else saturation, dataset.usable())
     if not isinstance(scene, Scene):
         raise InputError("expected a Scene or a Dataset", field="scene")
-    return scene, images, lights, known, 1.0 if saturation == "auto" else saturation
+    return scene, images, lights, known, 1.0 if saturation == "auto" else saturation, None
 
 
 # Steps for refining each start on the subsample: up to 4x max_steps where the subsample is

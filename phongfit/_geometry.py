@@ -12,7 +12,7 @@ import numpy as np
 
 from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
 from ._models import check_model, lobe_cosine, log_normalization
-from ._scene import DistantCamera, Scene, light_attenuation, light_directions
+from ._scene import Scene, light_attenuation, light_directions
 
 
 class ShadingGeometry(eqx.Module):
@@ -48,18 +48,11 @@ class ShadingGeometry(eqx.Module):
         return self.specular(h) * (self.log_base + dlog_norm)
 
 
-def _normalize(v):
-    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def pixel_terms(scene: Scene, position: Points, normal: Points, visibility,
+def pixel_terms(scene: Scene, index, position: Points, normal: Points, visibility,
                 model: str = "phong") -> tuple:
-    """(diffuse, spec_weight, log_base) for pixels given by `position` and `normal`."""
-    camera = scene.camera
-    if isinstance(camera, DistantCamera):
-        view = jnp.broadcast_to(camera.view_dir, position.shape)
-    else:
-        view = _normalize(camera.eye - position)
+    """(diffuse, spec_weight, log_base) for the flat pixels `index`, at `position` with
+    `normal`."""
+    view = scene.camera.view(position, index)
     light_dir = light_directions(scene, position)  # pixels, lights, 3
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
     r_dot_v = lobe_cosine(model, light_dir, normal, view, n_dot_l)
@@ -87,7 +80,7 @@ def geometry_at(scene: Scene, index, valid, model: str = "phong") -> ShadingGeom
     flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
     vis = None if gbuffer.visibility is None else flat(gbuffer.visibility)
     diffuse, spec_weight, log_base = pixel_terms(
-        scene, flat(gbuffer.position), flat(gbuffer.normal), vis, model
+        scene, index, flat(gbuffer.position), flat(gbuffer.normal), vis, model
     )
     keep = valid[:, None]
     return ShadingGeometry(

@@ -74,23 +74,26 @@ def phong_data(scene, images, lights_on, known_values, free, usable, saturation,
     return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
 
 
-def observations(images, index, valid, usable, saturation):
+def observations(images, index, valid, usable, saturation, seen=None):
     """`(observed, weight, counts)` at the pixels `index` (`valid` False on padding):
     the values `(images, pixels, 3)` (0 where not finite), which pixels of which image are
     used, and how many were left out and why. A pixel with any channel saturated or
-    non-finite is left out whole."""
+    non-finite is left out whole. `usable`, `seen`: `(H, W)` or per image `(n, H, W)`, the
+    pixels to use, and (multi-view) those each image's view sees, which no count counts."""
     observed = np.stack([im.reshape(-1, 3)[index] for im in images])
-    inside = valid[None, :] & np.ones(observed.shape[:2], bool)
+    at = lambda mask: np.asarray(mask).reshape(  # noqa: E731
+        len(images) if np.ndim(mask) == 3 else 1, -1)[:, index]
+    valid = valid[None, :] & (True if seen is None else at(seen))
+    inside = valid & np.ones(observed.shape[:2], bool)
     if usable is not None:
-        inside &= np.asarray(usable).reshape(len(images) if np.ndim(usable) == 3 else 1,
-                                             -1)[:, index]
+        inside &= at(usable)
     finite = np.all(np.isfinite(observed), axis=-1)
     level = saturation_levels(saturation, len(images))[:, None, None]
     saturated = np.any(np.where(np.isfinite(observed), observed, 0) >= level, axis=-1)
     weight = inside & finite & ~saturated
     counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
               "nonfinite": int((~finite & inside).sum()),
-              "masked_out": int((valid[None] & ~inside).sum())}
+              "masked_out": int((valid & ~inside).sum())}
     if not weight.any():
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
@@ -191,17 +194,18 @@ def _take_rows(data: ModelData, take, valid) -> ModelData:
                         data.weight[:, take] * keep))
 
 
-def model_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None):
+def model_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None,
+               seen=None):
     """`(data, start_data, counts, values_used)` for `model`: its terms and the observations
     at every masked pixel, and the subsample its start searches on (every highlight pixel
     the model names, and an even sample of the rest). `ties`: `model.ties(...)`, for
-    intensities known only relative to one another."""
+    intensities known only relative to one another. `seen`: `observations`'."""
     index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
     size = pixel_count(index.size)
     take = np.zeros(size, np.int32)
     take[: index.size] = index
     valid = np.arange(size) < index.size
-    observed, weight, counts = observations(images, take, valid, usable, saturation)
+    observed, weight, counts = observations(images, take, valid, usable, saturation, seen)
     terms = _terms(model, scene, jnp.asarray(take), jnp.asarray(valid))
     data = _data(terms, observed, weight, lights_on, values, free, ties)
     highlight = model.highlight(terms)

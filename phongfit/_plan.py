@@ -34,7 +34,7 @@ from ._errors import InputError
 from ._identify import null_tolerance
 from ._observe import lights_per_image, model_data
 from ._report import information_inverse
-from ._scene import DirectionalLight, DistantCamera, PointLight, Scene
+from ._scene import DirectionalLight, PointLight, Scene
 from .models import NormalEquations, get_model, model_of
 
 CRITERIA = ("A", "D", "minimax")
@@ -79,11 +79,9 @@ def _rotate_to(local: np.ndarray, axis) -> np.ndarray:
 
 def view_axis(scene: Scene) -> np.ndarray:
     """The direction from the object toward the viewer (the hemisphere candidates face)."""
-    if isinstance(scene.camera, DistantCamera):
-        return np.asarray(scene.camera.view_dir, float)
-    mask = np.asarray(scene.gbuffer.mask)
-    centre = np.asarray(scene.gbuffer.position)[mask].mean(axis=0)
-    toward = np.asarray(scene.camera.eye, float) - centre
+    index = np.flatnonzero(np.asarray(scene.gbuffer.mask))
+    position = np.asarray(scene.gbuffer.position).reshape(-1, 3)[index]
+    toward = np.asarray(scene.camera.view(jnp.asarray(position), jnp.asarray(index))).mean(0)
     return toward / np.linalg.norm(toward)
 
 
@@ -238,6 +236,9 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
     - `known`: known values (default: `Ia` and every light's intensity, a calibrated rig).
     - `intensity`: each candidate light's intensity (default: the prior's first `IL`).
     """
+    if scene.views:
+        raise InputError(f"planning takes one view; this scene has {len(scene.views)} (plan "
+                         "each camera's lights on a dataset of that view)", field="scene")
     lights = _candidate_lights(candidates)
     if isinstance(images, bool) or not isinstance(images, int) or not 1 <= images <= len(
             lights):

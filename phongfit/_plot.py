@@ -20,19 +20,24 @@ def fit_figure(dataset, result, losses, path) -> None:
 
     rows = len(dataset.images)
     fig, axes = plt.subplots(rows + 1, 3, figsize=(9, 3 * (rows + 1)), squeeze=False)
-    mask = np.asarray(dataset.scene.gbuffer.mask)
+    scene = dataset.scene
     # Pixels the fit left out (saturated, non-finite) are drawn in gold.
     colours = plt.get_cmap("coolwarm").with_extremes(bad="gold")
     for i, entry in enumerate(dataset.images):
-        # A textured fit is drawn with its albedo: the global rd is only its mean.
-        fitted = np.asarray(render(result.params, dataset.scene, lights=entry.lights,
-                                   model=result.model, albedo=getattr(result, "albedo", None)))
+        # A textured fit is drawn with its albedo: the global rd is only its mean. Each
+        # image is drawn at its own view.
+        fitted = scene.crop(np.asarray(render(result.params, scene, lights=entry.lights,
+                                              model=result.model,
+                                              albedo=getattr(result, "albedo", None))),
+                            entry.view)
+        pixels = scene.crop(entry.pixels, entry.view)
+        mask = scene.crop(np.asarray(scene.gbuffer.mask), entry.view)
         level = np.inf if entry.saturation is None else entry.saturation
-        used = mask & np.all(np.isfinite(entry.pixels) & (entry.pixels < level), axis=-1)
-        residual = np.where(mask[..., None], entry.pixels - fitted, 0).mean(-1)
+        used = mask & np.all(np.isfinite(pixels) & (pixels < level), axis=-1)
+        residual = np.where(mask[..., None], pixels - fitted, 0).mean(-1)
         limit = max(np.abs(residual[used]).max(initial=0), 1e-12)
         residual = np.ma.masked_where(mask & ~used, residual)
-        for ax, image, title in ((axes[i, 0], srgb_encode(np.clip(entry.pixels, 0, 1)),
+        for ax, image, title in ((axes[i, 0], srgb_encode(np.clip(pixels, 0, 1)),
                                   f"observed {entry.file}"),
                                  (axes[i, 1], srgb_encode(np.clip(fitted, 0, 1)), "fitted")):
             ax.imshow(image)

@@ -52,6 +52,11 @@ def _default_float(array: np.ndarray) -> Array:
     return jnp.asarray(array, dtype=jnp.result_type(float))
 
 
+def _toward(vector):
+    length = jnp.linalg.norm(vector, axis=-1, keepdims=True)
+    return vector / jnp.where(length > 0, length, 1)
+
+
 class EyeCamera(eqx.Module):
     """A viewer at the point `eye`: V = normalize(eye - position) per pixel."""
 
@@ -59,6 +64,11 @@ class EyeCamera(eqx.Module):
 
     def __init__(self, eye):
         self.eye = _default_float(_point(eye, "camera.eye"))
+
+    def view(self, position, index):
+        """V, the unit vector toward the viewer, at the points `position` `(pixels, 3)` of
+        the flat pixels `index`."""
+        return _toward(self.eye - position)
 
 
 class DistantCamera(eqx.Module):
@@ -68,6 +78,23 @@ class DistantCamera(eqx.Module):
 
     def __init__(self, view_dir):
         self.view_dir = _default_float(_unit_vector(view_dir, "camera.view_dir"))
+
+    def view(self, position, index):
+        return jnp.broadcast_to(self.view_dir, position.shape)
+
+
+class ViewsCamera(eqx.Module):
+    """The cameras of a multi-view scene, whose G-buffer stacks one G-buffer per view (see
+    `stack_views`): per pixel, the point its view's viewer is at (`anchor`), or, where
+    `distant`, the unit vector toward a distant viewer."""
+
+    anchor: Float[Array, "height width 3"]
+    distant: Bool[Array, "height width"]
+
+    def view(self, position, index):
+        anchor = self.anchor.reshape(-1, 3)[index]
+        distant = self.distant.reshape(-1)[index]
+        return jnp.where(distant[:, None], anchor, _toward(anchor - position))
 
 
 FALLOFFS = ("none", "inverse-square")
@@ -98,7 +125,7 @@ class DirectionalLight(eqx.Module):
         self.direction = _default_float(_unit_vector(direction, "light.direction"))
 
 
-Camera = EyeCamera | DistantCamera
+Camera = EyeCamera | DistantCamera | ViewsCamera
 Light = PointLight | DirectionalLight
 
 
@@ -187,13 +214,68 @@ def _visibility(visibility, shape: tuple[int, int]) -> np.ndarray:
 
 
 class Scene(eqx.Module):
-    """Camera, lights and G-buffer: everything about a capture that is known and fixed."""
+    """Camera, lights and G-buffer: everything about a capture that is known and fixed.
+
+    A multi-view scene (`Scene.from_views`) stacks one G-buffer per view, each seen by its
+    own camera: `views` holds, per view, `(first_row, height, width)` of its block in the
+    stacked G-buffer, and an image of view v sees only that block (`lift`, `crop`)."""
 
     camera: Camera
     lights: tuple[Light, ...]
     gbuffer: GBuffer
+    views: tuple[tuple[int, int, int], ...] = eqx.field(static=True, default=())
 
-    def __init__(self, camera: Camera, lights, gbuffer: GBuffer):
+    @classmethod
+    def from_views(cls, views, lights) -> Scene:
+        """A scene seen from several views: `views` a list of `(camera, gbuffer)`, each
+        camera an `EyeCamera` or `DistantCamera`."""
+        views = list(views)
+        if not views:
+            raise InputError("a multi-view scene needs at least one view", field="views")
+        width = max(g.shape[1] for _, g in views)
+        layout, row = [], 0
+        for camera, gbuffer in views:
+            layout.append((row, *gbuffer.shape))
+            row += gbuffer.shape[0]
+        stacked = lambda arrays, fill: _stack(layout, row, width, arrays, fill)  # noqa: E731
+        grids = [g for _, g in views]
+        anchor = stacked([np.broadcast_to(_camera_anchor(c), (*g.shape, 3))
+                          for c, g in views], 0.0)
+        distant = stacked([np.full(g.shape, isinstance(c, DistantCamera)) for c, g in views],
+                          False)
+        visibility = None
+        if any(g.visibility is not None for g in grids):
+            count = len(tuple(lights))
+            visibility = stacked([np.ones((*g.shape, count)) if g.visibility is None
+                                  else np.asarray(g.visibility) for g in grids], 1.0)
+        gbuffer = GBuffer(stacked([np.asarray(g.position) for g in grids], 0.0),
+                          stacked([np.asarray(g.normal) for g in grids], 0.0),
+                          stacked([np.asarray(g.mask) for g in grids], False), visibility)
+        camera = ViewsCamera(_default_float(anchor), jnp.asarray(distant))
+        return cls(camera, lights, gbuffer, tuple(layout))
+
+    def lift(self, image: np.ndarray, view: int) -> np.ndarray:
+        """A view-sized image `(h, w, ...)` placed in its block of the stacked frame (NaN
+        elsewhere); a single-view scene's image as it is."""
+        if not self.views:
+            return image
+        row, height, width = self.views[view]
+        out = np.full((*self.gbuffer.shape, *image.shape[2:]), np.nan)
+        out[row:row + height, :width] = image
+        return out
+
+    def crop(self, image, view: int):
+        """The block of view `view` of a stacked-frame image (a single-view scene's image
+        as it is)."""
+        if not self.views:
+            return image
+        row, height, width = self.views[view]
+        return image[row:row + height, :width]
+
+    def view_shape(self, view: int) -> tuple[int, int]:
+        return tuple(self.views[view][1:]) if self.views else self.gbuffer.shape
+
+    def __init__(self, camera: Camera, lights, gbuffer: GBuffer, views=()):
         lights = tuple(lights)
         if not lights:
             raise InputError("a scene needs at least one light", field="lights")
@@ -206,10 +288,31 @@ class Scene(eqx.Module):
         self.camera = camera
         self.lights = lights
         self.gbuffer = gbuffer
+        self.views = tuple(tuple(int(x) for x in view) for view in views)
+
+    @property
+    def num_views(self) -> int:
+        return max(len(self.views), 1)
 
     @property
     def num_lights(self) -> int:
         return len(self.lights)
+
+
+def _camera_anchor(camera) -> np.ndarray:
+    if isinstance(camera, ViewsCamera):
+        raise InputError("a view's camera must be an EyeCamera or a DistantCamera",
+                         field="views")
+    return np.asarray(camera.view_dir if isinstance(camera, DistantCamera) else camera.eye)
+
+
+def _stack(layout, height: int, width: int, arrays, fill) -> np.ndarray:
+    """The view-sized `arrays` stacked in their blocks of a `(height, width, ...)` frame."""
+    first = np.asarray(arrays[0])
+    out = np.full((height, width, *first.shape[2:]), fill, dtype=first.dtype)
+    for (row, h, w), array in zip(layout, arrays):
+        out[row:row + h, :w] = array
+    return out
 
 
 def lights_on_vector(lights, num_lights: int) -> np.ndarray:

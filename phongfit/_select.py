@@ -41,9 +41,10 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     own parameters (the light intensities mean the same in every model; a Phong `rd` says
     nothing of a GGX `base_color`). Ties keep the earlier candidate (Phong and normalised
     Phong are the same family up to rs's scale, so they tie)."""
+    seen = None
     if images is None and hasattr(scene, "images"):
         dataset = scene
-        scene = dataset.scene
+        scene, seen = dataset.scene, dataset.usable()
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
         options["known"] = merge_known(dataset.known, options.get("known"))
@@ -58,15 +59,20 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     levels = saturation_levels(1.0 if options.get("saturation", "auto") == "auto"
                                else options["saturation"], len(images))
     scores = []
+    views = {} if seen is None else {"mask": seen}
     for model in candidates:
-        full = _fit(model, scene, images, lights, {**options, "saturation": list(levels)})
+        full = _fit(model, scene, images, lights, {**options, **views,
+                                                   "saturation": list(levels)})
         if len(images) > 1:
             train = _fit(model, scene, images[:-1], lights[:-1],
-                         {**options, "saturation": list(levels[:-1])})
+                         {**options, **{k: v[:-1] for k, v in views.items()},
+                          "saturation": list(levels[:-1])})
             predicted = np.asarray(render(train.params, scene, lights=lights[-1],
                                           model=model))
             observed = np.asarray(images[-1])
             usable = mask & np.all(np.isfinite(observed) & (observed < levels[-1]), axis=-1)
+            if seen is not None:
+                usable &= seen[-1]
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
         else:
             n, free = _counts(full)

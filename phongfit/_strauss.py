@@ -34,7 +34,7 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 from ._params import _check_range, _rgb
-from ._scene import DistantCamera, Scene, light_attenuation, light_directions
+from ._scene import Scene, light_attenuation, light_directions
 
 KF, KS, KJ = 1.12, 1.01, 0.1
 
@@ -101,11 +101,7 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
     g = scene.gbuffer
     flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
     position, normal = flat(g.position), flat(g.normal)
-    if isinstance(scene.camera, DistantCamera):
-        view = jnp.broadcast_to(scene.camera.view_dir, position.shape)
-    else:
-        view = scene.camera.eye - position
-        view = view / jnp.linalg.norm(view, axis=-1, keepdims=True)
+    view = scene.camera.view(position, index)
     light_dir = light_directions(scene, position)
     n_dot_l = jnp.einsum("pkc,pc->pk", light_dir, normal)
     r_dot_v = jnp.einsum("pkc,pc->pk", 2 * n_dot_l[..., None] * normal[:, None] - light_dir,

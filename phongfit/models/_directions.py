@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._scene import DistantCamera, Scene, light_attenuation, light_directions
+from .._scene import Scene, light_attenuation, light_directions
 
 
 def _normalize(v):
@@ -19,9 +19,7 @@ def directions(scene: Scene, index):
     gbuffer = scene.gbuffer
     flat = lambda a: a.reshape(-1, a.shape[-1])[index]  # noqa: E731
     position, normal = flat(gbuffer.position), flat(gbuffer.normal)
-    camera = scene.camera
-    view = (jnp.broadcast_to(camera.view_dir, position.shape)
-            if isinstance(camera, DistantCamera) else _normalize(camera.eye - position))
+    view = scene.camera.view(position, index)
     light = light_directions(scene, position)
     visibility = light_attenuation(scene, position, None if gbuffer.visibility is None
                                    else flat(gbuffer.visibility))

@@ -1,0 +1,410 @@
+"""A triangle mesh seen by calibrated pinhole cameras, imported as a (multi-view) dataset.
+
+The mesh (OBJ, PLY, glTF/GLB, or anything else trimesh reads) is in world units. Each image
+has an OpenCV pinhole camera, distortion-free: intrinsics `K`, and the world-to-camera
+rotation `R` and translation `t` (a world point X is at `R X + t` in the camera frame, x to
+the right, y down, z forward; the pixel of column j, row i has its centre at (j, i)). Images
+taken from the same camera (the same `K`, `R`, `t` and size) share one view; each view is
+rasterised by ray casting into a G-buffer (the first surface along each pixel's centre ray:
+its position, its normal, the mask), with per-light visibility from shadow rays.
+
+Cameras come as a JSON file (`{"images": [{"file", "K", "R", "t", "lights"}]}`, `lights` the
+indices of the lights on, default all) or as COLMAP's `cameras.txt` / `images.txt` (a folder
+holding both; models PINHOLE and SIMPLE_PINHOLE). Lights come as a JSON file
+(`{"lights": [...], "known": {...}}` in the dataset format's terms; with COLMAP cameras, an
+optional `"images": {"NAME": [lights]}` says which are on in each image).
+
+Normals: `"smooth"` interpolates the mesh's vertex normals across each triangle
+(barycentric), `"face"` takes the triangle's own. A surface seen from its back (an open mesh,
+a plane) is shaded as two-sided: its normal is turned toward the camera.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .._dataset import _check_known, _lights, _read_json, save_dataset
+from .._errors import InputError
+from .._imageio import read_image_and_range
+from .._scene import EyeCamera, GBuffer, Scene
+
+EXTRA = "pip install 'phongfit[mesh]'"
+ROTATION_TOLERANCE = 1e-4  # R R^T within this of the identity
+NORMALS = ("smooth", "face")
+
+
+def _trimesh():
+    try:
+        import trimesh
+    except ImportError:
+        raise InputError(f"importing a mesh needs trimesh, which is not installed: {EXTRA}",
+                         field="mesh") from None
+    return trimesh
+
+
+def load_mesh(path):
+    """The triangle mesh of `path`, its vertices as given, face indices checked."""
+    trimesh = _trimesh()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("the mesh file does not exist", file=str(path))
+    _check_obj_faces(path)
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as error:  # each of trimesh's loaders raises its own errors
+        raise InputError(f"cannot read the mesh ({type(error).__name__}: {error})",
+                         file=str(path)) from None
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))))
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
+    if faces.size == 0 or vertices.size == 0:
+        raise InputError("the mesh has no triangles", file=str(path))
+    bad = np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(vertices)).any(axis=1))
+    if bad.size:
+        raise InputError(f"face {bad[0]} has a vertex index out of range ({faces[bad[0]]}; "
+                         f"the mesh has {len(vertices)} vertices)", file=str(path),
+                         field=f"face {bad[0]}")
+    if not np.all(np.isfinite(vertices)):
+        raise InputError("a vertex is not finite", file=str(path))
+    return mesh
+
+
+def _check_obj_faces(path: Path) -> None:
+    """An OBJ face that names a vertex the file does not have, by its line (trimesh would
+    drop it or fail without saying where)."""
+    if path.suffix.lower() != ".obj":
+        return
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(f"cannot read it ({error})", file=str(path)) from None
+    vertices = 0
+    for number, line in enumerate(lines, 1):
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "v":
+            vertices += 1
+        elif words[0] == "f":
+            for word in words[1:]:
+                try:
+                    index = int(word.split("/")[0])
+                except ValueError:
+                    raise InputError(f"expected vertex indices, got {line.strip()!r}",
+                                     file=str(path), field=f"line {number}") from None
+                resolved = index - 1 if index > 0 else vertices + index
+                if index == 0 or not 0 <= resolved < vertices:
+                    raise InputError(f"face vertex index {index} is out of range ("
+                                     f"{vertices} vertices so far)", file=str(path),
+                                     field=f"line {number}")
+
+
+def _matrix(value, shape, field, file):
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        array = np.zeros(0)
+    if array.shape != shape or not np.all(np.isfinite(array)):
+        raise InputError(f"expected {' x '.join(map(str, shape))} finite numbers, got "
+                         f"{value!r}", file=file, field=field)
+    return array
+
+
+class Pinhole:
+    """An OpenCV pinhole camera: `K`, world-to-camera `R`, `t`, and the image's size."""
+
+    def __init__(self, K, R, t, shape, *, field: str, file: str):
+        self.K = _matrix(K, (3, 3), f"{field}.K", file)
+        self.R = _matrix(R, (3, 3), f"{field}.R", file)
+        self.t = _matrix(t, (3,), f"{field}.t", file)
+        self.shape = tuple(shape)
+        fx, fy = self.K[0, 0], self.K[1, 1]
+        if not (fx > 0 and fy > 0) or not np.allclose(self.K[2], [0, 0, 1]) \
+                or self.K[1, 0] != 0:
+            raise InputError(f"expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
+                             f"fx, fy > 0, got {self.K.tolist()}", file=file, field=f"{field}.K")
+        off = np.abs(self.R @ self.R.T - np.eye(3)).max()
+        if off > ROTATION_TOLERANCE or np.linalg.det(self.R) < 0:
+            raise InputError(f"expected a rotation (R R^T = I, det R = 1); R R^T is off by "
+                             f"{off:.2g}, det R = {np.linalg.det(self.R):.3g}", file=file,
+                             field=f"{field}.R")
+
+    @property
+    def centre(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    def key(self) -> tuple:
+        return (*self.K.ravel(), *self.R.ravel(), *self.t, *self.shape)
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Origins and unit directions `(H*W, 3)`, through each pixel's centre, row-major."""
+        height, width = self.shape
+        rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+        pixels = np.stack([cols.ravel(), rows.ravel(), np.ones(rows.size)], axis=0)
+        direction = (self.R.T @ np.linalg.solve(self.K, pixels)).T
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        return np.broadcast_to(self.centre, direction.shape), direction
+
+
+def _json_cameras(path: Path, image_dir: Path):
+    doc = _read_json(path)
+    entries = doc.get("images") if isinstance(doc, dict) else doc
+    if not isinstance(entries, list) or not entries:
+        raise InputError('expected {"images": [{"file", "K", "R", "t"}, ...]}', file=str(path),
+                         field="images")
+    out = []
+    for i, entry in enumerate(entries):
+        field = f"images[{i}]"
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise InputError('expected an object with "file", "K", "R" and "t"',
+                             file=str(path), field=field)
+        for key in ("K", "R", "t"):
+            if key not in entry:
+                raise InputError(f'missing "{key}"', file=str(path), field=field)
+        out.append((image_dir / entry["file"], entry, field, entry.get("lights")))
+    return out
+
+
+def _colmap_lines(path: Path) -> list[tuple[int, list[str]]]:
+    if not path.is_file():
+        raise InputError("the file does not exist", file=str(path))
+    return [(number, line.split()) for number, line in enumerate(path.read_text().splitlines(), 1)
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
+def _colmap_cameras(folder: Path, image_dir: Path, on_by_name: dict):
+    """COLMAP's text model: cameras.txt (intrinsics) and images.txt (poses; each image takes
+    two lines, the second its 2D points)."""
+    file = folder / "cameras.txt"
+    intrinsics = {}
+    for number, words in _colmap_lines(file):
+        try:
+            camera_id, model = int(words[0]), words[1]
+            width, height = int(words[2]), int(words[3])
+            params = [float(x) for x in words[4:]]
+        except (IndexError, ValueError):
+            raise InputError("expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]", file=str(file),
+                             field=f"line {number}") from None
+        if model == "PINHOLE" and len(params) == 4:
+            fx, fy, cx, cy = params
+        elif model == "SIMPLE_PINHOLE" and len(params) == 3:
+            (fx, cx, cy), fy = params, params[0]
+        else:
+            raise InputError(f"camera model {model} with {len(params)} parameters: expected "
+                             "PINHOLE (fx fy cx cy) or SIMPLE_PINHOLE (f cx cy), "
+                             "distortion-free", file=str(file), field=f"line {number}")
+        # COLMAP puts a pixel's centre at (j + 0.5, i + 0.5); OpenCV at (j, i).
+        intrinsics[camera_id] = ([[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1]],
+                                 (height, width))
+    file = folder / "images.txt"
+    lines = _colmap_lines(folder / "images.txt")
+    out = []
+    # Every image takes two lines; its 2D points' line may be empty, and empty lines were
+    # dropped, so an image line is told by its ten fields ending in a name.
+    for number, words in lines:
+        if len(words) != 10:
+            continue
+        try:
+            qw, qx, qy, qz, tx, ty, tz = (float(x) for x in words[1:8])
+            camera_id = int(words[8])
+        except ValueError:
+            raise InputError("expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME",
+                             file=str(file), field=f"line {number}") from None
+        if camera_id not in intrinsics:
+            raise InputError(f"camera {camera_id} is not in cameras.txt", file=str(file),
+                             field=f"line {number}")
+        K, shape = intrinsics[camera_id]
+        norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if not norm > 0:
+            raise InputError("the rotation quaternion is zero", file=str(file),
+                             field=f"line {number}")
+        qw, qx, qy, qz = qw / norm, qx / norm, qy / norm, qz / norm
+        R = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+             [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+             [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]]
+        name = words[9]
+        entry = {"K": K, "R": R, "t": [tx, ty, tz], "shape": shape}
+        out.append((image_dir / name, entry, f"line {number}", on_by_name.get(name)))
+    if not out:
+        raise InputError("no image line (IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME)",
+                         file=str(file))
+    return out, str(file)
+
+
+def _hits(mesh, origin, direction):
+    """Per ray, the first hit: `(hit, point, triangle)`."""
+    hit = np.zeros(len(origin), bool)
+    point = np.zeros((len(origin), 3))
+    triangle = np.zeros(len(origin), int)
+    locations, rays, triangles = mesh.ray.intersects_location(origin, direction,
+                                                              multiple_hits=False)
+    hit[rays] = True
+    point[rays] = locations
+    triangle[rays] = triangles
+    return hit, point, triangle
+
+
+def rasterize(mesh, camera: Pinhole, normals: str = "smooth"):
+    """`(position, normal, mask)` of `mesh` seen by `camera`, each `(H, W, ...)`."""
+    trimesh = _trimesh()
+    origin, direction = camera.rays()
+    hit, point, triangle = _hits(mesh, origin, direction)
+    if normals == "face":
+        normal = np.asarray(mesh.face_normals)[triangle]
+    else:
+        corners = np.asarray(mesh.triangles)[triangle[hit]]
+        weights = trimesh.triangles.points_to_barycentric(corners, point[hit])
+        at = np.asarray(mesh.vertex_normals)[np.asarray(mesh.faces)[triangle[hit]]]
+        normal = np.zeros_like(point)
+        normal[hit] = np.einsum("pk,pkc->pc", weights, at)
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.where(hit[:, None], normal / np.where(length > 0, length, 1), 0)
+    # Two-sided: a surface seen from its back is shaded from the side the camera sees.
+    facing = np.sum(normal * direction, axis=1) > 0
+    normal[facing] *= -1
+    height, width = camera.shape
+    return (point.reshape(height, width, 3), normal.reshape(height, width, 3),
+            hit.reshape(height, width))
+
+
+def shadow_visibility(mesh, position, normal, mask, lights, needed) -> np.ndarray:
+    """`(H, W, M)` 1 where light m reaches the surface point, 0 where the mesh blocks it,
+    for the lights `needed` (1 for the others, which no image of the view turns on)."""
+    scale = float(np.max(mesh.extents)) if len(mesh.vertices) else 1.0
+    eps = 1e-6 * max(scale, 1e-12)
+    points = position[mask]
+    origin = points + eps * normal[mask]
+    visibility = np.ones((*mask.shape, len(lights)))
+    for k in needed:
+        light = lights[k]
+        if hasattr(light, "position"):
+            toward = np.asarray(light.position, float) - origin
+            distance = np.linalg.norm(toward, axis=1)
+            toward /= np.where(distance > 0, distance, 1)[:, None]
+        else:
+            toward = np.broadcast_to(np.asarray(light.direction, float), origin.shape)
+            distance = np.full(len(origin), np.inf)
+        start = origin + eps * toward
+        hit, point, _ = _hits(mesh, start, np.ascontiguousarray(toward))
+        blocked = hit & (np.linalg.norm(point - start, axis=1) < distance - 2 * eps)
+        layer = np.ones(mask.shape)
+        layer[mask] = np.where(blocked, 0.0, 1.0)
+        visibility[..., k] = layer
+    return visibility
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshCapture:
+    """A mesh capture, read: the scene (multi-view where the cameras differ), and per image
+    its file, the lights on (None: all) and its view; the known values of the lights file."""
+
+    scene: Scene
+    files: tuple[Path, ...]
+    lights: tuple
+    views: tuple[int, ...]
+    known: dict | None
+
+
+def mesh_capture(mesh_path, cameras, lights_path, *, image_dir=None,
+                 normals: str = "smooth", shadows: bool = True) -> MeshCapture:
+    """Read a mesh, calibrated cameras (a JSON file, or a COLMAP folder with cameras.txt and
+    images.txt) and lights (a JSON file), and rasterise every view (module docstring).
+
+    `image_dir`: where the images' files are (default: the cameras file's folder). An image
+    whose JSON entry gives `"width"` and `"height"` need not exist yet (a capture to be made,
+    or rendered); others are read for their size. `shadows`: compute per-light visibility
+    (off: none, every light reaches every point)."""
+    if normals not in NORMALS:
+        raise InputError(f"expected one of {', '.join(NORMALS)}, got {normals!r}",
+                         field="normals")
+    cameras = Path(cameras)
+    lights_path = Path(lights_path)
+    light_doc = _read_json(lights_path)
+    light_list = light_doc.get("lights") if isinstance(light_doc, dict) else light_doc
+    lights = _lights(light_list, str(lights_path))
+    known = light_doc.get("known") if isinstance(light_doc, dict) else None
+    _check_known(known, len(lights), str(lights_path))
+    on_by_name = light_doc.get("images", {}) if isinstance(light_doc, dict) else {}
+    if not isinstance(on_by_name, dict):
+        raise InputError('expected {"NAME": [light indices], ...}', file=str(lights_path),
+                         field="images")
+    if cameras.is_dir():
+        image_dir = Path(image_dir) if image_dir is not None else cameras
+        entries, cameras_file = _colmap_cameras(cameras, image_dir, on_by_name)
+    else:
+        image_dir = Path(image_dir) if image_dir is not None else cameras.parent
+        entries, cameras_file = _json_cameras(cameras, image_dir), str(cameras)
+    mesh = load_mesh(mesh_path)
+    views, keys, view_of, on, files = [], {}, [], [], []
+    for path, entry, field, lights_on in entries:
+        camera = Pinhole(entry["K"], entry["R"], entry["t"], _image_shape(path, entry, field,
+                                                                          cameras_file),
+                         field=field, file=cameras_file)
+        if lights_on is not None and (not isinstance(lights_on, list) or not all(
+                isinstance(k, int) and not isinstance(k, bool) and 0 <= k < len(lights)
+                for k in lights_on)):
+            raise InputError(f"expected light indices 0 to {len(lights) - 1}, got "
+                             f"{lights_on!r}", file=cameras_file, field=f"{field}.lights")
+        view = keys.setdefault(camera.key(), len(views))
+        if view == len(views):
+            views.append(camera)
+        view_of.append(view)
+        on.append(None if lights_on is None else tuple(lights_on))
+        files.append(path)
+    if len({path.name for path in files}) != len(files):
+        raise InputError("two images have the same file name", file=cameras_file)
+    pairs = []
+    for v, camera in enumerate(views):
+        position, normal, mask = rasterize(mesh, camera, normals)
+        if not mask.any():
+            raise InputError(f"view {v}'s camera does not see the mesh", file=cameras_file,
+                             field=entries[view_of.index(v)][2])
+        needed = sorted({k for w, lit in zip(view_of, on) if w == v
+                         for k in (range(len(lights)) if lit is None else lit)})
+        visibility = (shadow_visibility(mesh, position, normal, mask, lights, needed)
+                      if shadows else None)
+        pairs.append((EyeCamera(camera.centre), GBuffer(position, normal, mask, visibility)))
+    # One camera: a version-1 layout (one G-buffer), which every reader of the format reads.
+    camera, gbuffer = pairs[0]
+    scene = Scene.from_views(pairs, lights) if len(pairs) > 1 else Scene(camera, lights, gbuffer)
+    return MeshCapture(scene, tuple(files), tuple(on), tuple(view_of), known)
+
+
+def _image_shape(path: Path, entry: dict, field: str, file: str) -> tuple[int, int]:
+    if "shape" in entry:
+        return entry["shape"]
+    if "width" in entry or "height" in entry:
+        size = (entry.get("height"), entry.get("width"))
+        if not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in size):
+            raise InputError(f'expected "width" and "height", positive integers, got '
+                             f"{size[1]!r} and {size[0]!r}", file=file, field=field)
+        return size
+    if not path.is_file():
+        raise InputError("the image file does not exist", file=str(path))
+    return read_image_and_range(path, "linear")[0].shape[:2]
+
+
+def import_mesh(mesh_path, cameras, lights_path, out, *, image_dir=None,
+                normals: str = "smooth", shadows: bool = True, encoding: str | None = None,
+                overwrite: bool = False) -> Path:
+    """Write a dataset from a mesh capture (`mesh_capture`, which takes the same arguments):
+    the G-buffer of each view and the images' files, copied as they are. `encoding`: the
+    images' (default: their format's, sRGB for integer files)."""
+    capture = mesh_capture(mesh_path, cameras, lights_path, image_dir=image_dir,
+                           normals=normals, shadows=shadows)
+    for path, view in zip(capture.files, capture.views):
+        if not path.is_file():
+            raise InputError("the image file does not exist", file=str(path))
+        shape = read_image_and_range(path, "linear")[0].shape[:2]
+        expected = capture.scene.view_shape(view)
+        if tuple(shape) != tuple(expected):
+            raise InputError(f"image is {shape[0]}x{shape[1]}, its camera's entry says "
+                             f"{expected[0]}x{expected[1]}", file=str(path))
+    multi = bool(capture.scene.views)
+    return save_dataset(out, capture.scene, list(capture.files),
+                        lights=list(capture.lights), files=[p.name for p in capture.files],
+                        encoding=encoding, known=capture.known,
+                        views=list(capture.views) if multi else None, copy=True,
+                        overwrite=overwrite)
