@@ -12,7 +12,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from ._errors import InputError
 from ._evaluate import evaluate
@@ -245,60 +244,6 @@ def refine_steps(start_data: ModelData, max_steps: int) -> int:
     return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values, 1)))
 
 
-# Starts are refined in chunks of this many steps; after 1, 3, 7, ... chunks, the worse
-# half of those still running stop (successive halving).
-REFINE_CHUNK = 32
-
-
-def refine_starts(starts, start_data: ModelData, solver, normal_fn, bounds, limit: int):
-    """`(phis, ssr, chunks)`: every start refined on `start_data` by successive halving.
-
-    Each start runs in chunks of `REFINE_CHUNK` steps; one that converges stops; after 1, 3,
-    7, ... chunks the worse half of those still running (by their sum of squared residuals)
-    stop too; the rest go on to `limit` steps. A start in a poor basin, which would crawl
-    to the limit, so costs a chunk or a few, while the best keeps every step it needs: with
-    4 starts that never converge, 21 chunks against 4 x 16. `ssr` is inf where not finite;
-    `chunks`, how many chunks each ran. The solver is traced once: the chunks run in a
-    `while_loop`, the starts in `lax.map` (a vmapped solve would run each for the slowest
-    one's steps), each skipped by `lax.cond` once it stops."""
-    chunks = max(1, -(-limit // REFINE_CHUNK))
-
-    def one(args):
-        phi, go, ssr = args
-
-        def run(phi):
-            new, result, _ = solve_from(phi, start_data, solver, max_steps=REFINE_CHUNK,
-                                        normal_fn=normal_fn, bounds=bounds)
-            new_ssr = normal_fn(new, start_data)[2]
-            return new, result == optx.RESULTS.successful, jnp.where(jnp.isfinite(new_ssr),
-                                                                     new_ssr, jnp.inf)
-
-        return jax.lax.cond(go, run, lambda phi: (phi, jnp.asarray(False), ssr), phi)
-
-    def body(carry):
-        done_chunks, phis, ssr, running, runs = carry
-        runs = runs + running.astype(jnp.int32)
-        phis, converged, ssr = jax.lax.map(one, (phis, running, ssr))
-        running = running & ~converged
-        done_chunks = done_chunks + 1
-        score = jnp.where(running, ssr, jnp.inf)
-        rank = jnp.argsort(jnp.argsort(score))
-        keep = (jnp.sum(running) + 1) // 2
-        halve = (done_chunks & (done_chunks + 1)) == 0  # after 1, 3, 7, ... chunks
-        running = jnp.where(halve, running & (rank < keep), running)
-        return done_chunks, phis, ssr, running, runs
-
-    def going(carry):
-        done_chunks, _, _, running, _ = carry
-        return (done_chunks < chunks) & jnp.any(running)
-
-    count = starts.shape[0]
-    carry = (jnp.asarray(0, jnp.int32), starts, jnp.full(count, jnp.inf, starts.dtype),
-             jnp.ones(count, bool), jnp.zeros(count, jnp.int32))
-    _, phis, ssr, _, runs = jax.lax.while_loop(going, body, carry)
-    return phis, ssr, runs
-
-
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
@@ -310,9 +255,15 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     if starts.shape[0] == 1:
         phi0 = starts[0]
     else:
-        phis, ssr, _ = refine_starts(starts, start_data, loose_solver, normal_fn, bounds,
-                                     refine_steps(start_data, max_steps))
-        phi0 = phis[jnp.argmin(ssr)]
+        def refine(start):
+            phi, _, _ = solve_from(start, start_data, loose_solver,
+                                   max_steps=refine_steps(start_data, max_steps),
+                                   normal_fn=normal_fn, bounds=bounds)
+            return phi, normal_fn(phi, start_data)[2]
+
+        # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
+        phis, ssr = jax.lax.map(refine, starts)
+        phi0 = phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)

@@ -8,9 +8,7 @@ import sys
 import textwrap
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from helpers import known_for, scene, truth
 
 import phongfit as pf
 from phongfit import _linalg
@@ -157,29 +155,3 @@ def test_the_refine_limit_bounds_the_work_of_a_start_on_many_images():
     assert limit(1, 800) == 4 * 1024 and limit(1, 800, max_steps=10) == 40
     assert limit(4, 8192) == REFINE_WORK // (4 * 8192) < 4 * 1024
     assert limit(96, 768) == REFINE_STEPS
-
-
-def test_starts_are_refined_by_successive_halving():
-    """Four starts that never converge (tolerances 0) run 1, 1, 3 and 16 chunks of a
-    512-step limit: the worse half of those running stop after 1 and 3 chunks, and the one
-    that runs to the limit is the best. Without halving each would run 16."""
-    from phongfit._fit import REFINE_CHUNK, refine_starts
-    from phongfit._observe import lights_per_image, model_data
-    from phongfit._solve import make_solver
-    from phongfit.models import NormalEquations, get_model
-
-    spec = get_model("phong")
-    true = truth(num_lights=2)
-    problem = scene(num_lights=2)
-    images = [np.asarray(pf.render(true, problem, lights=[k])) for k in range(2)]
-    lights_on = lights_per_image([[0], [1]], 2, 2)
-    values, free = spec.parse_known(known_for(true, lights=(0, 1)), 2)
-    data, _, _, _ = model_data(spec, problem, images, lights_on, values, free, None, 1.0)
-    phi = np.asarray(spec.to_vector(true))
-    starts = jnp.asarray(np.stack([phi * (1 + 0.3 * k) for k in (1, 2, 3, 4)]))
-    never = make_solver("lm", 0.0, 0.0)
-    phis, ssr, chunks = refine_starts(starts, data, never, NormalEquations(spec),
-                                      spec.bounds(2), 16 * REFINE_CHUNK)
-    chunks = np.asarray(chunks)
-    assert sorted(chunks.tolist()) == [1, 1, 3, 16]
-    assert int(np.argmax(chunks)) == int(np.argmin(np.asarray(ssr)))
