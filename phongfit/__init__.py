@@ -26,6 +26,7 @@ from ._params import param_names as param_names
 from ._plan import Plan as Plan
 from ._plan import hemisphere as hemisphere
 from ._plan import plan as plan
+from ._plan import prior_samples as prior_samples
 from ._plan import ring as ring
 from ._render import render as render
 from ._result import FitResult as FitResult

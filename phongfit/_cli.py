@@ -248,8 +248,9 @@ def _fit_one(args, path: str, out: Path) -> int:
     return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
 
 
-def _read_params(path: Path, kind: str):
-    """`(params, model name)` from a parameter JSON or a result JSON (its `params`)."""
+def _read_params(path: Path, kind: str, extra: tuple[str, ...] = ()):
+    """`(params, model name)` from a parameter JSON or a result JSON (its `params`); the
+    top-level keys `extra` are not parameters (they are left to the caller)."""
     from ._errors import InputError
     from .models import params_from_dict
 
@@ -260,6 +261,8 @@ def _read_params(path: Path, kind: str):
     except json.JSONDecodeError as error:
         raise InputError(f"not valid JSON ({error})", file=str(path)) from None
     values = doc.get("params", doc) if isinstance(doc, dict) else doc
+    if isinstance(values, dict):
+        values = {k: v for k, v in values.items() if k not in extra}
     params = params_from_dict(values, source=str(path))
     return params, get_model(values.get("model", "phong")).name
 
@@ -469,6 +472,8 @@ def run_evaluate(args) -> int:
 
 
 def _candidates(text: str, scene):
+    import numpy as np
+
     from ._errors import InputError
     from ._plan import hemisphere, ring, view_axis
 
@@ -479,10 +484,34 @@ def _candidates(text: str, scene):
             return hemisphere(int(parts[0]), axis=view_axis(scene))
         if kind == "ring" and len(parts) == 2:
             return ring(int(parts[0]), float(parts[1]), axis=view_axis(scene))
+        if kind == "points" and len(parts) == 2:
+            mask = np.asarray(scene.gbuffer.mask)
+            centre = np.asarray(scene.gbuffer.position)[mask].mean(axis=0)
+            return hemisphere(int(parts[0]), axis=view_axis(scene),
+                              distance=float(parts[1]), centre=centre)
     except ValueError:
         pass
-    raise InputError(f"expected hemisphere:N or ring:N:ELEVATION, got {text!r}",
-                     field="--candidates")
+    raise InputError(f"expected hemisphere:N, ring:N:ELEVATION or points:N:DISTANCE, got "
+                     f"{text!r}", field="--candidates")
+
+
+def _read_prior(path: Path):
+    """`(prior, model name)`: a parameter or result JSON (one material), or one with
+    `"ranges"` (and `"samples"`, default 8, `"seed"`): `prior_samples` across them."""
+    import phongfit
+
+    from ._errors import InputError
+
+    base, model = _read_params(path, "prior", extra=("ranges", "samples", "seed"))
+    doc = json.loads(path.read_text())
+    if not isinstance(doc, dict) or "ranges" not in doc:
+        return base, model
+    try:
+        return phongfit.prior_samples(base, doc["ranges"], doc.get("samples", 8),
+                                      seed=doc.get("seed", 0)), model
+    except InputError as error:
+        raise InputError(error.message, file=str(path),
+                         field=(error.field or "").removeprefix("prior.")) from None
 
 
 def run_plan(args) -> int:
@@ -495,7 +524,7 @@ def run_plan(args) -> int:
 
     dataset = phongfit.load_dataset(args.dataset)
     candidates = _candidates(args.candidates, dataset.scene)
-    prior, model = _read_params(Path(args.prior), "prior")
+    prior, model = _read_prior(Path(args.prior))
     target = None if args.target is None else [t.strip() for t in args.target.split(",")]
     planned = phongfit.plan(dataset.scene, candidates, prior=prior, model=args.model or model,
                             images=args.images, target=target, criterion=args.criterion,
@@ -638,10 +667,14 @@ def build_parser() -> argparse.ArgumentParser:
                                       "camera; its lights are ignored")
     plan.add_argument("--candidates", required=True, metavar="SPEC",
                       help="candidate lights: hemisphere:N (N directional lights over the "
-                           "hemisphere facing the camera) or ring:N:ELEVATION (degrees)")
+                           "hemisphere facing the camera), ring:N:ELEVATION (degrees) or "
+                           "points:N:DISTANCE (N point lights over that hemisphere, DISTANCE "
+                           "from the object's centre)")
     plan.add_argument("--images", type=int, required=True, help="how many captures to choose")
     plan.add_argument("--prior", required=True,
-                      help="a parameter JSON (or a result JSON: plan after a first fit)")
+                      help="a parameter JSON (or a result JSON: plan after a first fit); "
+                           'with "ranges": {"h": [10, 80], ...} (and "samples": N), a design '
+                           "good across them (phongfit.prior_samples)")
     plan.add_argument("--model", choices=list(MODELS),
                       help="reflectance model (default: the prior's)")
     plan.add_argument("--target", metavar="P,Q,...",

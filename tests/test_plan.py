@@ -119,3 +119,64 @@ def test_a_prior_out_of_range_is_exit_2(tmp_path, capsys):
     assert main(["plan", str(path), "--candidates", "hemisphere:8", "--images", "2",
                  "--prior", str(prior), "--out", str(tmp_path / "o")]) == 2
     assert "roughness" in capsys.readouterr().err
+
+
+def test_prior_samples_are_a_latin_hypercube_across_the_ranges():
+    samples = pf.prior_samples(GLOSSY, {"h": [10, 160], "rs": [0.2, 0.6]}, 8, seed=3)
+    assert len(samples) == 8
+    h = np.array([s.h for s in samples], float)
+    rs = np.array([np.asarray(s.rs) for s in samples])
+    # Each of 8 equal strata holds one sample: of log h for the exponent, of each channel
+    # of rs uniformly.
+    assert sorted(np.floor(8 * np.log(h / 10) / np.log(16)).astype(int)) == list(range(8))
+    for channel in range(3):
+        strata = np.floor(8 * (rs[:, channel] - 0.2) / 0.4).astype(int)
+        assert sorted(strata) == list(range(8))
+    # What the ranges leave out is the base material's.
+    for s in samples:
+        assert np.array_equal(np.asarray(s.rd), np.asarray(GLOSSY.rd))
+        assert np.array_equal(np.asarray(s.IL), np.asarray(GLOSSY.IL))
+    again = pf.prior_samples(GLOSSY, {"h": [10, 160], "rs": [0.2, 0.6]}, 8, seed=3)
+    assert [s.h for s in again] == [s.h for s in samples]
+
+
+@pytest.mark.parametrize("ranges, count, field", [
+    ({"q": [0, 1]}, 4, "ranges.q"),
+    ({"IL": [0, 1]}, 4, "ranges.IL"),
+    ({"h": [0.5, 10]}, 4, "ranges.h"),
+    ({"rs": [0.6, 0.2]}, 4, "ranges.rs"),
+    ({"rs": [[0, 1], [0, 1]]}, 4, "ranges.rs"),
+    ({"h": [10, 20]}, 0, "samples"),
+])
+def test_bad_prior_ranges_are_refused_by_field(ranges, count, field):
+    with pytest.raises(pf.InputError) as caught:
+        pf.prior_samples(GLOSSY, ranges, count)
+    assert caught.value.field.endswith(field)
+
+
+def test_a_unit_range_beyond_1_is_refused():
+    base = MODEL_CASES[4][1]  # a GGX material
+    with pytest.raises(pf.InputError, match=r"\[0, 1\]"):
+        pf.prior_samples(base, {"roughness": [0.2, 1.5]}, 4)
+
+
+def test_cli_plans_point_lights_across_a_prior_range(tmp_path):
+    path = _write_scene(tmp_path)
+    prior = tmp_path / "prior.json"
+    prior.write_text(json.dumps({**pf.get_model("phong").to_dict(GLOSSY),
+                                 "ranges": {"h": [20, 120]}, "samples": 3}))
+    out = tmp_path / "plan"
+    assert main(["plan", str(path), "--candidates", "points:12:4", "--images", "2",
+                 "--target", "h", "--prior", str(prior), "--out", str(out), "--quiet"]) == 0
+    scene = json.loads((out / "scene.json").read_text())
+    dataset = pf.load_dataset(path)
+    mask = np.asarray(dataset.scene.gbuffer.mask)
+    centre = np.asarray(dataset.scene.gbuffer.position)[mask].mean(axis=0)
+    for light in scene["lights"]:
+        assert light["type"] == "point"
+        assert abs(np.linalg.norm(np.subtract(light["position"], centre)) - 4) < 1e-9
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**pf.get_model("phong").to_dict(GLOSSY),
+                               "ranges": {"h": [0.1, 5]}}))
+    assert main(["plan", str(path), "--candidates", "points:12:4", "--images", "2",
+                 "--prior", str(bad), "--out", str(tmp_path / "o")]) == 2
