@@ -1,36 +1,45 @@
-"""Benchmark: one render vs one complete fit on a 256x256 sphere with 3 point lights.
+"""Benchmark: one render against one complete fit on a 256x256 sphere with 3 point lights,
+and against scipy's least squares on the same problem, compared on equal terms.
 
-Shows, in one process per precision (float64 and float32): compile time of the fit, the median
-time of one render and of one complete fit from the default start (after compilation), the
-solver steps, and the same fit with `scipy.optimize.least_squares` (trf, 2-point Jacobian) on
-a NumPy version of the same model. Prints a table and writes experiments/results/benchmark.md.
+Every configuration runs in its own process (so that its peak memory is its own):
 
-Run: `python experiments/00_benchmark_fit.py` (about a minute on 2 cores).
+- phongfit in float64 and in float32: the median of 7 warm fits (min and max too), the time
+  to the first result (compilation included, the cost of a one-off fit), the steps;
+- `scipy.optimize.least_squares` (trf) on a NumPy version of the same model, with a 2-point
+  and with the exact Jacobian, each from a generic guess and from phongfit's own data-driven
+  start (`FitResult.start`): the median of 5 (min, max), its function evaluations.
+
+What is equal: the pixels (every masked pixel, none left out: phongfit with
+`saturation=None`, which the NumPy model matches), the known values (Ia and IL[0]), the
+renders' model. What each reaches is checked, not assumed: the largest relative error of
+any parameter against the truth, which every float64 row must bring below `TARGET`. What
+differs, said in the table: scipy runs in float64 only (the float32 row is phongfit's
+alone), and each solver stops by its own criteria (phongfit rtol 1e-10, atol 1e-12 in
+float64; scipy xtol = ftol = 1e-12). Peak memory is the process's peak resident memory
+beyond what it held once the data were made.
+
+Writes experiments/results/benchmark.md.
+Run: `python experiments/00_benchmark_fit.py` (about two minutes on 2 cores).
 """
 
 import json
 import platform
+import resource
+import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _baselines import NumpyProblem  # noqa: E402
-from _results import median_time, publish  # noqa: E402
+from _results import publish  # noqa: E402
 
-SIZE, REPEATS = 256, 7
+SIZE, REPEATS, SCIPY_REPEATS = 256, 7, 5
+TARGET = 1e-8  # float64 rows must reach this largest relative parameter error
 
 
-def measure(precision: str) -> dict:
-    import jax
-
-    jax.config.update("jax_enable_x64", precision == "float64")
-    import numpy as np
-
+def _problem(pf, np):
     import data_synth as ds
-    import phongfit as pf
-    from phongfit._params import to_vector
 
     synth = ds.make_scene("sphere", size=SIZE, num_lights=3, seed=1)
     scene = synth.phongfit_scene()
@@ -38,47 +47,118 @@ def measure(precision: str) -> dict:
                            [0.3] * 3, [[0.7] * 3, [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]])
     image = np.asarray(pf.render(truth, scene))
     known = {"Ia": [0.3] * 3, "IL": [[0.7] * 3, None, None]}
+    return scene, truth, image, known
 
-    def median(f):
-        return median_time(f, REPEATS)
 
-    render_time = median(lambda: pf.render(truth, scene).block_until_ready())
-    t = time.perf_counter()
-    result = pf.fit(scene, image, known=known)
-    compile_time = time.perf_counter() - t
-    fit_time = median(lambda: pf.fit(scene, image, known=known))
-    error = float(np.max(np.abs(np.asarray(to_vector(result.params)) / np.asarray(
-        to_vector(truth)) - 1)))
+def _times(f, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - start)
+    return times, out
 
-    numpy_problem = NumpyProblem(scene, image, known)
-    scipy_time = median(numpy_problem.solve)
-    pixels = int(np.asarray(pf.shading_geometry(scene).valid).sum())
-    return {"precision": precision, "pixels": pixels, "render_s": render_time,
-            "fit_s": fit_time, "compile_s": compile_time, "steps": result.steps,
-            "max_rel_error": error, "scipy_s": scipy_time}
+
+def _peak_mb(baseline_kb) -> float:
+    return max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - baseline_kb, 0) / 1024
+
+
+def _max_rel_error(np, vector, truth_vector) -> float:
+    return float(np.max(np.abs(np.asarray(vector) / np.asarray(truth_vector) - 1)))
+
+
+def measure_phongfit(precision: str) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import phongfit as pf
+    from phongfit._params import to_vector
+
+    scene, truth, image, known = _problem(pf, np)
+    renders, _ = _times(lambda: pf.render(truth, scene).block_until_ready(), REPEATS)
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+    def fit():
+        return pf.fit(scene, image, known=known, saturation=None, compare=False)
+
+    first, result = _times(fit, 1)
+    warm, result = _times(fit, REPEATS)
+    return {"config": f"phongfit {precision}", "precision": precision,
+            "pixels": int(result.pixels["used"]), "render_s": statistics.median(renders),
+            "times": warm, "first_s": first[0], "steps": result.steps,
+            "error": _max_rel_error(np, to_vector(result.params), to_vector(truth)),
+            "peak_mb": _peak_mb(baseline),
+            "start": np.asarray(to_vector(result.start), float).tolist()}
+
+
+def measure_scipy(jac: str, start: str, phongfit_start) -> dict:
+    import numpy as np
+
+    import phongfit as pf
+    from _baselines import NumpyProblem
+    from phongfit._params import to_vector
+
+    scene, truth, image, known = _problem(pf, np)
+    problem = NumpyProblem(scene, image, known)
+    if start == "generic":
+        x0 = problem.generic_guess()
+    else:  # phongfit's start, without the known Ia and IL[0]
+        v = np.asarray(phongfit_start, float)
+        x0 = np.concatenate([v[:10], v[16:]])
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    times, solution = _times(lambda: problem.solve(x0, jac=jac), SCIPY_REPEATS)
+    t = np.asarray(to_vector(truth), float)
+    truth_x = np.concatenate([t[:10], t[16:]])
+    return {"config": f"scipy trf {jac} from {start} start", "precision": "float64",
+            "pixels": int(problem.y.shape[0]), "times": times, "first_s": times[0],
+            "steps": f"{solution.nfev} evaluations",
+            "error": _max_rel_error(np, solution.x, truth_x), "peak_mb": _peak_mb(baseline)}
+
+
+def _run(*args) -> dict:
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                         check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main() -> None:
-    if len(sys.argv) > 1:
-        print(json.dumps(measure(sys.argv[1])))
-        return
-    rows = []
-    for precision in ("float64", "float32"):
-        out = subprocess.run([sys.executable, __file__, precision], capture_output=True,
-                             text=True, check=True).stdout
-        rows.append(json.loads(out.strip().splitlines()[-1]))
+    rows = [_run("phongfit", "float64"), _run("phongfit", "float32")]
+    start = json.dumps(rows[0]["start"])
+    for jac in ("2-point", "exact"):
+        for origin in ("generic", "phongfit"):
+            rows.append(_run("scipy", jac, origin, start))
+    fit64 = statistics.median(rows[0]["times"])
     machine = f"{platform.processor() or platform.machine()}, {platform.system()}, CPU only"
     lines = [f"# Fit benchmark: {SIZE}x{SIZE} sphere, 3 point lights ({machine})", "",
-             "| precision | masked pixels | render (ms) | fit (ms) | fit / render | compile (s) "
-             "| steps | scipy trf 2-point (ms) | scipy / phongfit | max rel. error |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             f"Every masked pixel ({rows[0]['pixels']}) used by every solver; Ia and IL[0] "
+             f"known; warm times: median [min, max] of {REPEATS} (phongfit) or "
+             f"{SCIPY_REPEATS} (scipy); first result: one call in a fresh process, "
+             "compilation included; peak memory: the process's, beyond the data. scipy runs "
+             "in float64 only; each solver stops by its own criteria, and the error column "
+             f"checks what it reached (float64 target {TARGET:g}).", "",
+             f"One render: {1e3 * rows[0]['render_s']:.2f} ms (float64), "
+             f"{1e3 * rows[1]['render_s']:.2f} ms (float32).", "",
+             "| solver | precision | warm (ms) | min-max (ms) | x phongfit float64 | fit / "
+             "render | first result (s) | steps | max rel. error | reached | peak MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['precision']} | {r['pixels']} | {1e3 * r['render_s']:.2f} | "
-                     f"{1e3 * r['fit_s']:.1f} | {r['fit_s'] / r['render_s']:.1f} | "
-                     f"{r['compile_s']:.1f} | {r['steps']} | {1e3 * r['scipy_s']:.0f} | "
-                     f"{r['scipy_s'] / r['fit_s']:.0f} | {r['max_rel_error']:.1e} |")
+        median = statistics.median(r["times"])
+        render = f"{median / r['render_s']:.1f}" if "render_s" in r else "-"
+        reached = ("-" if r["precision"] == "float32"
+                   else "yes" if r["error"] <= TARGET else "no")
+        lines.append(f"| {r['config']} | {r['precision']} | {1e3 * median:.1f} | "
+                     f"{1e3 * min(r['times']):.1f}-{1e3 * max(r['times']):.1f} | "
+                     f"{median / fit64:.1f} | {render} | {r['first_s']:.2f} | {r['steps']} | "
+                     f"{r['error']:.1e} | {reached} | {r['peak_mb']:.0f} |")
     publish("benchmark", lines)
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) > 1 and sys.argv[1] == "phongfit":
+        print(json.dumps(measure_phongfit(sys.argv[2])))
+    elif len(sys.argv) > 1 and sys.argv[1] == "scipy":
+        print(json.dumps(measure_scipy(sys.argv[2], sys.argv[3], json.loads(sys.argv[4]))))
+    else:
+        main()
