@@ -94,6 +94,9 @@ def measure_phongfit(precision: str) -> dict:
 
 
 def measure_scipy(jac: str, start: str, phongfit_start) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the data and geometry as phongfit's float64
     import numpy as np
 
     import phongfit as pf
