@@ -18,6 +18,7 @@ from ._mesh_capture import MESH_SHAPES as MESH_SHAPES
 from ._mesh_capture import shape_mesh as shape_mesh
 from ._mesh_capture import view_cameras as view_cameras
 from ._mesh_capture import write_mesh_capture as write_mesh_capture
+from ._raw import write_dng as write_dng
 from ._synth import LIGHT_PRESETS as LIGHT_PRESETS
 from ._synth import MATERIALS as MATERIALS
 from ._synth import SHAPES as SHAPES

@@ -98,9 +98,9 @@ def measure_scipy(jac: str, start: str, phongfit_start) -> dict:
 
     jax.config.update("jax_enable_x64", True)  # the data and geometry as phongfit's float64
     import numpy as np
+    from _baselines import NumpyProblem
 
     import phongfit as pf
-    from _baselines import NumpyProblem
     from phongfit._params import to_vector
 
     scene, truth, image, known = _problem(pf, np)

@@ -19,6 +19,7 @@ from ._geometry import ShadingGeometry as ShadingGeometry
 from ._geometry import shading_geometry as shading_geometry
 from ._identify import Identifiability as Identifiability
 from ._imageio import read_image as read_image
+from ._imageio import read_image_and_range as read_image_and_range
 from ._imageio import write_image as write_image
 from ._information import cramer_rao_bound as cramer_rao_bound
 from ._params import PhongParams as PhongParams

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InputError
-from ._imageio import FORMATS, atomic_folder, read_image_and_range, write_image
+from ._imageio import FORMATS, READ_FORMATS, atomic_folder, read_image_and_range, write_image
 from ._params import PhongParams
 from ._scene import (
     DirectionalLight,
@@ -361,7 +361,7 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     files = files or [f"image_{i:03d}.png" for i in range(len(images))]
     lights = lights or [None] * len(images)
     for name in files:
-        if Path(name).suffix.lower().lstrip(".") not in FORMATS:
+        if Path(name).suffix.lower().lstrip(".") not in (READ_FORMATS if copy else FORMATS):
             raise InputError(f"unsupported image format for {name!r}", field="files")
     light_json = [_light_json(light, _floats) for light in scene.lights]
     if scene.views:

@@ -1,6 +1,6 @@
 """Reading and writing observed images: PNG (8/16-bit, via imagecodecs' libpng at native
 speed, at full depth), TIFF (8/16-bit and float, via tifffile), EXR (float, via OpenEXR) and
-NPY."""
+NPY; camera RAW files are read (via rawpy, LibRaw), linear."""
 
 from __future__ import annotations
 
@@ -18,6 +18,28 @@ from ._errors import InputError
 from ._srgb import srgb_decode, srgb_encode
 
 FORMATS = ("png", "tif", "tiff", "exr", "npy")
+# Camera RAW files, read only: demosaiced by LibRaw, linear in the sensor's response.
+RAW_FORMATS = ("dng", "cr2", "cr3", "nef", "nrw", "arw", "raf", "orf", "rw2", "pef", "srw",
+               "3fr", "iiq", "rwl")
+READ_FORMATS = FORMATS + RAW_FORMATS
+RAW_EXTRA = "pip install 'phongfit[raw]'"
+
+
+def _read_camera_raw(path: Path):
+    """A RAW file, linear: LibRaw's demosaic (AHD) in the camera's own colour space, with
+    no white balance (unit multipliers), no brightening and no gamma, the camera's black
+    level subtracted and its white level scaled to 65535: a value is (raw - black) /
+    (white - black) of the sensor's range, and 1 is where it saturates."""
+    try:
+        import rawpy
+    except ImportError:
+        raise InputError(f"reading camera RAW files needs rawpy, which is not installed: "
+                         f"{RAW_EXTRA}", file=str(path)) from None
+    with rawpy.imread(str(path)) as raw:
+        rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16,
+                              use_camera_wb=False, use_auto_wb=False, user_wb=[1, 1, 1, 1],
+                              output_color=rawpy.ColorSpace.raw, user_flip=0)
+    return rgb, 65535
 
 
 def _read_png(path: Path):
@@ -48,12 +70,14 @@ def read_raw(path) -> tuple[np.ndarray, int | None]:
     float files)."""
     path = Path(path)
     suffix = path.suffix.lower().lstrip(".")
-    if suffix not in FORMATS:
+    if suffix not in READ_FORMATS:
         raise InputError(f"unsupported image format '.{suffix}' (expected one of "
-                         f"{', '.join('.' + f for f in FORMATS)})", file=str(path))
+                         f"{', '.join('.' + f for f in READ_FORMATS)})", file=str(path))
     if not path.is_file():
         raise InputError("the image file does not exist", file=str(path))
     try:
+        if suffix in RAW_FORMATS:
+            return _read_camera_raw(path)
         if suffix == "png":
             return _read_png(path)
         if suffix == "exr":
@@ -85,6 +109,11 @@ def read_image(path, encoding: str | None = None) -> np.ndarray:
 def read_image_and_range(path, encoding: str | None = None):
     """`(pixels, full_range)`: `read_image`'s linear pixels, and the file's full integer
     range (255 or 65535; None for a float file, whose values above 1 are data)."""
+    if Path(path).suffix.lower().lstrip(".") in RAW_FORMATS:
+        if encoding == "srgb":
+            raise InputError("a camera RAW file is linear: it cannot be sRGB-encoded",
+                             file=str(path), field="encoding")
+        encoding = "linear"
     raw, full_range = read_raw(path)
     if raw.ndim == 2:
         raw = raw[..., None]
