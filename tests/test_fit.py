@@ -68,26 +68,51 @@ def test_second_fit_of_the_same_shapes_does_not_compile_again():
     assert not [e for e in compiles if "compile" in e and "backend" in e], compiles
 
 
-def test_errors_are_within_four_standard_errors_and_calibrated():
+DRAWS = 60
+# Over DRAWS fits of P fitted parameters, the mean of the Mahalanobis distances
+# (e - t)^T C^-1 (e - t) / P is 1 with a standard deviation of sqrt(2 / (DRAWS P)), 0.046
+# here (P = 16); error bars off by 10% move it to 0.83 or 1.23. The bound sits between.
+CALIBRATION = 0.12
+
+
+def _mean_mahalanobis(errors, covariances) -> float:
+    return float(np.mean([e @ np.linalg.solve(c, e) for e, c in zip(errors, covariances)])
+                 / errors.shape[1])
+
+
+def test_error_bars_and_the_cramer_rao_bound_match_the_monte_carlo_spread():
+    """60 noisy fits: every estimate is within four of its standard errors; the reported
+    covariances, and the Cramér–Rao bound of the design, each give a mean Mahalanobis
+    distance of the errors within CALIBRATION of 1 — which error bars 10% too small or
+    too large would fail, as the same draws show."""
     sc = scene()
     params = truth()
+    sigma = 0.01
     clean = np.asarray(pf.render(params, sc))
     mask = np.asarray(sc.gbuffer.mask)[..., None]
     rng = np.random.default_rng(1)
-    estimates, errors = [], []
-    for _ in range(60):
-        noisy = clean + mask * rng.normal(0, 0.01, clean.shape)
-        result = pf.fit(sc, noisy, known=known_for(params))
+    known = known_for(params)
+    estimates, covariances = [], []
+    for _ in range(DRAWS):
+        noisy = clean + mask * rng.normal(0, sigma, clean.shape)
+        # saturation None: every masked value is used, as the bound assumes.
+        result = pf.fit(sc, noisy, known=known, saturation=None)
         assert result.ok
         estimates.append(np.asarray(pf._params.to_vector(result.params)))
-        errors.append(np.sqrt(np.diag(result.covariance)))
-    estimates, errors = np.array(estimates), np.array(errors)
-    fitted = errors[0] > 0
+        covariances.append(np.asarray(result.covariance))
+    fitted = np.diag(covariances[0]) > 0
+    assert fitted.sum() == 16
     true = np.asarray(pf._params.to_vector(params))
-    assert np.all(np.abs(estimates - true)[:, fitted] <= 4 * errors[:, fitted])
-    spread = estimates[:, fitted].std(axis=0, ddof=1)
-    reported = errors[:, fitted].mean(axis=0)
-    assert np.all(np.abs(reported / spread - 1) < 0.3), reported / spread
+    errors = (np.array(estimates) - true)[:, fitted]
+    reported = [c[np.ix_(fitted, fitted)] for c in covariances]
+    assert np.all(np.abs(errors) <= 4 * np.sqrt([np.diag(c) for c in reported]))
+    bound = pf.cramer_rao_bound(sc, params, sigma=sigma, known=known)[np.ix_(fitted,
+                                                                             fitted)]
+    assert abs(_mean_mahalanobis(errors, reported) - 1) < CALIBRATION
+    assert abs(_mean_mahalanobis(errors, [bound] * DRAWS) - 1) < CALIBRATION
+    for scale in (0.9, 1.1):  # error bars off by 10%: the test's power, on the same draws
+        off = [c * scale**2 for c in reported]
+        assert abs(_mean_mahalanobis(errors, off) - 1) > CALIBRATION
 
 
 def test_nothing_known_names_the_products_and_applies_gauges():

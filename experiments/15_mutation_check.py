@@ -1,0 +1,180 @@
+"""Mutation check: the share of small wrong changes to phongfit's core modules that the tests
+catch.
+
+A small in-repository mutator (mutmut and cosmic-ray rewrite the whole package and run the
+whole suite per mutant: hours here). For each module of `TARGETS`, every mutant is one change
+at one place of the module's syntax tree: an arithmetic operator swapped (+ and -, * and /,
+** to *), a comparison (< and <=, > and >=, == and !=), `and`/`or`, a numeric constant c
+changed to c + 1 (an exponent, a threshold, a weight), or a unary minus dropped. Docstrings
+and the module's imports are left alone. At most `PER_MODULE` mutants per module, spread
+evenly over the file.
+
+Each mutant is written into a clone of the repository (never the working tree), and the
+module's own tests (`TARGETS`, a few files of the default suite) run in a fresh process with
+the clone first on the path. A mutant is killed when they fail or run past `TIMEOUT`.
+Survivors are listed with the change; `REASONS` says, for those reviewed, why the tests
+cannot tell (an equivalent mutant) or that a test is missing.
+
+Writes experiments/results/15_mutation_check.md.
+Run: `python experiments/15_mutation_check.py` (about 20 minutes on 2 cores).
+"""
+
+import ast
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import publish  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGETS = {
+    "phongfit/_srgb.py": ["tests/test_dataset.py"],
+    "phongfit/_geometry.py": ["tests/test_render.py", "tests/test_shading.py"],
+    "phongfit/models/_phong.py": ["tests/test_render.py", "tests/test_shading.py",
+                                  "tests/test_models.py"],
+    "phongfit/_stats.py": ["tests/test_fit.py"],
+    "phongfit/_identify.py": [
+        "tests/test_fit.py",
+        "tests/test_protocol.py::test_gauged_null_directions_leave_nothing_undetermined_at_"
+        "float32_rounding",
+        "tests/test_protocol.py::test_identifiability_report_names_what_one_image_with_"
+        "nothing_known_leaves_open"],
+}
+PER_MODULE = 10
+TIMEOUT = 600  # s per mutant's tests
+REASONS: dict[tuple[str, int, str], str] = {}
+
+_SWAPS = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
+          ast.Pow: ast.Mult, ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE,
+          ast.GtE: ast.Gt, ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.And: ast.Or,
+          ast.Or: ast.And}
+
+
+def _docstrings(tree) -> set[int]:
+    """ids of the Constant nodes that are docstrings."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.FunctionDef | ast.ClassDef | ast.AsyncFunctionDef):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value,
+                                                                      ast.Constant):
+                out.add(id(body[0].value))
+    return out
+
+
+def mutation_sites(source: str) -> list[tuple[int, int, str]]:
+    """`(index, line, description)` of every mutable place, in the order `ast.walk` finds
+    them (the index picks the place again in `mutate`)."""
+    tree = ast.parse(source)
+    skip = _docstrings(tree)
+    sites = []
+    for index, node in enumerate(ast.walk(tree)):
+        change = _change(node, skip)
+        if change is not None:
+            sites.append((index, node.lineno, change))
+    return sites
+
+
+def _change(node, skip) -> str | None:
+    if isinstance(node, ast.BinOp | ast.BoolOp) and type(node.op) in _SWAPS:
+        return f"{type(node.op).__name__} -> {_SWAPS[type(node.op)].__name__}"
+    if isinstance(node, ast.Compare) and type(node.ops[0]) in _SWAPS:
+        return f"{type(node.ops[0]).__name__} -> {_SWAPS[type(node.ops[0])].__name__}"
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return "unary minus dropped"
+    if (isinstance(node, ast.Constant) and id(node) not in skip
+            and isinstance(node.value, int | float) and not isinstance(node.value, bool)):
+        return f"constant {node.value!r} -> {node.value + 1!r}"
+    return None
+
+
+def mutate(source: str, index: int) -> str:
+    """`source` with the place `index` of `mutation_sites` changed (in place in the tree: a
+    dropped unary minus becomes a unary plus)."""
+    tree = ast.parse(source)
+    node = next(node for i, node in enumerate(ast.walk(tree)) if i == index)
+    if isinstance(node, ast.BinOp | ast.BoolOp):
+        node.op = _SWAPS[type(node.op)]()
+    elif isinstance(node, ast.Compare):
+        node.ops = [_SWAPS[type(node.ops[0])](), *node.ops[1:]]
+    elif isinstance(node, ast.UnaryOp):
+        node.op = ast.UAdd()
+    else:
+        node.value = node.value + 1
+    return ast.unparse(tree)
+
+
+def _sample(sites, count):
+    if len(sites) <= count:
+        return sites
+    step = len(sites) / count
+    return [sites[int(i * step)] for i in range(count)]
+
+
+def _run_tests(clone: Path, tests) -> tuple[bool, float]:
+    env = {**os.environ, "PYTHONPATH": str(clone), "JAX_PLATFORMS": "cpu"}
+    start = time.perf_counter()
+    try:
+        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p",
+                               "no:cacheprovider", *tests], cwd=clone, env=env,
+                              capture_output=True, text=True, timeout=TIMEOUT)
+        passed = done.returncode == 0
+    except subprocess.TimeoutExpired:
+        passed = False
+    return passed, time.perf_counter() - start
+
+
+def main() -> None:
+    clone = Path(tempfile.mkdtemp(prefix="phongfit-mutants-"))
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    lines = ["# Mutation check: the share of small wrong changes the tests catch", "",
+             f"Up to {PER_MODULE} mutants per module, spread over the file; each runs the "
+             "module's tests (below) in a fresh process against a clone; killed = they "
+             "fail.", "",
+             "| module | tests | mutants | killed | share |", "|---|---|---|---|---|"]
+    survivors, total, killed_all = [], 0, 0
+    try:
+        passed, seconds = _run_tests(clone, sorted({t for ts in TARGETS.values() for t in ts}))
+        if not passed:
+            raise SystemExit("the unmutated tests fail: nothing to measure")
+        for module, tests in TARGETS.items():
+            path = clone / module
+            original = path.read_text()
+            sites = _sample(mutation_sites(original), PER_MODULE)
+            killed = 0
+            for index, line, change in sites:
+                path.write_text(mutate(original, index))
+                try:
+                    passed, seconds = _run_tests(clone, tests)
+                finally:
+                    path.write_text(original)
+                killed += not passed
+                if passed:
+                    survivors.append((module, line, change))
+                print(f"{module}:{line} {change}: {'survived' if passed else 'killed'} "
+                      f"({seconds:.0f} s)", flush=True)
+            total += len(sites)
+            killed_all += killed
+            lines.append(f"| {module} | {', '.join(tests)} | {len(sites)} | {killed} | "
+                         f"{killed / max(len(sites), 1):.0%} |")
+    finally:
+        shutil.rmtree(clone, ignore_errors=True)
+    lines += ["", f"In all: {killed_all} of {total} killed ({killed_all / max(total, 1):.0%}).",
+              "", "## Survivors", ""]
+    if not survivors:
+        lines.append("None.")
+    else:
+        lines += ["| module | line | change | why it survives |", "|---|---|---|---|"]
+        for module, line, change in survivors:
+            reason = REASONS.get((module, line, change), "not yet reviewed")
+            lines.append(f"| {module} | {line} | {change} | {reason} |")
+    publish("15_mutation_check", lines)
+
+
+if __name__ == "__main__":
+    main()
