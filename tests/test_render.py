@@ -58,6 +58,14 @@ def test_light_behind_the_surface_adds_nothing():
     np.testing.assert_allclose(behind, np.multiply(p.Ia, p.ra), rtol=1e-14)
 
 
+def test_a_light_exactly_at_the_horizon_adds_nothing():
+    """N.L = 0 exactly, and the viewer on the mirror direction (R = -L, R.V = 1): the
+    specular term is 0 where L.N <= 0, so only the ambient is left."""
+    p = params()
+    grazing = shade_one(p, [0, 0, 1], [-1, 0, 0], [pf.DirectionalLight([1, 0, 0])])
+    np.testing.assert_allclose(grazing, np.multiply(p.Ia, p.ra), rtol=1e-14)
+
+
 def test_rgb_products_per_channel():
     p = params(ra=[1.0, 0.0, 0.0], rd=[0.0, 1.0, 0.0], rs=[0.0, 0.0, 1.0], Ia=[0.2, 0.9, 0.9],
                IL=[[0.9, 0.3, 0.6]])
