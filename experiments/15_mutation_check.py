@@ -32,22 +32,42 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _results import publish  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
+_IDENTIFY_TESTS = [
+    "tests/test_protocol.py::test_gauged_null_directions_leave_nothing_undetermined_at_"
+    "float32_rounding",
+    "tests/test_protocol.py::test_identifiability_report_names_what_one_image_with_"
+    "nothing_known_leaves_open"]
 TARGETS = {
     "phongfit/_srgb.py": ["tests/test_dataset.py"],
-    "phongfit/_geometry.py": ["tests/test_render.py", "tests/test_shading.py"],
+    "phongfit/_geometry.py": ["tests/test_render.py", "tests/test_shading.py",
+                              "tests/test_fit.py"],
     "phongfit/models/_phong.py": ["tests/test_render.py", "tests/test_shading.py",
-                                  "tests/test_models.py"],
+                                  "tests/test_models.py", "tests/test_fit.py",
+                                  *_IDENTIFY_TESTS],
     "phongfit/_stats.py": ["tests/test_fit.py"],
-    "phongfit/_identify.py": [
-        "tests/test_fit.py",
-        "tests/test_protocol.py::test_gauged_null_directions_leave_nothing_undetermined_at_"
-        "float32_rounding",
-        "tests/test_protocol.py::test_identifiability_report_names_what_one_image_with_"
-        "nothing_known_leaves_open"],
+    "phongfit/_identify.py": ["tests/test_fit.py", *_IDENTIFY_TESTS],
 }
-PER_MODULE = 10
+PER_MODULE = 20
 TIMEOUT = 600  # s per mutant's tests
-REASONS: dict[tuple[str, int, str], str] = {}
+# Survivors reviewed by hand: (module, line, change) -> why the tests cannot tell.
+_EQUIVALENT = "equivalent: "
+REASONS: dict[tuple[str, int, str], str] = {
+    ("phongfit/_srgb.py", 9, "LtE -> Lt"):
+        _EQUIVALENT + "the two branches meet at 0.04045 (both give 0.0031308), and no 8- or "
+        "16-bit code is exactly 0.04045",
+    ("phongfit/_srgb.py", 15, "LtE -> Lt"):
+        _EQUIVALENT + "the two branches meet at 0.0031308 (both give 0.04045)",
+    ("phongfit/_geometry.py", 64, "constant 0 -> 1"):
+        _EQUIVALENT + "log_base is read only where spec_weight > 0 (the specular factor is "
+        "spec_weight * exp(h log_base), and the start's highlight ranking is gated the same)",
+    ("phongfit/_geometry.py", 87, "constant 0 -> 1"):
+        _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit",
+    ("phongfit/_identify.py", 112, "Gt -> GtE"):
+        _EQUIVALENT + "differs only for a singular value of exactly 0.5",
+    ("phongfit/_identify.py", 139, "Div -> Mult"):
+        _EQUIVALENT + "every gauge the models make has direction +1 or -1 at the entry it "
+        "fixes, so dividing by it and multiplying by it agree",
+}
 
 _SWAPS = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
           ast.Pow: ast.Mult, ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE,
