@@ -29,9 +29,12 @@ _COMPONENT = 0.01  # a weight of 1e-4 in a null direction: the cut `covariance` 
 _OUTSIDE_GAUGES = 0.5
 
 
+_EXACT_TOLERANCE = 1e-7
+
+
 def null_tolerance(dtype) -> float:
     """Singular values below this fraction of the largest count as zero, by precision."""
-    return 1e-7 if np.dtype(dtype) == np.float64 else 1e-3
+    return _EXACT_TOLERANCE if np.dtype(dtype) == np.float64 else 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +96,7 @@ def analyse(jtj, phi, free, *, names, candidates, lights_used, highlight_fields=
         basis, _ = np.linalg.qr(np.stack(gauge_vectors, axis=1))
         remaining = null - basis @ (basis.T @ null)
     undetermined, messages = _describe(remaining, names[free_index], lights_used,
-                                       highlight_fields)
+                                       highlight_fields, scaled, threshold / tol, tol)
     if not gauge:
         for vector in gauge_vectors:
             involved = [str(n) for n, v in zip(names[free_index], vector) if abs(v) > 1e-9]
@@ -105,29 +108,51 @@ def analyse(jtj, phi, free, *, names, candidates, lights_used, highlight_fields=
     return report, applied
 
 
-def _describe(null: np.ndarray, names: np.ndarray, lights_used, highlight_fields):
+def _describe(null: np.ndarray, names: np.ndarray, lights_used, highlight_fields, scaled,
+              largest: float, tol: float):
+    """Names and messages of the null directions `null`. A direction whose singular value
+    is above float64's tolerance (only possible where `tol`, float32's, is coarser) may be
+    determined by the data: float32 cannot tell, and the message says so instead of naming a
+    structural cause."""
     if null.size == 0:
         return [], []
     u, s, _ = np.linalg.svd(null, full_matrices=False)
     basis = u[:, s > _OUTSIDE_GAUGES]
-    weight = np.sqrt(np.sum(basis**2, axis=1))
-    involved = [str(n) for n, w in zip(names, weight) if w > _COMPONENT]
+    strength = np.sqrt(np.clip(np.einsum("ij,ik,kj->j", basis, scaled, basis), 0, None))
+    unresolved = strength > _EXACT_TOLERANCE * largest if tol > _EXACT_TOLERANCE else \
+        np.zeros(basis.shape[1], bool)
+    involved = _involved(basis, names)
     if not involved:
         return [], []
+    weak = _involved(basis[:, unresolved], names)
+    exact = _involved(basis[:, ~unresolved], names)
     messages = []
+    if weak:
+        worst = float(np.max(strength[unresolved]) / largest)
+        messages.append(f"float32 cannot tell whether the data determine {', '.join(weak)}: "
+                        f"they are pinned only along a direction {worst:.1e} of the best "
+                        f"determined one, below what float32 resolves ({tol:g}); fit in "
+                        "float64 to know")
+    if not exact:
+        return involved, messages
     unused = [k for k, used in enumerate(lights_used) if not used]
     if unused:
         messages.append(f"light(s) {unused} are on in no image: their IL cannot be "
                         "determined (make them known, or add an image with them on)")
     shape = " and ".join(highlight_fields)
-    if highlight_fields and any(n.split(".")[0] in highlight_fields for n in involved):
+    if highlight_fields and any(n.split(".")[0] in highlight_fields for n in exact):
         messages.append(f"{shape} are not determined: they show mostly in the highlight, "
                         f"and no pixel shows one (make {shape} known, or add a view or "
                         "light that shows one)")
-    if not messages:
-        messages.append("not determined by the data: " + ", ".join(involved)
+    if len(messages) == bool(weak):
+        messages.append("not determined by the data: " + ", ".join(exact)
                         + "; make one of them known")
     return involved, messages
+
+
+def _involved(basis: np.ndarray, names) -> list[str]:
+    weight = np.sqrt(np.sum(basis**2, axis=1))
+    return [str(n) for n, w in zip(names, weight) if w > _COMPONENT]
 
 
 def apply_gauges(phi: np.ndarray, applied) -> np.ndarray:

@@ -205,6 +205,32 @@ def test_gauged_null_directions_leave_nothing_undetermined_at_float32_rounding()
     assert report.undetermined == ("e",), report
 
 
+def test_a_weak_direction_below_float32_resolution_is_said_to_be_unresolved():
+    """A direction the data pin weakly (singular value 1e-5 of the largest: above float64's
+    tolerance, below float32's) is reported in float32 as one float32 cannot resolve, not
+    as a structural cause such as an unseen highlight (seen: a 128-image, 3-lights float32
+    fit named 'no pixel shows a highlight' for a colour channel's intensity scale, which
+    float64 determines). A parameter that shows in no pixel keeps its structural message."""
+    from phongfit._identify import analyse
+    rng = np.random.default_rng(0)
+    names = ["rd", "rs", "h", "e"]
+    rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    jtj = np.zeros((4, 4))  # e (the last) shows in no pixel
+    # Singular values 1, 0.5 and 1e-5: the last direction, weak, mixes rd, rs and h.
+    jtj[:3, :3] = rotation @ np.diag([1.0, 0.25, 1e-10]) @ rotation.T
+    phi, free = np.ones(4), np.ones(4, bool)
+    common = dict(names=names, candidates=[], lights_used=[True], highlight_fields=("rs", "h"),
+                  gauge=True)
+    report, _ = analyse(jtj, phi, free, tol=1e-3, **common)
+    text = " ".join(report.messages)
+    assert "float32 cannot tell" in text and "fit in float64" in text
+    assert "no pixel shows one" not in text
+    assert "not determined by the data: e" in text
+    report, _ = analyse(jtj, phi, free, tol=1e-7, **common)  # float64 resolves it
+    assert report.undetermined == ("e",)
+    assert "float32" not in " ".join(report.messages)
+
+
 def test_float32_fits_of_every_model_recover_the_truth(float32_fits):
     """In a fresh float32 process (`conftest.float32_fits`)."""
     rows = float32_fits["rows"]
