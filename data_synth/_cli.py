@@ -38,11 +38,15 @@ def register_synth(commands) -> None:
                        help="reflectance model the images are rendered with (default phong)")
     synth.add_argument("--shadows", action="store_true",
                        help="cast shadows (analytic shapes only)")
-    synth.add_argument("--layout", choices=["dataset", "diligent"], default="dataset",
+    synth.add_argument("--layout", choices=["dataset", "diligent", "mesh"], default="dataset",
                        help="dataset: phongfit's format; diligent: a DiLiGenT photometric-"
                             "stereo object folder (orthographic, one directional light per "
                             "image, 16-bit linear PNG, Normal_gt.mat; for `phongfit import "
-                            "diligent`; needs scipy) (default dataset)")
+                            "diligent`; needs scipy); mesh: a sphere mesh seen by --views "
+                            "pinhole cameras, with cameras.json and lights.json (for "
+                            "`phongfit import mesh`; needs trimesh) (default dataset)")
+    synth.add_argument("--views", type=int, default=2,
+                       help="cameras of a --layout mesh capture, on a ring (default 2)")
     synth.add_argument("--overwrite", action="store_true",
                        help="replace OUT if it exists")
     synth.add_argument("--out", required=True, help="dataset folder to write")
@@ -66,6 +70,8 @@ def run_synth(args) -> int:
     _check_ranges(args)
     if args.layout == "diligent":
         return _run_diligent(args)
+    if args.layout == "mesh":
+        return _run_mesh(args)
     path = write_dataset(args.out, args.shape, size=args.size, num_lights=args.lights,
                          noise=args.noise, seed=args.seed, material=args.material,
                          capture=args.capture, bits=args.bits, file_format=args.format,
@@ -91,6 +97,33 @@ def _run_diligent(args) -> int:
     path = write_diligent(args.out, args.shape, size=args.size, num_lights=args.lights,
                           noise=args.noise, seed=args.seed, material=args.material,
                           model=args.model, overwrite=args.overwrite)
+    print(f"wrote {path}")
+    return 0
+
+
+def _run_mesh(args) -> int:
+    from phongfit import InputError
+
+    from ._mesh_capture import write_mesh_capture
+
+    for option, value, default in (("--format", args.format, "png"), ("--bits", args.bits, 16),
+                                   ("--capture", args.capture, "single"),
+                                   ("--light-preset", args.light_preset, None),
+                                   ("--model", args.model, "phong"),
+                                   ("--noise", args.noise, 0.0)):
+        if value != default:
+            raise InputError("a mesh capture is noise-free Phong in linear float images, one "
+                             f"light on per image; leave {option} out", field=option)
+    if args.shape != "sphere":
+        raise InputError("a mesh capture is of the sphere", field="shape")
+    if args.views < 1:
+        raise InputError("expected at least 1 view", field="--views")
+    root = Path(args.out)
+    if root.exists() and any(root.iterdir()) and not args.overwrite:
+        raise InputError("the folder exists and is not empty (pass --overwrite)",
+                         file=str(root))
+    path = write_mesh_capture(root, size=args.size, views=args.views, seed=args.seed,
+                              material=MATERIALS[args.material] if args.material else None)
     print(f"wrote {path}")
     return 0
 

@@ -351,3 +351,16 @@ def test_a_multi_view_scene_is_fitted_from_its_dataset_not_bare(two_views):
     images = [capture.scene.lift(np.load(p), v) for p, v in zip(capture.files, capture.views)]
     with pytest.raises(pf.InputError, match="each belong to one view"):
         pf.fit(capture.scene, images, lights=list(capture.lights))
+
+
+def test_synth_writes_a_mesh_capture_that_imports_and_fits(tmp_path, capsys):
+    capture, out = tmp_path / "capture", tmp_path / "dataset"
+    assert main(["synth", "sphere", "--layout", "mesh", "--views", "3", "--size", "24",
+                 "--out", str(capture)]) == 0
+    assert main(["import", "mesh", str(capture / "mesh.obj"), "--cameras",
+                 str(capture / "cameras.json"), "--lights", str(capture / "lights.json"),
+                 "--out", str(out), "--quiet"]) == 0
+    assert len(json.loads((out / "scene.json").read_text())["views"]) == 3
+    assert main(["synth", "sphere", "--layout", "mesh", "--noise", "0.1", "--out",
+                 str(tmp_path / "noisy")]) == 2
+    assert "--noise" in capsys.readouterr().err
