@@ -27,6 +27,53 @@ def test_fresnel_and_shadow_end_points():
     assert _shadow(1.0) == pytest.approx(0.0, abs=1e-15)
 
 
+def _strauss_by_hand(c, s, m, Ia, IL, n, l, v):
+    """Strauss (1990), written out from the paper for one pixel and one light: independent
+    of phongfit's code, with his constants kf = 1.12, ks = 1.01, kj = 0.1 and the exponent
+    3 / (1 - s)."""
+    import math
+
+    def fresnel(x, k=1.12):
+        return (1 / (x - k) ** 2 - 1 / k**2) / (1 / (1 - k) ** 2 - 1 / k**2)
+
+    def shadow(x, k=1.01):
+        return (1 / (1 - k) ** 2 - 1 / (x - k) ** 2) / (1 / (1 - k) ** 2 - 1 / k**2)
+
+    n, l, v = (np.asarray(x, float) / np.linalg.norm(x) for x in (n, l, v))
+    n_dot_l, n_dot_v = float(n @ l), float(n @ v)
+    r = 2 * n_dot_l * n - l
+    rd = 1 - s**3
+    d = 1 - m * s
+    rn = 1 - rd
+    alpha = math.acos(min(max(n_dot_l, 0), 1)) / (math.pi / 2)
+    beta = math.acos(min(max(n_dot_v, 0), 1)) / (math.pi / 2)
+    j = fresnel(alpha) * shadow(alpha) * shadow(beta)
+    rj = min(1.0, rn + (rn + 0.1) * j)
+    spec_colour = 1 + m * (1 - fresnel(alpha)) * (np.asarray(c) - 1)
+    colour = Ia * rd * np.asarray(c)
+    if n_dot_l > 0:
+        colour = colour + IL * n_dot_l * d * rd * np.asarray(c)
+        if r @ v > 0:
+            colour = colour + IL * (r @ v) ** (3 / (1 - s)) * rj * spec_colour
+    return colour
+
+
+@pytest.mark.parametrize("s, m, light_deg, off_deg", [
+    (0.5, 0.0, 20, 0), (0.8, 0.9, 35, 4), (0.3, 0.5, 60, 10), (0.9, 1.0, 10, 2),
+    (0.6, 0.3, 100, 0)])  # the last: a light behind the surface
+def test_strauss_matches_the_paper_written_out_by_hand(s, m, light_deg, off_deg):
+    c = [0.9, 0.6, 0.2]
+    light = np.radians(light_deg)
+    view = np.radians(light_deg + off_deg)
+    l = [np.sin(light), 0, np.cos(light)]
+    v = [-np.sin(view), 0, np.cos(view)]
+    p = pf.StraussParams(c, s, m, 0.0, 0.2, [[0.8, 0.7, 0.6]])
+    sc = single_pixel_scene([0, 0, 1], v, [pf.DirectionalLight(l)])
+    out = np.asarray(pf.render(p, sc))[0, 0]
+    expected = _strauss_by_hand(c, s, m, 0.2, np.array([0.8, 0.7, 0.6]), [0, 0, 1], l, v)
+    np.testing.assert_allclose(out, expected, rtol=1e-12)
+
+
 def test_rough_dielectric_at_normal_incidence_is_lambertian():
     # s = m = t = 0: rd = 1, d = 1, rn = 0 and F(0) = 0, so rj = 0: ambient + diffuse only.
     p = pf.StraussParams([0.5, 0.4, 0.3], 0.0, 0.0, 0.0, 0.2, [[0.8, 0.8, 0.8]])
