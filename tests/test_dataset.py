@@ -110,11 +110,20 @@ def test_cli_render_reproduces_the_observed_files(dataset_dir, tmp_path):
     assert rendered.dtype == observed.dtype and np.abs(rendered - observed).max() <= 1
 
 
-def test_cli_check_reports_gauges(dataset_dir, capsys):
+def test_cli_check_reports_gauges(dataset_dir, tmp_path, capsys):
+    # With Ia and IL[0] known, nothing needs a gauge.
     assert main(["check", str(dataset_dir)]) == 0
-    assert "every parameter is determined" in capsys.readouterr().out
-    scene = json.loads((dataset_dir / "scene.json").read_text())
-    assert "known" in scene
+    out = capsys.readouterr().out
+    assert "every parameter is determined" in out and "gauge needed" not in out
+    # With nothing known: the Ia*ra and IL*(rd, rs) gauges, per channel.
+    bare = ds.write_dataset(tmp_path / "bare", "sphere", size=24, seed=1, known=())
+    assert main(["check", str(bare)]) == 0
+    out = capsys.readouterr().out
+    gauges = [line for line in out.splitlines() if line.startswith("gauge needed:")]
+    assert len(gauges) == 6
+    for channel in "rgb":
+        assert any(f"Ia.{channel} = 1" in line for line in gauges)
+        assert any(f"IL[0].{channel} = 1" in line for line in gauges)
 
 
 def _corrupt(src, tmp_path, edit):

@@ -55,16 +55,19 @@ def test_fully_clipped_highlight_is_flagged_not_silently_biased():
     known = {"Ia": (1.6 * np.asarray(params.Ia)).tolist(),
              "IL": [(1.6 * np.asarray(params.IL[0])).tolist(), None, None]}
     result = pf.fit(sc, observed, known=known)
+    # Flagged: the clipped pixels are left out, and the warnings say how many and why.
     assert result.pixels["saturated"] > 0
+    assert any(f"{result.pixels['saturated']} saturated pixel(s)" in w
+               for w in result.warnings), result.warnings
+    # Not biased: from what is left, rs and h are within four standard errors of the truth.
     value = np.asarray(to_vector(result.params))
     err = np.sqrt(np.diag(result.covariance))
-    flagged = " ".join(result.warnings)
     for i, name in ((6, "rs.r"), (9, "h")):
         true = np.asarray(to_vector(params))[i]
-        assert abs(value[i] - true) <= 4 * err[i] or name in flagged, (name, value[i], true)
+        assert abs(value[i] - true) <= 4 * err[i], (name, value[i], true, err[i])
 
 
-def test_non_convergence_is_a_result_and_exit_code_1(tmp_path):
+def test_non_convergence_is_a_result_not_an_error(tmp_path):
     sc, params = scene(), truth()
     result = pf.fit(sc, pf.render(params, sc), known=known_for(params), max_steps=1)
     assert not result.converged and not result.ok

@@ -27,7 +27,7 @@ def test_fresnel_and_shadow_end_points():
     assert _shadow(1.0) == pytest.approx(0.0, abs=1e-15)
 
 
-def _strauss_by_hand(c, s, m, Ia, IL, n, l, v):
+def _strauss_by_hand(c, s, m, Ia, IL, n, to_light, v):
     """Strauss (1990), written out from the paper for one pixel and one light: independent
     of phongfit's code, with his constants kf = 1.12, ks = 1.01, kj = 0.1 and the exponent
     3 / (1 - s)."""
@@ -39,9 +39,9 @@ def _strauss_by_hand(c, s, m, Ia, IL, n, l, v):
     def shadow(x, k=1.01):
         return (1 / (1 - k) ** 2 - 1 / (x - k) ** 2) / (1 / (1 - k) ** 2 - 1 / k**2)
 
-    n, l, v = (np.asarray(x, float) / np.linalg.norm(x) for x in (n, l, v))
-    n_dot_l, n_dot_v = float(n @ l), float(n @ v)
-    r = 2 * n_dot_l * n - l
+    n, to_light, v = (np.asarray(x, float) / np.linalg.norm(x) for x in (n, to_light, v))
+    n_dot_l, n_dot_v = float(n @ to_light), float(n @ v)
+    r = 2 * n_dot_l * n - to_light
     rd = 1 - s**3
     d = 1 - m * s
     rn = 1 - rd
@@ -65,12 +65,13 @@ def test_strauss_matches_the_paper_written_out_by_hand(s, m, light_deg, off_deg)
     c = [0.9, 0.6, 0.2]
     light = np.radians(light_deg)
     view = np.radians(light_deg + off_deg)
-    l = [np.sin(light), 0, np.cos(light)]
+    to_light = [np.sin(light), 0, np.cos(light)]
     v = [-np.sin(view), 0, np.cos(view)]
     p = pf.StraussParams(c, s, m, 0.0, 0.2, [[0.8, 0.7, 0.6]])
-    sc = single_pixel_scene([0, 0, 1], v, [pf.DirectionalLight(l)])
+    sc = single_pixel_scene([0, 0, 1], v, [pf.DirectionalLight(to_light)])
     out = np.asarray(pf.render(p, sc))[0, 0]
-    expected = _strauss_by_hand(c, s, m, 0.2, np.array([0.8, 0.7, 0.6]), [0, 0, 1], l, v)
+    expected = _strauss_by_hand(c, s, m, 0.2, np.array([0.8, 0.7, 0.6]), [0, 0, 1], to_light,
+                                v)
     np.testing.assert_allclose(out, expected, rtol=1e-12)
 
 
