@@ -83,8 +83,14 @@ def analyse(jtj, phi, free, *, names, candidates, lights_used, highlight_fields=
     free_index = np.flatnonzero(free)
     threshold = tol * max(singular[0], np.finfo(float).tiny)
     applied, sentences, gauge_vectors = [], [], []
+    scale = np.maximum(np.abs(phi[free]), _SCALE_FLOOR)
     for candidate in candidates:
-        vector = candidate.direction[free_index].astype(float)
+        # A gauge moves phi along its direction in log coordinates: the tangent phi *
+        # direction, in the scaled coordinates of `scaled` (which floor small entries, so
+        # that a fit drifted along a null direction to a tiny rd still finds it null).
+        vector = (candidate.direction * phi)[free_index] / scale
+        if not np.any(vector):
+            continue
         vector /= np.linalg.norm(vector)
         if np.sqrt(max(vector @ scaled @ vector, 0)) <= threshold:
             gauge_vectors.append(vector)

@@ -216,3 +216,31 @@ def test_result_json_round_trips():
     back = pf.PhongParams.from_dict(doc["params"])
     np.testing.assert_array_equal(np.asarray(pf._params.to_vector(back)),
                                   np.asarray(pf._params.to_vector(result.params)))
+
+
+def test_padded_pixel_lists_are_at_most_a_fifth_padding():
+    """Bucketed sizes (so that masks of similar size share a compiled fit): never shorter
+    than the list, never more than a fifth padding, and few distinct sizes."""
+    from phongfit._geometry import padded_size
+
+    sizes = {padded_size(count) for count in range(1, 5001)}
+    for count in range(1, 5001):
+        size = padded_size(count)
+        assert size >= count
+        assert count <= 64 and size == 64 or (size - count) / size <= 0.2, (count, size)
+    assert len(sizes) <= 40
+
+
+def test_a_matte_fit_with_no_intensity_known_still_gets_the_il_gauge():
+    """rs known to be 0 (a matte material; h then known too): only IL * rd shows, and the
+    IL-against-(rd, rs) gauge applies with rd the only one of the two that is free."""
+    sc = scene()
+    params = truth(rs=[0.0, 0.0, 0.0])
+    result = pf.fit(sc, pf.render(params, sc),
+                    known={"Ia": np.asarray(params.Ia).tolist(), "rs": [0.0, 0.0, 0.0],
+                           "h": float(params.h)})
+    report = result.identifiability
+    assert report.determined, report
+    assert sum("IL[0]" in g and "= 1" in g for g in report.gauges) == 3
+    np.testing.assert_allclose(np.asarray(result.params.rd),
+                               np.asarray(params.IL[0]) * np.asarray(params.rd), rtol=1e-6)
