@@ -16,7 +16,9 @@ Survivors are listed with the change; `REASONS` says, for those reviewed, why th
 cannot tell (an equivalent mutant) or that a test is missing.
 
 Writes experiments/results/15_mutation_check.md.
-Run: `python experiments/15_mutation_check.py` (about 20 minutes on 2 cores).
+Run: `python experiments/15_mutation_check.py` (about 20 minutes on 2 cores); after a review,
+`python experiments/15_mutation_check.py --annotate` fills the survivors' reasons from
+`REASONS` into that file without running again.
 """
 
 import ast
@@ -37,13 +39,14 @@ _IDENTIFY_TESTS = [
     "float32_rounding",
     "tests/test_protocol.py::test_identifiability_report_names_what_one_image_with_"
     "nothing_known_leaves_open"]
+_JACOBIAN_TESTS = ["tests/test_protocol.py::test_normal_equations_match_the_dense_jacobian"]
 TARGETS = {
     "phongfit/_srgb.py": ["tests/test_dataset.py"],
     "phongfit/_geometry.py": ["tests/test_render.py", "tests/test_shading.py",
-                              "tests/test_fit.py"],
+                              "tests/test_fit.py", *_JACOBIAN_TESTS],
     "phongfit/models/_phong.py": ["tests/test_render.py", "tests/test_shading.py",
                                   "tests/test_models.py", "tests/test_fit.py",
-                                  *_IDENTIFY_TESTS],
+                                  *_IDENTIFY_TESTS, *_JACOBIAN_TESTS],
     "phongfit/_stats.py": ["tests/test_fit.py"],
     "phongfit/_identify.py": ["tests/test_fit.py", *_IDENTIFY_TESTS],
 }
@@ -196,5 +199,22 @@ def main() -> None:
     publish("15_mutation_check", lines)
 
 
+def annotate() -> None:
+    """Fill the survivors' reasons of the written results from `REASONS` (a review after the
+    run; the measured rows are left as they are)."""
+    path = Path(__file__).parent / "results" / "15_mutation_check.md"
+    out = []
+    for line in path.read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("phongfit/") and cells[1].isdigit():
+            reason = REASONS.get((cells[0], int(cells[1]), cells[2]), cells[3])
+            line = f"| {cells[0]} | {cells[1]} | {cells[2]} | {reason} |"
+        out.append(line)
+    path.write_text("\n".join(out) + "\n")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--annotate"]:
+        annotate()
+    else:
+        main()
