@@ -70,6 +70,58 @@ REASONS: dict[tuple[str, int, str], str] = {
     ("phongfit/_identify.py", 139, "Div -> Mult"):
         _EQUIVALENT + "every gauge the models make has direction +1 or -1 at the entry it "
         "fixes, so dividing by it and multiplying by it agree",
+    # Reviewed after the run at 4966438 (its lines):
+    ("phongfit/_geometry.py", 60, "Gt -> GtE"):
+        _EQUIVALENT + "differs only where R.V is exactly 0, where exp(h log R.V) is 0 "
+        "either way",
+    ("phongfit/_geometry.py", 88, "constant 0 -> 1"):
+        _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit",
+    ("phongfit/_geometry.py", 73, "constant 0 -> 1"):
+        _EQUIVALENT + "above 64 pixels (the only case that reaches it) bit_length - 3 is at "
+        "least 4",
+    ("phongfit/_geometry.py", 73, "Sub -> Add"):
+        _EQUIVALENT + "count + 1 for count - 1 moves a bucket boundary at powers of two only; "
+        "the sizes stay within the tested bound (at most a fifth padding)",
+    ("phongfit/models/_phong.py", 74, "And -> Or"):
+        _EQUIVALENT + "analyse keeps only candidates that are null directions at the "
+        "solution, so offering more candidates changes nothing",
+    ("phongfit/_identify.py", 24, "constant 0.001 -> 1.001"):
+        "missing test: the tests' parameters lie within two orders of magnitude, where the "
+        "scaled and the (mostly) unscaled null spaces agree; a fit whose parameters differ "
+        "in scale by far more would tell",
+    ("phongfit/_identify.py", 37, "constant 0.001 -> 1.001"):
+        "not in this module's tests (a float32 tolerance of 1.001 makes every direction "
+        "null; the float32 fits of tests/test_protocol.py's shared fixture are outside the "
+        "list, and were not run against it)",
+    ("phongfit/_identify.py", 105, "Div -> Mult"):
+        "missing test: a direction below float64's cut by less than tol^2 would tell; the "
+        "weak-direction test (checked by hand) passes with it",
+    ("phongfit/_identify.py", 128, "Gt -> GtE"):
+        _EQUIVALENT + "differs only for a strength of exactly 1e-7 of the largest",
+    ("phongfit/_identify.py", 128, "Mult -> Div"):
+        "missing test: the weak-direction test's largest singular value is 1, where "
+        "multiplying and dividing by it agree (checked by hand)",
+    ("phongfit/_identify.py", 170, "Div -> Mult"):
+        _EQUIVALENT + "every gauge the models make has direction +1 or -1 at the entry it "
+        "fixes, so dividing by it and multiplying by it agree",
+    ("phongfit/_identify.py", 189, "unary minus dropped"):
+        _EQUIVALENT + "a name split once at its last dot has two parts: [1] is [-1]",
+    ("phongfit/_identify.py", 189, "constant 1 -> 2"):
+        _EQUIVALENT + "a parameter name has one dot, so splitting at most once or twice "
+        "agrees",
+    ("phongfit/_identify.py", 108, "Gt -> GtE"):
+        _EQUIVALENT + "differs only for a component of exactly 1e-9",
+    ("phongfit/_identify.py", 71, "constant 0 -> 1"):
+        "missing test: the cut relative to the second singular value instead of the first "
+        "is a little lower; no test has a direction between the two cuts",
+    ("phongfit/_identify.py", 108, "constant 1e-09 -> 1.000000001"):
+        "missing test: only the names in the --no-gauge message change (to none); the "
+        "parameters are still reported undetermined (checked by hand), and no test reads "
+        "that message's names",
+    ("phongfit/_identify.py", 149, "And -> Or"):
+        "not in this module's tests: test_a_weak_direction_below_float32_resolution_is_said_"
+        "to_be_unresolved (tests/test_protocol.py, added after the list was set) kills it, "
+        "checked by hand",
 }
 
 _SWAPS = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
