@@ -298,13 +298,15 @@ def shadow_visibility(mesh, position, normal, mask, lights, needed) -> np.ndarra
 @dataclasses.dataclass(frozen=True)
 class MeshCapture:
     """A mesh capture, read: the scene (multi-view where the cameras differ), and per image
-    its file, the lights on (None: all) and its view; the known values of the lights file."""
+    its file, the lights on (None: all), its view and whether its size was read from the
+    file (else its camera entry gave it); the known values of the lights file."""
 
     scene: Scene
     files: tuple[Path, ...]
     lights: tuple
     views: tuple[int, ...]
     known: dict | None
+    sized_from_file: tuple[bool, ...] = ()
 
 
 def mesh_capture(mesh_path, cameras, lights_path, *, image_dir=None,
@@ -337,11 +339,13 @@ def mesh_capture(mesh_path, cameras, lights_path, *, image_dir=None,
         image_dir = Path(image_dir) if image_dir is not None else cameras.parent
         entries, cameras_file = _json_cameras(cameras, image_dir), str(cameras)
     mesh = load_mesh(mesh_path)
-    views, keys, view_of, on, files = [], {}, [], [], []
+    views, keys, view_of, on, files, from_file = [], {}, [], [], [], []
     for path, entry, field, lights_on in entries:
+        declared = "shape" in entry or "width" in entry or "height" in entry
         camera = Pinhole(entry["K"], entry["R"], entry["t"], _image_shape(path, entry, field,
                                                                           cameras_file),
                          field=field, file=cameras_file)
+        from_file.append(not declared)
         if lights_on is not None and (not isinstance(lights_on, list) or not all(
                 isinstance(k, int) and not isinstance(k, bool) and 0 <= k < len(lights)
                 for k in lights_on)):
@@ -369,7 +373,8 @@ def mesh_capture(mesh_path, cameras, lights_path, *, image_dir=None,
     # One camera: a version-1 layout (one G-buffer), which every reader of the format reads.
     camera, gbuffer = pairs[0]
     scene = Scene.from_views(pairs, lights) if len(pairs) > 1 else Scene(camera, lights, gbuffer)
-    return MeshCapture(scene, tuple(files), tuple(on), tuple(view_of), known)
+    return MeshCapture(scene, tuple(files), tuple(on), tuple(view_of), known,
+                       tuple(from_file))
 
 
 def _image_shape(path: Path, entry: dict, field: str, file: str) -> tuple[int, int]:
@@ -394,7 +399,9 @@ def import_mesh(mesh_path, cameras, lights_path, out, *, image_dir=None,
     images' (default: their format's, sRGB for integer files)."""
     capture = mesh_capture(mesh_path, cameras, lights_path, image_dir=image_dir,
                            normals=normals, shadows=shadows)
-    for path, view in zip(capture.files, capture.views):
+    for path, view, read in zip(capture.files, capture.views, capture.sized_from_file):
+        if read:  # its size came from the file itself
+            continue
         if not path.is_file():
             raise InputError("the image file does not exist", file=str(path))
         shape = read_image_and_range(path, "linear")[0].shape[:2]
