@@ -85,7 +85,7 @@ class DistantCamera(eqx.Module):
 
 class ViewsCamera(eqx.Module):
     """The cameras of a multi-view scene, whose G-buffer stacks one G-buffer per view (see
-    `stack_views`): per pixel, the point its view's viewer is at (`anchor`), or, where
+    `Scene.from_views`): per pixel, the point its view's viewer is at (`anchor`), or, where
     `distant`, the unit vector toward a distant viewer."""
 
     anchor: Float[Array, "height width 3"]

@@ -2,14 +2,7 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
 from .._scene import Scene, light_attenuation, light_directions
-
-
-def _normalize(v):
-    length = jnp.linalg.norm(v, axis=-1, keepdims=True)
-    return v / jnp.where(length > 0, length, 1)
 
 
 def directions(scene: Scene, index):
