@@ -364,3 +364,15 @@ def test_synth_writes_a_mesh_capture_that_imports_and_fits(tmp_path, capsys):
     assert main(["synth", "sphere", "--layout", "mesh", "--noise", "0.1", "--out",
                  str(tmp_path / "noisy")]) == 2
     assert "--noise" in capsys.readouterr().err
+
+
+def test_a_multi_view_holdout_predicts_the_held_out_views_images(two_views, tmp_path):
+    out = tmp_path / "dataset"
+    pf.importers.import_mesh(two_views / "mesh.obj", two_views / "cameras.json",
+                             two_views / "lights.json", out)
+    truth = params_from_dict(json.loads((two_views / "truth.json").read_text()))
+    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    result = pf.fit(pf.load_dataset(out), known=known, holdout=2)
+    # Images 1 and 3 (one of each view) are held out and predicted at their own views.
+    assert result.holdout["images"] == ["view0_1.npy", "view1_1.npy"]
+    assert result.holdout["relative_rmse"] < 1e-6
