@@ -54,6 +54,9 @@ PER_MODULE = 20
 TIMEOUT = 600  # s per mutant's tests
 # Survivors reviewed by hand: (module, line, change) -> why the tests cannot tell.
 _EQUIVALENT = "equivalent: "
+_PADDING = _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit"
+_UNIT_GAUGE = (_EQUIVALENT + "every gauge the models make has direction +1 or -1 at "
+               "the entry it fixes, so dividing by it and multiplying by it agree")
 REASONS: dict[tuple[str, int, str], str] = {
     ("phongfit/_srgb.py", 9, "LtE -> Lt"):
         _EQUIVALENT + "the two branches meet at 0.04045 (both give 0.0031308), and no 8- or "
@@ -64,18 +67,17 @@ REASONS: dict[tuple[str, int, str], str] = {
         _EQUIVALENT + "log_base is read only where spec_weight > 0 (the specular factor is "
         "spec_weight * exp(h log_base), and the start's highlight ranking is gated the same)",
     ("phongfit/_geometry.py", 87, "constant 0 -> 1"):
-        _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit",
+        _PADDING,
     ("phongfit/_identify.py", 112, "Gt -> GtE"):
         _EQUIVALENT + "differs only for a singular value of exactly 0.5",
     ("phongfit/_identify.py", 139, "Div -> Mult"):
-        _EQUIVALENT + "every gauge the models make has direction +1 or -1 at the entry it "
-        "fixes, so dividing by it and multiplying by it agree",
+        _UNIT_GAUGE,
     # Reviewed after the run at 4966438 (its lines):
     ("phongfit/_geometry.py", 60, "Gt -> GtE"):
         _EQUIVALENT + "differs only where R.V is exactly 0, where exp(h log R.V) is 0 "
         "either way",
     ("phongfit/_geometry.py", 88, "constant 0 -> 1"):
-        _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit",
+        _PADDING,
     ("phongfit/_geometry.py", 73, "constant 0 -> 1"):
         _EQUIVALENT + "above 64 pixels (the only case that reaches it) bit_length - 3 is at "
         "least 4",
@@ -102,8 +104,7 @@ REASONS: dict[tuple[str, int, str], str] = {
         "missing test: the weak-direction test's largest singular value is 1, where "
         "multiplying and dividing by it agree (checked by hand)",
     ("phongfit/_identify.py", 170, "Div -> Mult"):
-        _EQUIVALENT + "every gauge the models make has direction +1 or -1 at the entry it "
-        "fixes, so dividing by it and multiplying by it agree",
+        _UNIT_GAUGE,
     ("phongfit/_identify.py", 189, "unary minus dropped"):
         _EQUIVALENT + "a name split once at its last dot has two parts: [1] is [-1]",
     ("phongfit/_identify.py", 189, "constant 1 -> 2"):
