@@ -138,7 +138,7 @@ def register_demo(commands) -> None:
 
 def run_demo(args) -> int:
     import phongfit
-    from phongfit._cli import _summary
+    from phongfit._cli._common import summary as _summary
 
     from ._write import write_dataset
 

@@ -110,7 +110,8 @@ def test_interrupted_fit_leaves_no_partial_result(tmp_path):
 BLOCKED_IN_XLA = """
 import signal, sys
 import jax
-from phongfit._cli import _Interrupts, _interruptible
+from phongfit._cli._common import Interrupts as _Interrupts
+from phongfit._cli._common import interruptible as _interruptible
 
 for sig in (signal.SIGINT, signal.SIGTERM):
     signal.signal(sig, _Interrupts.handle)
