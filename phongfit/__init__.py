@@ -9,6 +9,7 @@ from ._dataset import Dataset as Dataset
 from ._dataset import ImageEntry as ImageEntry
 from ._dataset import load_dataset as load_dataset
 from ._dataset import save_dataset as save_dataset
+from ._distributed import initialize_distributed as initialize_distributed
 from ._errors import InputError as InputError
 from ._evaluate import Evaluation as Evaluation
 from ._evaluate import evaluate as evaluate

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _distributed
 from ._errors import InputError
 from ._imageio import FORMATS, READ_FORMATS, atomic_folder, read_image_and_range, write_image
 from ._params import PhongParams
@@ -244,11 +245,13 @@ def load_dataset(path) -> Dataset:
     entries = _entries(data, file, len(lights))
     encodings = [_encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
                            file) for i, entry in enumerate(entries)]
-    # Decoding releases the GIL (libpng, zlib, OpenEXR): one thread per core.
+    decode = lambda pair: read_image_and_range(root / pair[0]["file"], pair[1])  # noqa: E731
+    # Decoding releases the GIL (libpng, zlib, OpenEXR): one thread per core. In a fit over
+    # several processes, each decodes its share and they exchange the pixels.
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        decoded = list(pool.map(lambda pair: read_image_and_range(root / pair[0]["file"],
-                                                                  pair[1]),
-                                zip(entries, encodings)))
+        pairs = list(zip(entries, encodings))
+        decoded = (_distributed.decode_shared(decode, pairs, pool.map)
+                   if _distributed.active() else list(pool.map(decode, pairs)))
     images = []
     for i, (entry, encoding, (pixels, full_range)) in enumerate(zip(entries, encodings,
                                                                     decoded)):

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._distributed import processes
 from ._errors import InputError
 from ._evaluate import evaluate
 from ._identify import null_tolerance
@@ -30,7 +31,7 @@ from ._report import (
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._scene import Scene
-from ._shard import device_count, shard_pixels
+from ._shard import device_count, put_like, shard_pixels, to_host
 from ._solve import Solved, default_tolerances, make_solver, solve_from
 from .models import ModelData, NormalEquations, get_model
 
@@ -77,7 +78,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       `phongfit.fit_textured`, which takes `gauge`, `saturation` and `max_steps` only).
 
     - `devices`: how many devices the pixels are split over (default: every visible one,
-      `jax.devices()`; the result records how many were used).
+      `jax.devices()`; the result records how many were used). After
+      `phongfit.initialize_distributed`, every device of every process.
     - `holdout`: with a `Dataset`, leave every `holdout`-th image out of the fit (images
       holdout-1, 2 holdout-1, ...) and report how well the fit predicts them
       (`FitResult.holdout`, `phongfit.evaluate`'s overall metrics and the files).
@@ -155,7 +157,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
         warnings=warnings,
         start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
-        IL_scale=_common_scale(spec, out.phi, data), devices=count)
+        IL_scale=_common_scale(spec, out.phi, data), devices=count,
+        processes=processes())
 
 
 def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
@@ -196,9 +199,8 @@ SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a
 
 def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...]:
     """A warning when the simpler model fits the same data much better."""
-    weight = np.broadcast_to(np.asarray(data.weight), data.observed.shape)
-    scale = float(np.sqrt(np.sum(weight * np.asarray(data.observed) ** 2)
-                          / max(weight.sum(), 1)))
+    weight = jnp.broadcast_to(data.weight, data.observed.shape)
+    scale = float(jnp.sqrt(jnp.sum(weight * data.observed**2) / jnp.maximum(weight.sum(), 1)))
     if not rmse > 1e-6 * scale:  # (nearly) exact: nothing fits better
         return ()
     fields = {*get_model(spec.simpler).fields(), "IL_scale"}
@@ -282,13 +284,14 @@ ROBUST_ROUNDS = 20
 def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scale, *,
               max_steps, callback):
     """Iteratively reweighted least squares from the plain least-squares solution."""
-    base = np.broadcast_to(np.asarray(data.weight), data.observed.shape) > 0
+    base = np.broadcast_to(to_host(data.weight), data.observed.shape) > 0
     weights = base.astype(float)
     for rounds in range(1, ROBUST_ROUNDS + 1):
-        residual = np.asarray(_residuals(model, solved.phi, data))
+        residual = to_host(_residuals(model, solved.phi, data))
         scale = loss_scale or robust_scale(residual[base])
         new = robust_weights(residual, loss, scale) * base
-        data = eqx.tree_at(lambda d: d.weight, data, jnp.asarray(new, data.observed.dtype))
+        data = eqx.tree_at(lambda d: d.weight, data,
+                           put_like(np.asarray(new, data.observed.dtype), data.observed))
         solved = _solve(model, data, start_data, optimiser, loose, max_steps, callback)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:

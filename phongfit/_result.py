@@ -38,6 +38,7 @@ class FitResult:
       "free"`), the fitted common RGB scale (each light's fitted IL over its given one;
       1 where a gauge fixed it); else None.
     - `devices`: how many devices the fit's pixels were split over.
+    - `processes`: how many processes took part (`phongfit.initialize_distributed`).
     - `holdout`: with `fit(..., holdout=K)`, the held-out images and the error predicting
       them (`rmse`, `relative_rmse`, `psnr`, `values`); else None.
     """
@@ -60,6 +61,7 @@ class FitResult:
     IL_scale: tuple[float, ...] | None = None
     holdout: dict | None = None
     devices: int = 1
+    processes: int = 1
 
     @property
     def ok(self) -> bool:
@@ -101,4 +103,4 @@ class FitResult:
                 **({} if self.IL_scale is None
                    else {"IL_scale": [json_float(v) for v in self.IL_scale]}),
                 **({} if self.holdout is None else {"holdout": self.holdout}),
-                "devices": self.devices}
+                "devices": self.devices, "processes": self.processes}

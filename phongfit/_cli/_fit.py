@@ -16,6 +16,8 @@ def run_fit(args) -> int:
     from .._errors import InputError
 
     paths = _dataset_paths(args.dataset)
+    if args.distributed:
+        return _fit_distributed(args, paths)
     if len(paths) == 1 and args.out_dir is None:
         return _fit_one(args, paths[0], Path(args.out or "result.json"))
     if args.out is not None:
@@ -25,6 +27,28 @@ def run_fit(args) -> int:
         raise InputError("--plot draws one fit; leave it out with several datasets",
                          field="--plot")
     return _fit_many(args, paths, Path(args.out_dir or "results"))
+
+
+def _fit_distributed(args, paths: list[str]) -> int:
+    """One fit over several processes: every process runs this; process 0 prints and writes
+    the result, the others only compute."""
+    import phongfit
+
+    from .._errors import InputError
+
+    for given, option in ((len(paths) > 1 or args.out_dir, "several datasets"),
+                          (args.plot, "--plot"), (args.texture, "--texture"),
+                          (args.devices is not None, "--devices")):
+        if given:
+            raise InputError(f"a distributed fit takes one dataset, on every device of every "
+                             f"process; leave out {option}", field="--distributed")
+    me, count = phongfit.initialize_distributed(args.coordinator, args.num_processes,
+                                                args.process_id,
+                                                timeout=args.distributed_timeout)
+    if me == 0 and not args.quiet:
+        print(f"distributed fit: {count} processes", file=sys.stderr, flush=True)
+    quiet = argparse.Namespace(**{**vars(args), "quiet": args.quiet or me != 0})
+    return _fit_one(quiet, paths[0], Path(args.out or "result.json"), write=me == 0)
 
 
 def _dataset_paths(patterns: list[str]) -> list[str]:
@@ -77,7 +101,7 @@ def _fit_many(args, paths: list[str], out_dir: Path) -> int:
     return max(code for _, code, _ in rows)
 
 
-def _fit_one(args, path: str, out: Path) -> int:
+def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
     import numpy as np
 
     import phongfit
@@ -118,6 +142,8 @@ def _fit_one(args, path: str, out: Path) -> int:
             print(f"model choice by {choice.criterion}: "
                   + ", ".join(f"{s['model']} {s['score']:.6g}" for s in choice.scores)
                   + f" -> {result.model}")
+    if not write:
+        return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
     with Interrupts.writing_outputs():
         if args.texture:
             albedo = out.with_name(out.stem + "_albedo.exr")
@@ -177,5 +203,18 @@ def register(commands) -> None:
     fit.add_argument("--devices", type=int, metavar="N",
                      help="split the pixels over N devices (default: every visible one; the "
                           "result records how many)")
+    distributed = fit.add_argument_group(
+        "across machines", "one fit over N processes (jax.distributed): start the same command "
+        "in each, with its own --process-id; process 0 writes the result. With --distributed "
+        "alone, the cluster's environment (SLURM, Open MPI) supplies the rest")
+    distributed.add_argument("--distributed", action="store_true",
+                             help="take part in a fit over several processes")
+    distributed.add_argument("--coordinator", metavar="HOST:PORT",
+                             help="the address of process 0, reachable from every process")
+    distributed.add_argument("--num-processes", type=int, metavar="N")
+    distributed.add_argument("--process-id", type=int, metavar="I", help="0 to N-1")
+    distributed.add_argument("--distributed-timeout", type=float, default=300.0, metavar="S",
+                             help="seconds to wait for every process at the start "
+                                  "(default 300)")
     fit.add_argument("--quiet", action="store_true")
     fit.set_defaults(run=run_fit)
