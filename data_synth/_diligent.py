@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 import phongfit
-from phongfit._imageio import atomic_folder
+from phongfit.io._imageio import atomic_folder
 
 from ._geometry import Orthographic
 from ._synth import MATERIALS, Sensor, make_params, make_scene, random_params, render_images

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 import phongfit
-from phongfit._imageio import atomic_folder
 from phongfit.importers import mesh_capture
+from phongfit.io._imageio import atomic_folder
 
 from ._geometry import Pinhole
 from ._synth import make_params

@@ -71,8 +71,9 @@ def main() -> None:
 
 def compiled_fits(scene, images):
     """The compiled textured and untextured fits of these images (as the API runs them)."""
-    from phongfit import _solve, _texture
-    from phongfit._observe import lights_per_image, phong_data
+    from phongfit import _solve
+    from phongfit.fitting import _texture
+    from phongfit.fitting._observe import lights_per_image, phong_data
 
     solver = _solve.make_solver("lm", *_solve.default_tolerances(np.float64))
     data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)

@@ -108,7 +108,7 @@ def main():
     import phongfit as pf
 
     scene = ds.make_scene("sphere", size=32, num_lights=1, seed=0).phongfit_scene()
-    axis = pf._plan.view_axis(scene)
+    axis = pf.planning._candidates.view_axis(scene)
     candidates = pf.hemisphere(60, axis=axis)
     lines = ["# Experiment 14: capture planning", "",
              f"commit {code}, {platform.machine()} {platform.system()} ({os.cpu_count()} "
@@ -137,7 +137,7 @@ def main():
               "| geometry | model | targets | draws | planned | ring 45° | random | "
               "ring / planned | random / planned |", "|---|---|---|---|---|---|---|---|---|"]
     for geometry, where in (("sphere", scene), ("flat sample", flat_sample(pf))):
-        where_axis = pf._plan.view_axis(where)
+        where_axis = pf.planning._candidates.view_axis(where)
         where_candidates = pf.hemisphere(60, axis=where_axis)
         ring = pf.ring(IMAGES, 45.0, axis=where_axis)
         for model, (params, target) in materials(pf).items():

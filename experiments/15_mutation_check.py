@@ -48,7 +48,7 @@ TARGETS = {
                                   "tests/test_models.py", "tests/test_fit.py",
                                   *_IDENTIFY_TESTS, *_JACOBIAN_TESTS],
     "phongfit/_stats.py": ["tests/test_fit.py"],
-    "phongfit/_identify.py": ["tests/test_fit.py", *_IDENTIFY_TESTS],
+    "phongfit/fitting/_identify.py": ["tests/test_fit.py", *_IDENTIFY_TESTS],
 }
 PER_MODULE = 20
 TIMEOUT = 600  # s per mutant's tests
@@ -68,9 +68,9 @@ REASONS: dict[tuple[str, int, str], str] = {
         "spec_weight * exp(h log_base), and the start's highlight ranking is gated the same)",
     ("phongfit/_geometry.py", 87, "constant 0 -> 1"):
         _PADDING,
-    ("phongfit/_identify.py", 112, "Gt -> GtE"):
+    ("phongfit/fitting/_identify.py", 112, "Gt -> GtE"):
         _EQUIVALENT + "differs only for a singular value of exactly 0.5",
-    ("phongfit/_identify.py", 139, "Div -> Mult"):
+    ("phongfit/fitting/_identify.py", 139, "Div -> Mult"):
         _UNIT_GAUGE,
     # Reviewed after the run at 4966438 (its lines):
     ("phongfit/_geometry.py", 60, "Gt -> GtE"):
@@ -87,39 +87,39 @@ REASONS: dict[tuple[str, int, str], str] = {
     ("phongfit/models/_phong.py", 74, "And -> Or"):
         _EQUIVALENT + "analyse keeps only candidates that are null directions at the "
         "solution, so offering more candidates changes nothing",
-    ("phongfit/_identify.py", 24, "constant 0.001 -> 1.001"):
+    ("phongfit/fitting/_identify.py", 24, "constant 0.001 -> 1.001"):
         "missing test: the tests' parameters lie within two orders of magnitude, where the "
         "scaled and the (mostly) unscaled null spaces agree; a fit whose parameters differ "
         "in scale by far more would tell",
-    ("phongfit/_identify.py", 37, "constant 0.001 -> 1.001"):
+    ("phongfit/fitting/_identify.py", 37, "constant 0.001 -> 1.001"):
         "not in this module's tests (a float32 tolerance of 1.001 makes every direction "
         "null; the float32 fits of tests/test_protocol.py's shared fixture are outside the "
         "list, and were not run against it)",
-    ("phongfit/_identify.py", 105, "Div -> Mult"):
+    ("phongfit/fitting/_identify.py", 105, "Div -> Mult"):
         "missing test: a direction below float64's cut by less than tol^2 would tell; the "
         "weak-direction test (checked by hand) passes with it",
-    ("phongfit/_identify.py", 128, "Gt -> GtE"):
+    ("phongfit/fitting/_identify.py", 128, "Gt -> GtE"):
         _EQUIVALENT + "differs only for a strength of exactly 1e-7 of the largest",
-    ("phongfit/_identify.py", 128, "Mult -> Div"):
+    ("phongfit/fitting/_identify.py", 128, "Mult -> Div"):
         "missing test: the weak-direction test's largest singular value is 1, where "
         "multiplying and dividing by it agree (checked by hand)",
-    ("phongfit/_identify.py", 170, "Div -> Mult"):
+    ("phongfit/fitting/_identify.py", 170, "Div -> Mult"):
         _UNIT_GAUGE,
-    ("phongfit/_identify.py", 189, "unary minus dropped"):
+    ("phongfit/fitting/_identify.py", 189, "unary minus dropped"):
         _EQUIVALENT + "a name split once at its last dot has two parts: [1] is [-1]",
-    ("phongfit/_identify.py", 189, "constant 1 -> 2"):
+    ("phongfit/fitting/_identify.py", 189, "constant 1 -> 2"):
         _EQUIVALENT + "a parameter name has one dot, so splitting at most once or twice "
         "agrees",
-    ("phongfit/_identify.py", 108, "Gt -> GtE"):
+    ("phongfit/fitting/_identify.py", 108, "Gt -> GtE"):
         _EQUIVALENT + "differs only for a component of exactly 1e-9",
-    ("phongfit/_identify.py", 71, "constant 0 -> 1"):
+    ("phongfit/fitting/_identify.py", 71, "constant 0 -> 1"):
         "missing test: the cut relative to the second singular value instead of the first "
         "is a little lower; no test has a direction between the two cuts",
-    ("phongfit/_identify.py", 108, "constant 1e-09 -> 1.000000001"):
+    ("phongfit/fitting/_identify.py", 108, "constant 1e-09 -> 1.000000001"):
         "missing test: only the names in the --no-gauge message change (to none); the "
         "parameters are still reported undetermined (checked by hand), and no test reads "
         "that message's names",
-    ("phongfit/_identify.py", 149, "And -> Or"):
+    ("phongfit/fitting/_identify.py", 149, "And -> Or"):
         "not in this module's tests: test_a_weak_direction_below_float32_resolution_is_said_"
         "to_be_unresolved (tests/test_protocol.py, added after the list was set) kills it, "
         "checked by hand",

@@ -264,7 +264,7 @@ def test_the_plot_of_a_textured_fit_draws_the_albedo(tmp_path):
     images = [np.asarray(pf.render(truth(), sc, lights=[k], albedo=albedo)) for k in range(3)]
     pf.save_dataset(tmp_path / "d", sc, images, lights=[[0], [1], [2]], files=[
         f"{k}.npy" for k in range(3)], known={"Ia": 0.3, "IL": [[0.7] * 3, None, None]})
-    from phongfit import _plot
+    from phongfit.io import _plot
 
     drawn = {}
     original = _plot.render

@@ -27,7 +27,7 @@ def test_sixteen_bit_png_is_read_at_full_depth(tmp_path):
     assert np.any(values % 257 != 0)
     with open(tmp_path / "f.png", "wb") as handle:
         png.Writer(5, 4, greyscale=False, bitdepth=16).write(handle, values.reshape(4, -1))
-    raw, full_range = pf._imageio.read_raw(tmp_path / "f.png")
+    raw, full_range = pf.io._imageio.read_raw(tmp_path / "f.png")
     assert full_range == 65535
     np.testing.assert_array_equal(raw, values)
     linear = pf.read_image(tmp_path / "f.png", "linear")
@@ -105,8 +105,8 @@ def test_cli_render_reproduces_the_observed_files(dataset_dir, tmp_path):
     params.write_text(json.dumps(pf.load_dataset(dataset_dir).truth.to_dict()))
     assert main(["render", str(dataset_dir), "--params", str(params), "--out",
                  str(tmp_path / "r"), "--quiet"]) == 0
-    observed = pf._imageio.read_raw(dataset_dir / "image_000.png")[0].astype(int)
-    rendered = pf._imageio.read_raw(tmp_path / "r" / "image_000.png")[0].astype(int)
+    observed = pf.io._imageio.read_raw(dataset_dir / "image_000.png")[0].astype(int)
+    rendered = pf.io._imageio.read_raw(tmp_path / "r" / "image_000.png")[0].astype(int)
     assert rendered.dtype == observed.dtype and np.abs(rendered - observed).max() <= 1
 
 
@@ -207,7 +207,7 @@ def test_cli_plot_writes_a_figure(dataset_dir, tmp_path):
     figure = tmp_path / "fit.png"
     assert main(["fit", str(dataset_dir), "--out", str(tmp_path / "r.json"), "--quiet",
                  "--plot", str(figure)]) == 0
-    raw, _ = pf._imageio.read_raw(figure)
+    raw, _ = pf.io._imageio.read_raw(figure)
     assert raw.shape[0] > 200 and raw.shape[1] > 200
     doc = json.loads((tmp_path / "r.json").read_text())
     assert len(doc["loss_history"]) >= doc["steps"]

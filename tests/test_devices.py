@@ -13,7 +13,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 from helpers import MODEL_CASES, scene
 import phongfit as pf
-from phongfit import _shard
+from phongfit.fitting import _shard
 
 assert len(jax.devices()) == 4
 sc = scene(size=16)
@@ -53,7 +53,7 @@ def test_more_devices_than_visible_is_refused():
     import pytest
 
     import phongfit as pf
-    from phongfit._shard import device_count
+    from phongfit.fitting._shard import device_count
 
     with pytest.raises(pf.InputError) as error:
         device_count(99)

@@ -44,7 +44,7 @@ def test_a_ggx_lobe_given_as_another_model_is_matched_exactly_and_a_phong_lobe_s
     """The least-squares match recovers GGX parameters from GGX's own images (so it fits the
     lobe, not something else); a Phong lobe, which GGX cannot make exactly, reports a
     non-zero error."""
-    from phongfit._export import as_ggx
+    from phongfit.io._export import as_ggx
 
     _, truth, _ = GGX_CASE
     matched, error = as_ggx(truth, "ggx", match=True)

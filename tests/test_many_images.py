@@ -124,7 +124,7 @@ def test_compiles_do_not_grow_from_8_to_64_images():
 def test_the_start_subsample_holds_at_most_eight_images_of_pixels():
     """One image keeps up to START_PIXELS rows (its brightest highlights among them); 96 images
     keep a twelfth as many, still with the brightest; few pixels are kept whole."""
-    from phongfit._observe import START_PIXELS, START_VALUES, start_rows
+    from phongfit.fitting._observe import START_PIXELS, START_VALUES, start_rows
 
     rng = np.random.default_rng(0)
     pixels = 50_000
@@ -146,7 +146,7 @@ def test_the_refine_limit_bounds_the_work_of_a_start_on_many_images():
     one at most REFINE_WORK pixel-image-steps, never under REFINE_STEPS."""
     from types import SimpleNamespace
 
-    from phongfit._fit import REFINE_STEPS, REFINE_WORK, refine_steps
+    from phongfit.fitting._fit import REFINE_STEPS, REFINE_WORK, refine_steps
 
     def limit(images, pixels, max_steps=1024):
         return refine_steps(SimpleNamespace(observed=np.zeros((images, pixels, 3))),

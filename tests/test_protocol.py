@@ -11,7 +11,7 @@ import pytest
 from helpers import MODEL_CASES, MODEL_LIGHTS, scene
 
 import phongfit as pf
-from phongfit import _observe
+from phongfit.fitting import _observe
 from phongfit.models import _normal
 from phongfit.models._normal import blockwise_normal_equations
 
@@ -183,7 +183,7 @@ def test_gauged_null_directions_leave_nothing_undetermined_at_float32_rounding()
     rounding (seen: a 96-image relative-intensity capture had every parameter reported
     undetermined in float32): what the gauges span, rotated by rounding, stays gauged; a
     direction genuinely outside them is still reported."""
-    from phongfit._identify import analyse
+    from phongfit.fitting._identify import analyse
     from phongfit.models import Gauge
     rng = np.random.default_rng(0)
     names = ["a", "b", "c", "d", "e"]
@@ -211,7 +211,7 @@ def test_a_weak_direction_below_float32_resolution_is_said_to_be_unresolved():
     as a structural cause such as an unseen highlight (seen: a 128-image, 3-lights float32
     fit named 'no pixel shows a highlight' for a colour channel's intensity scale, which
     float64 determines). A parameter that shows in no pixel keeps its structural message."""
-    from phongfit._identify import analyse
+    from phongfit.fitting._identify import analyse
     rng = np.random.default_rng(0)
     names = ["rd", "rs", "h", "e"]
     rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))

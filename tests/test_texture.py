@@ -48,8 +48,8 @@ def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
     import jax
     import jax.numpy as jnp
 
-    from phongfit import _texture
     from phongfit._params import from_vector, to_vector
+    from phongfit.fitting import _texture
 
     sc = scene(size=8)
     albedo = checkerboard(sc.gbuffer.shape)

@@ -13,8 +13,8 @@ from ._common import EXIT_NOT_DETERMINED, EXIT_OK, Interrupts, parse_known, read
 def run_render(args) -> int:
     import phongfit
 
-    from .._evaluate import light_intensities
-    from .._imageio import write_image
+    from ..fitting._evaluate import light_intensities
+    from ..io._imageio import write_image
 
     dataset = phongfit.load_dataset(args.dataset)
     params, model = read_params(Path(args.params), "parameter")
@@ -44,7 +44,7 @@ def run_render(args) -> int:
 
 
 def _source_bits(path: Path):
-    from .._imageio import read_raw
+    from ..io._imageio import read_raw
 
     _, full_range = read_raw(path)
     return {255: 8, 65535: 16}.get(full_range)
@@ -76,8 +76,8 @@ def run_check(args) -> int:
 
 def run_export(args) -> int:
 
-    from .._export import export_material
-    from .._imageio import atomic_write_text
+    from ..io._export import export_material
+    from ..io._imageio import atomic_write_text
 
     path = Path(args.result)
     params, model = read_params(path, "result")
@@ -98,7 +98,7 @@ def run_export(args) -> int:
 def run_evaluate(args) -> int:
     import phongfit
 
-    from .._imageio import atomic_write_text, write_image
+    from ..io._imageio import atomic_write_text, write_image
 
     dataset = phongfit.load_dataset(args.dataset)
     path = Path(args.params)

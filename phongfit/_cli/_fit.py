@@ -106,7 +106,7 @@ def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
 
     import phongfit
 
-    from .._imageio import atomic_write_text, write_image
+    from ..io._imageio import atomic_write_text, write_image
 
     dataset = phongfit.load_dataset(path)
     if not args.quiet:
@@ -163,7 +163,7 @@ def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
                   f"rmse {h['relative_rmse']:.4g}")
         print(f"result written to {out}")
     if args.plot:
-        from .._plot import fit_figure
+        from ..io._plot import fit_figure
 
         with Interrupts.writing_outputs():
             fit_figure(dataset, result, progress.losses, args.plot)

@@ -14,7 +14,7 @@ def _candidates(text: str, scene):
     import numpy as np
 
     from .._errors import InputError
-    from .._plan import hemisphere, ring, view_axis
+    from ..planning._candidates import hemisphere, ring, view_axis
 
     kind, _, rest = text.partition(":")
     parts = rest.split(":") if rest else []
@@ -58,8 +58,8 @@ def run_plan(args) -> int:
 
     import phongfit
 
-    from .._imageio import atomic_write_text
-    from .._plot import plan_figure
+    from ..io._imageio import atomic_write_text
+    from ..io._plot import plan_figure
 
     dataset = phongfit.load_dataset(args.dataset)
     candidates = _candidates(args.candidates, dataset.scene)
@@ -73,7 +73,7 @@ def run_plan(args) -> int:
         shown = ", ".join(f"{n} {row['stderr'][n]:.3g}" if row["stderr"][n] is not None
                           else f"{n} undetermined" for n in planned.target)
         print(f"image {i + 1}: candidate {c}: predicted stderr {shown}")
-    from .._dataset import scene_json
+    from ..io._save import scene_json
 
     camera, lights = scene_json(phongfit.Scene(dataset.scene.camera,
                                                [li for group in planned.lights for li in group],

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .._dataset import save_dataset
 from .._errors import InputError
-from .._imageio import read_image_and_range, read_raw
 from .._scene import DirectionalLight, DistantCamera, GBuffer, Scene
+from ..io._imageio import read_image_and_range, read_raw
+from ..io._save import save_dataset
 
 UNIT_TOLERANCE = 1e-2  # a light direction further than this from unit length is refused
 EXTRA = "pip install 'phongfit[diligent]'"

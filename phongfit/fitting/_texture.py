@@ -29,20 +29,20 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._custom_types import ChannelMajor, LightsOn, ParamVector
-from ._data import ModelData
-from ._errors import InputError
-from ._geometry import ShadingGeometry
+from .._custom_types import ChannelMajor, LightsOn, ParamVector
+from .._data import ModelData
+from .._errors import InputError
+from .._geometry import ShadingGeometry
+from .._params import H_INDEX, PhongParams, from_vector
+from .._solve import default_tolerances, make_solver, solve_from
+from .._start import start
+from ..models import get_model
+from ..models._base import relative_intensities
 from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._observe import as_images, lights_per_image, phong_data
-from ._params import H_INDEX, PhongParams, from_vector
 from ._report import covariance as covariance_of
 from ._report import left_out_notes, stderr_by_field
 from ._result import FitResult
-from ._solve import default_tolerances, make_solver, solve_from
-from ._start import start
-from .models import get_model
-from .models._base import relative_intensities
 
 RD = slice(3, 6)
 

@@ -6,9 +6,9 @@ import dataclasses
 
 import numpy as np
 
+from ..models import get_model
 from ._identify import Identifiability
 from ._report import json_float
-from .models import get_model
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Every process runs the same program. Each decodes its share of the images (image i goes to
 process i mod N) and the decoded pixels are all-gathered, so that every process holds the
 same dataset; the fit then splits its pixels over the devices of every process
-(`phongfit._shard`), and a step costs one all-reduce of the normal equations. Before JAX
+(`phongfit.fitting._shard`), and a step costs one all-reduce of the normal equations. Before JAX
 connects, the processes meet at the coordinator's address over plain TCP, so that a missing
 or misnumbered process is an `InputError` naming it, not an abort inside JAX."""
 
@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 import jax
 import numpy as np
 
-from ._errors import InputError
+from .._errors import InputError
 
 TIMEOUT = 300.0  # seconds the processes wait for one another at the start
 

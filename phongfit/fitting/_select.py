@@ -6,12 +6,12 @@ import dataclasses
 
 import numpy as np
 
+from .._known import merge_known
+from .._render import render
+from ..models import MODELS, get_model
 from ._fit import fit
-from ._known import merge_known
 from ._observe import saturation_levels
-from ._render import render
 from ._result import FitResult
-from .models import MODELS, get_model
 
 
 @dataclasses.dataclass(frozen=True)

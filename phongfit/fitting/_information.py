@@ -5,10 +5,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .._render import render
+from ..models import get_model, model_of
 from ._observe import as_images, lights_per_image, model_data
-from ._render import render
 from ._report import normal_matrix
-from .models import get_model, model_of
 
 
 def cramer_rao_bound(scene, params, *, sigma: float, lights=None, known=None, mask=None,

@@ -17,11 +17,11 @@ import functools
 
 import numpy as np
 
-from ._errors import InputError
-from ._fit import fit
-from ._render import render
-from ._scene import DirectionalLight, DistantCamera, GBuffer, Scene
-from .models import GGXParams, get_model
+from .._errors import InputError
+from .._render import render
+from .._scene import DirectionalLight, DistantCamera, GBuffer, Scene
+from ..fitting._fit import fit
+from ..models import GGXParams, get_model
 
 MATCH_SIZE = 48
 MATCH_LIGHTS = ((0.0, 0.0), (25.0, 0.0), (45.0, 90.0), (60.0, 200.0), (75.0, 300.0))

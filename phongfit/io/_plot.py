@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .._render import render
+from .._srgb import srgb_encode
 from ._imageio import _atomic_write
-from ._render import render
-from ._srgb import srgb_encode
 
 
 def fit_figure(dataset, result, losses, path) -> None:

@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._data import moving, spread_ties
+from .._data import moving, spread_ties
+from ..models import NormalEquations
 from ._identify import (
     Identifiability,
     analyse,
@@ -19,7 +20,6 @@ from ._identify import (
     null_tolerance,
     tied_gauges,
 )
-from .models import NormalEquations
 
 POOR = 0.5  # a standard error above this fraction of the value is "poorly determined"
 

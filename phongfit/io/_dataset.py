@@ -5,18 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from . import _distributed
-from ._errors import InputError
-from ._imageio import FORMATS, READ_FORMATS, atomic_folder, read_image_and_range, write_image
-from ._params import PhongParams
-from ._scene import (
+from .._errors import InputError
+from .._params import PhongParams
+from .._scene import (
     DirectionalLight,
     DistantCamera,
     EyeCamera,
@@ -25,7 +22,9 @@ from ._scene import (
     Scene,
     lights_on_vector,
 )
-from .models import MODELS, get_model, params_from_dict
+from ..fitting import _distributed
+from ..models import MODELS, get_model, params_from_dict
+from ._imageio import read_image_and_range
 
 SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "known", "format",
               "model", "saturation", "views"}
@@ -279,140 +278,8 @@ def load_dataset(path) -> Dataset:
     return Dataset(root, scene, tuple(images), known, truth, default_encoding)
 
 
-def _stored_as_integer(file: str, bits: int | None) -> bool:
-    """PNG is always integer; TIFF is integer when `bits` is given, else float."""
-    suffix = Path(file).suffix.lower()
-    return suffix == ".png" or (suffix in (".tif", ".tiff") and bits is not None)
-
-
 def _default_encoding(file: str) -> str:
     return "srgb" if Path(file).suffix.lower() == ".png" else "linear"
-
-
-def _floats(a) -> list[float]:
-    return [float(x) for x in np.asarray(a)]
-
-
-def scene_json(scene: Scene) -> tuple[dict, list]:
-    """The spec's `camera` and `lights` JSON of a single-view `Scene`."""
-    if scene.views:
-        raise InputError("a multi-view scene has one camera per view (view_cameras)",
-                         field="camera")
-    camera = ({"eye": _floats(scene.camera.eye)} if isinstance(scene.camera, EyeCamera)
-              else {"view_dir": _floats(scene.camera.view_dir)})
-    lights = [_light_json(light, _floats) for light in scene.lights]
-    return camera, lights
-
-
-def view_cameras(scene: Scene) -> list[dict]:
-    """The `camera` JSON of each view of a multi-view `Scene`."""
-    cameras = []
-    for row, _, _ in scene.views:
-        anchor = _floats(np.asarray(scene.camera.anchor)[row, 0])
-        distant = bool(np.asarray(scene.camera.distant)[row, 0])
-        cameras.append({"view_dir": anchor} if distant else {"eye": anchor})
-    return cameras
-
-
-def _gbuffer_arrays(scene: Scene, view: int) -> dict:
-    g = scene.gbuffer
-    arrays = {"position": np.asarray(g.position), "normal": np.asarray(g.normal),
-              "mask": np.asarray(g.mask)}
-    if g.visibility is not None:
-        arrays["visibility"] = np.asarray(g.visibility)
-    return {name: scene.crop(array, view) for name, array in arrays.items()}
-
-
-def _light_json(light, floats) -> dict:
-    if not isinstance(light, PointLight):
-        return {"type": "directional", "direction": floats(light.direction)}
-    out = {"type": "point", "position": floats(light.position)}
-    if light.falloff != "none":  # version-1 readers see no new key unless it is used
-        out["falloff"] = light.falloff
-    return out
-
-
-def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
-                 encoding: str = "srgb", bits: int | None = 16, known=None,
-                 truth=None, saturation: float | None = None, overwrite: bool = False,
-                 views=None, copy: bool = False) -> Path:
-    """Write a dataset folder: scene.json, gbuffer.npz (or one G-buffer per view), the
-    images and truth.json.
-
-    **Arguments:**
-
-    - `images`: linear `(H, W, 3)` arrays; `lights`: per image, the lights on (None: all).
-    - `files`: file names (default `image_000.png`, ...); the suffix picks the format.
-    - `encoding`, `bits`: how integer files are stored (see `write_image`). PNG files are
-      integer; TIFF files are integer when `bits` is given, else float32 linear.
-    - `known`, `truth`: known values and the true parameters (`PhongParams` or
-      `StraussParams`), if any.
-    - `saturation`: the linear level at which the images saturate, if they do below their
-      format's (float files hold HDR values: without it, every value is data).
-    - `views`: for a multi-view scene (`Scene.from_views`), the view of each image; the
-      images are then view-sized (or stacked-frame, and cropped to their view).
-    - `copy`: `images` are paths of image files, copied as they are (an importer's
-      capture, byte for byte); `encoding` None then leaves each file its format's default.
-
-    The folder is written beside its destination and renamed into place, so a reader never
-    sees half a dataset."""
-    root = Path(path)
-    if root.exists() and any(root.iterdir()) and not overwrite:
-        raise InputError("the folder exists and is not empty (pass overwrite=True)",
-                         file=str(root))
-    images = list(images)
-    files = files or [f"image_{i:03d}.png" for i in range(len(images))]
-    lights = lights or [None] * len(images)
-    for name in files:
-        if Path(name).suffix.lower().lstrip(".") not in (READ_FORMATS if copy else FORMATS):
-            raise InputError(f"unsupported image format for {name!r}", field="files")
-    light_json = [_light_json(light, _floats) for light in scene.lights]
-    if scene.views:
-        views = [0] * len(images) if views is None else [int(v) for v in views]
-        if len(views) != len(images) or not all(0 <= v < len(scene.views) for v in views):
-            raise InputError(f"expected one view index (0 to {len(scene.views) - 1}) per "
-                             f"image ({len(images)}), got {views}", field="views")
-        if not copy:
-            images = [image if np.shape(image)[:2] == scene.view_shape(v)
-                      else scene.crop(np.asarray(image), v) for image, v in zip(images, views)]
-        layout = {"views": [{"camera": camera, "gbuffer": f"view_{v:03d}.npz"}
-                            for v, camera in enumerate(view_cameras(scene))]}
-    else:
-        layout = {"camera": scene_json(scene)[0], "gbuffer": "gbuffer.npz"}
-    entries = []
-    for i, (name, on) in enumerate(zip(files, lights)):
-        entry = {"file": name}
-        if on is not None:
-            entry["lights"] = [int(k) for k in on]
-        if scene.views:
-            entry["view"] = views[i]
-        entries.append(entry)
-    doc = {"format": 1, **layout, "lights": light_json, "images": entries,
-           "encoding": encoding}
-    if known:
-        doc["known"] = known
-    if saturation is not None:
-        doc["saturation"] = float(saturation)
-    if saturation is not None or "IL_scale" in (known or {}) or scene.views or any(
-            "falloff" in light for light in light_json):
-        doc["format"] = 2  # it uses keys a version-1 reader would miss
-    with atomic_folder(root) as tmp:
-        for v in range(scene.num_views):
-            name = f"view_{v:03d}.npz" if scene.views else "gbuffer.npz"
-            np.savez_compressed(tmp / name, **_gbuffer_arrays(scene, v))
-        integer = [_stored_as_integer(name, bits) for name in files]
-        for name, image, is_int in zip(files, images, integer):
-            if copy:
-                shutil.copyfile(image, tmp / name)
-            else:
-                write_image(tmp / name, image, encoding=encoding if is_int else "linear",
-                            bits=bits if is_int else None)
-        if not any(integer) or encoding is None:
-            doc.pop("encoding")
-        (tmp / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
-        if truth is not None:
-            (tmp / "truth.json").write_text(json.dumps(truth.to_dict(), indent=2) + "\n")
-    return root
 
 
 def _check_known(known, num_lights: int, file: str) -> None:

@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._data import ModelData, light_slots
-from ._errors import InputError
-from ._geometry import padded_size, shading_geometry, take_pixels
-from ._render import lights_on_vector
-from .models._normal import CHUNK
+from .._data import ModelData, light_slots
+from .._errors import InputError
+from .._geometry import padded_size, shading_geometry, take_pixels
+from .._render import lights_on_vector
+from ..models._normal import CHUNK
 
 
 def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:

@@ -14,8 +14,8 @@ import imagecodecs
 import numpy as np
 import tifffile
 
-from ._errors import InputError
-from ._srgb import srgb_decode, srgb_encode
+from .._errors import InputError
+from .._srgb import srgb_decode, srgb_encode
 
 FORMATS = ("png", "tif", "tiff", "exr", "npy")
 # Camera RAW files, read only: demosaiced by LibRaw, linear in the sensor's response.

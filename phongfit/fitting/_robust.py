@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._errors import InputError
+from .._errors import InputError
 
 LOSSES = ("linear", "huber", "cauchy")
 _TUNING = {"huber": 1.345, "cauchy": 2.385}

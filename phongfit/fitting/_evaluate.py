@@ -16,12 +16,12 @@ import dataclasses
 
 import numpy as np
 
-from ._errors import InputError
-from ._known import _known_rgb, _light_entries
+from .._errors import InputError
+from .._known import _known_rgb, _light_entries
+from .._render import render
+from ..models import get_model, model_of
+from ..models._base import relative_intensities
 from ._observe import saturation_levels
-from ._render import render
-from .models import get_model, model_of
-from .models._base import relative_intensities
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,11 +8,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._data import moving
+from .._data import moving
+from .._known import merge_known
+from ..models import NormalEquations, get_model
 from ._identify import Identifiability, analyse, null_tolerance, tied_gauges
-from ._known import merge_known
 from ._observe import lights_per_image, model_data
-from .models import NormalEquations, get_model
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,11 +13,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import InputError
+from .._known import merge_known
+from .._scene import Scene
+from .._solve import Solved, default_tolerances, make_solver, solve_from
+from ..models import ModelData, NormalEquations, get_model
 from ._distributed import processes
-from ._errors import InputError
 from ._evaluate import evaluate
 from ._identify import null_tolerance
-from ._known import merge_known
 from ._observe import START_VALUES, as_images, lights_per_image, model_data
 from ._report import (
     at_bound,
@@ -30,10 +33,7 @@ from ._report import (
 )
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
-from ._scene import Scene
 from ._shard import device_count, put_like, shard_pixels, to_host
-from ._solve import Solved, default_tolerances, make_solver, solve_from
-from .models import ModelData, NormalEquations, get_model
 
 
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
@@ -66,8 +66,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       `Dataset`'s own levels (integer files saturate at their maximum code; float files,
       HDR, only at the scene's `saturation`, if it gives one), else 1.
     - `loss`: `"linear"` (least squares), or `"huber"` / `"cauchy"` for data with outliers
-      (iteratively reweighted; see `phongfit._robust`). `loss_scale` fixes the residual scale
-      (default: from the data, 1.4826 * MAD).
+      (iteratively reweighted; see `phongfit.fitting._robust`). `loss_scale` fixes the
+      residual scale (default: from the data, 1.4826 * MAD).
     - `max_steps`, `rtol`, `atol`: solver limits and tolerances (defaults by precision).
     - `callback`: called with the sum of squared residuals at each solver evaluation.
     - `compare`: for a model that names a simpler one (Strauss and GGX: Phong), fit that too

@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._data import ModelData
-from ._errors import InputError
+from .._data import ModelData
+from .._errors import InputError
 
 
 def device_count(devices: int | None) -> int:
@@ -92,7 +92,7 @@ def to_host(array) -> np.ndarray:
 
 
 def _pad_pixels(data: ModelData, count: int) -> ModelData:
-    """The pixel axis padded with zero terms at weight 0 (as `phongfit._observe` pads) to a
+    """The pixel axis padded with zero terms at weight 0 (as `phongfit.fitting._observe` pads) to a
     multiple of `count`."""
     pixels = data.observed.shape[1]
     extra = -pixels % count
