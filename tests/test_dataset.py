@@ -224,12 +224,15 @@ def test_cli_synth_writes_a_dataset_with_truth(tmp_path):
 
 def test_a_default_cli_fit_lands_in_the_persistent_compilation_cache(dataset_dir, tmp_path):
     """Without --plot the CLI records no loss history, so no host callback keeps the
-    compiled fit out of JAX's persistent cache; progress comes from a heartbeat thread."""
+    compiled fit out of JAX's persistent cache; progress comes from a heartbeat thread. The
+    traced solve is stored beside it (`phongfit.fitting._stored`), and XLA's program of it,
+    `jit_call` of the stored export, is cached."""
     cache = tmp_path / "cache"
     env = {**os.environ, "PHONGFIT_CACHE": str(cache)}
     proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
                            "--out", str(tmp_path / "r.json")], capture_output=True, text=True,
                           timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr
-    assert any(p.name.startswith("jit__solve") for p in cache.iterdir()), sorted(
+    assert len(list((cache / "phongfit-solves").glob("*.jaxexport"))) == 1
+    assert any(p.name.startswith("jit_call-") for p in cache.iterdir()), sorted(
         p.name for p in cache.iterdir())

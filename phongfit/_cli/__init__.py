@@ -37,13 +37,15 @@ def main(argv=None) -> int:
     if not getattr(args, "run", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    setup_jax(args.float32)
+    solves = setup_jax(args.float32)
     from .._errors import InputError
+    from ..fitting._stored import stored_solves
 
     previous = {sig: signal.signal(sig, Interrupts.handle)
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return interruptible(args.run, args)
+        with stored_solves(solves):
+            return interruptible(args.run, args)
     except InputError as error:
         print(f"phongfit: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -12,12 +12,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from .._errors import InputError
 from .._known import merge_known
 from .._scene import Scene
 from .._solve import Solved, default_tolerances, make_solver, solve_from
 from ..models import ModelData, NormalEquations, get_model
+from . import _stored
 from ._distributed import processes
 from ._evaluate import evaluate
 from ._identify import null_tolerance
@@ -131,7 +133,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     rtol, atol = rtol or default_rtol, atol or default_atol
     optimiser = make_solver(solver, rtol, atol)
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
-    solved = _solve(spec, data, start_data, optimiser, loose, max_steps, callback)
+    solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
+                                   callback), SOLVED)
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
@@ -246,6 +249,10 @@ def refine_steps(start_data: ModelData, max_steps: int) -> int:
     return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values, 1)))
 
 
+# The structure of what `_solve` returns, for a solve read from the disk store.
+SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 3)
+
+
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
@@ -292,7 +299,8 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
         new = robust_weights(residual, loss, scale) * base
         data = eqx.tree_at(lambda d: d.weight, data,
                            put_like(np.asarray(new, data.observed.dtype), data.observed))
-        solved = _solve(model, data, start_data, optimiser, loose, max_steps, callback)
+        solved = _stored.call(_solve, (model, data, start_data, optimiser, loose, max_steps,
+                                       callback), SOLVED)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:
             break

@@ -1,0 +1,96 @@
+"""Stored solves (`phongfit.fitting._stored`): a solve exported to disk is read back by a
+later process (here: this one with its memory of loaded solves cleared) without tracing or
+exporting again, and gives the same fit; anything that cannot be keyed exactly, and a damaged
+file, take the ordinary path."""
+
+import functools
+
+import jax
+import numpy as np
+import pytest
+from helpers import scene
+
+import phongfit as pf
+from phongfit.fitting import _stored
+
+
+@pytest.fixture
+def problem():
+    sc = scene(size=16)
+    truth = pf.PhongParams(ra=0.1, rd=0.6, rs=0.3, h=20.0, Ia=1.0, IL=[0.8, 0.6, 0.4])
+    images = np.asarray(pf.render(truth, sc))
+    return sc, images, {"Ia": 1.0, "IL": [0.8, None, None]}
+
+
+def _vector(result):
+    return np.asarray(pf.get_model(result.model).to_vector(result.params))
+
+
+def _fit_it(problem, **options):
+    sc, images, known = problem
+    return pf.fit(sc, images, known=known, compare=False, **options)
+
+
+def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, monkeypatch):
+    plain = _fit_it(problem)
+    with _stored.stored_solves(tmp_path):
+        first = _fit_it(problem)
+    files = list(tmp_path.glob("*.jaxexport"))
+    assert len(files) == 1
+    _stored._loaded.clear()  # as a new process would start
+
+    def no_export(*args):
+        raise AssertionError("the stored solve was exported again")
+
+    monkeypatch.setattr(_stored, "_store", no_export)
+    with _stored.stored_solves(tmp_path):
+        second = _fit_it(problem)
+    np.testing.assert_array_equal(_vector(first), _vector(second))
+    np.testing.assert_array_equal(_vector(plain), _vector(second))
+    assert second.steps == plain.steps and second.converged
+
+
+def test_new_static_options_are_a_new_key(problem, tmp_path):
+    with _stored.stored_solves(tmp_path):
+        _fit_it(problem)
+        _fit_it(problem, max_steps=512)
+        _fit_it(problem, max_steps=512)
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 2
+
+
+def test_a_damaged_file_is_built_again(problem, tmp_path):
+    with _stored.stored_solves(tmp_path):
+        expected = _vector(_fit_it(problem))
+    (path,) = tmp_path.glob("*.jaxexport")
+    path.write_bytes(b"not an export")
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path):
+        again = _vector(_fit_it(problem))
+    np.testing.assert_array_equal(expected, again)
+    jax.export.deserialize(bytearray(path.read_bytes()))  # a good file took its place
+
+
+def test_a_progress_callback_takes_the_ordinary_path(problem, tmp_path):
+    losses = []
+    with _stored.stored_solves(tmp_path):
+        _fit_it(problem, callback=losses.append)
+    assert losses and not list(tmp_path.glob("*.jaxexport"))
+
+
+def _module_function(x):
+    return x
+
+
+def test_only_exactly_named_static_values_are_keyed():
+    local = lambda x: x  # noqa: E731
+    offset = 1.0
+
+    def closure(x):
+        return x + offset
+
+    assert _stored._name(_module_function) == f"{__name__}._module_function"
+    assert _stored._name(np.sum) is not None and _stored._name(3.5) == "3.5"
+    assert _stored._name(np.dtype("float32")) == "dtype(<f4)"
+    assert _stored._name(functools.partial(_module_function, 2)) is not None
+    for unnamed in (local, closure, functools.partial(local, 1), object()):
+        assert _stored._name(unnamed) is None
