@@ -11,6 +11,8 @@ import numpy as np
 
 from ._custom_types import LightsOn, Observed, ParamVector, Weight
 
+CHUNK = 16384  # pixels per block when a pass over the pixels is made block by block
+
 
 class ModelData(eqx.Module):
     """Everything a fit reads, with the known/free pattern of the parameters.
@@ -50,6 +52,40 @@ class ModelData(eqx.Module):
     def geometry(self):
         """The terms, by the name the Phong family's code gives them."""
         return self.terms
+
+
+def block_count(size: int, chunk: int | None = None) -> int:
+    """How many blocks of at most `chunk` (default `CHUNK`) a list of `size` pixels is cut
+    into: the fewest that divide it evenly."""
+    count = max(-(-size // (chunk or CHUNK)), 1)
+    while size % count:
+        count += 1
+    return count
+
+
+def sum_blocks(fn, size: int, *operands, chunk: int | None = None):
+    """The sum over the blocks of a list of `size` pixels (at most `chunk`, default `CHUNK`,
+    each: `block_count`) of `fn(*blocks)`, a pytree of arrays, so that a pass over the pixels
+    holds one block's intermediates. Each operand is `(pytree, axis)`, its leaves' pixel
+    axis; each block is cut from them in place (`dynamic_slice`, no copy of the data), and a
+    leaf whose axis is not `size` long is passed whole. The blocks' results are summed as one
+    reduction (`jnp.sum` over the stacked blocks), not one after another, so that rounding
+    does not grow with the number of blocks."""
+    count = block_count(size, chunk)
+    if count == 1:
+        return fn(*(tree for tree, _ in operands))
+    width = size // count
+
+    def cut(start, tree, axis):
+        return jax.tree_util.tree_map(
+            lambda a: jax.lax.dynamic_slice_in_dim(a, start, width, axis)
+            if a.shape[axis] == size else a, tree)
+
+    def block(i):
+        return fn(*(cut(i * width, tree, axis) for tree, axis in operands))
+
+    stacked = jax.lax.map(block, jnp.arange(count))
+    return jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stacked)
 
 
 def _tied(data: ModelData):

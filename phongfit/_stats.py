@@ -19,11 +19,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._data import ModelData
+from ._data import CHUNK, ModelData, sum_blocks
 from ._geometry import ShadingGeometry
 from ._params import H_INDEX
 
 MATERIAL = 13  # ra, rd, rs, h, Ia: the entries before the first IL
+# Pixel-images per block of the pass over the pixels: a block's features (1 + 3L columns per
+# image) stay a few MB, and one 256x256 image is one block.
+BLOCK_VALUES = 4 * CHUNK
 
 
 def features(geometry: ShadingGeometry, h) -> jax.Array:
@@ -91,16 +94,24 @@ def model(phi, data: ModelData) -> jax.Array:
 
 def normal_equations(phi, data: ModelData):
     """`(J^T J, J^T r, r^T W r)` of the weighted residual `model - observed`, with J taken
-    with respect to every physical parameter."""
-    u = local_features(features(data.geometry, phi[H_INDEX]), data)
+    with respect to every physical parameter. The pass over the pixels is made a block of
+    pixels at a time (`sum_blocks`, `BLOCK_VALUES` pixel-images), so that its memory is one
+    block's features, not every pixel's."""
     index = local_index(data)
     q = phi[index]
     coef = jax.vmap(_coefficients)(q, data.slot_weight)
-    residual = jnp.einsum("ipa,ica->ipc", u, coef) - data.observed
-    weighted = data.weight * residual
-    ssr = jnp.sum(weighted * residual)
-    gram = channel_grams(data.weight, u)
-    by_u = jnp.einsum("ipc,ipa->ica", weighted, u)
+
+    def block(geometry, observed, weight):
+        u = local_features(features(geometry, phi[H_INDEX]), data)
+        residual = jnp.einsum("ipa,ica->ipc", u, coef) - observed
+        weighted = weight * residual
+        return (channel_grams(weight, u), jnp.einsum("ipc,ipa->ica", weighted, u),
+                jnp.sum(weighted * residual))
+
+    images = index.shape[0]
+    gram, by_u, ssr = sum_blocks(block, data.observed.shape[1], (data.geometry, 0),
+                                 (data.observed, 1), (data.weight, 1),
+                                 chunk=max(BLOCK_VALUES // images, 64))
     jac = jax.vmap(_jacobian)(q, data.slot_weight)
     local_jtj = jnp.einsum("icaj,icab,icbk->ijk", jac, gram, jac)
     local_jtr = jnp.einsum("icaj,ica->ij", jac, by_u)

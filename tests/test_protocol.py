@@ -11,8 +11,8 @@ import pytest
 from helpers import MODEL_CASES, MODEL_LIGHTS, scene
 
 import phongfit as pf
+from phongfit import _data, _stats
 from phongfit.fitting import _observe
-from phongfit.models import _normal
 from phongfit.models._normal import blockwise_normal_equations
 
 IDS = [case[0] for case in MODEL_CASES]
@@ -71,10 +71,11 @@ def test_gradients_match_finite_differences(case):
 @pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
 def test_normal_equations_match_the_dense_jacobian(case, monkeypatch):
     """The model's own path (the Phong family's sufficient statistics) and the default
-    forward-mode blocks (forced small here, so that several are summed) against
+    forward-mode blocks (both forced small here, so that several are summed) against
     `jax.jacfwd` of the whole weighted residual, away from the solution."""
-    monkeypatch.setattr(_normal, "CHUNK", 128)
+    monkeypatch.setattr(_data, "CHUNK", 128)
     monkeypatch.setattr(_observe, "CHUNK", 128)
+    monkeypatch.setattr(_stats, "BLOCK_VALUES", 128)
     name, params, known = case
     spec = pf.get_model(name)
     sc = scene(size=24)

@@ -9,11 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData, light_slots
+from .._data import CHUNK, ModelData, block_count, light_slots
 from .._errors import InputError
 from .._geometry import padded_size, shading_geometry, take_pixels
 from .._render import lights_on_vector
-from ..models._normal import CHUNK
 
 
 def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:
@@ -181,7 +180,15 @@ def pixel_count(count: int) -> int:
 
 @eqx.filter_jit
 def _terms(model, scene, take, valid):
-    return model.terms(scene, take, valid)
+    """The model's terms at pixels `take`, a block of `CHUNK` pixels at a time (`lax.map`), so
+    that the intermediates (light vectors, reflections, per light) are one block's."""
+    size = take.shape[0]
+    count = block_count(size)
+    if count == 1:
+        return model.terms(scene, take, valid)
+    blocks = jax.lax.map(lambda pair: model.terms(scene, *pair),
+                         (take.reshape(count, -1), valid.reshape(count, -1)))
+    return jax.tree_util.tree_map(lambda a: a.reshape(size, *a.shape[2:]), blocks)
 
 
 @eqx.filter_jit

@@ -17,9 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData, fold_ties
-
-CHUNK = 16384  # pixels per block when forming J^T J
+from .._data import ModelData, fold_ties, sum_blocks
 
 
 def local_index(model, data: ModelData):
@@ -71,16 +69,14 @@ def blockwise_normal_equations(model, phi, data: ModelData):
     seeds = jnp.asarray(seeds, phi.dtype)
     groups = jnp.asarray(groups)
     free = jnp.asarray(np.asarray(data.free))
-    terms, observed, weight = _blocks(data)
-    per_image = (index, data.slots, data.slot_weight, jnp.moveaxis(observed, 1, 0),
-                 jnp.moveaxis(weight, 1, 0))
+    per_image = (index, data.slots, data.slot_weight, data.observed, data.weight)
+    size = data.observed.shape[1]
 
     def image(totals, inputs):
         where, slots, on, observed, weight = inputs
         tangents = seeds * free[where][None, :].astype(phi.dtype)  # known entries: none
 
-        def block(sums, chunk):
-            local_terms, observed, weight = chunk
+        def block(local_terms, observed, weight):
             local_terms = model.light_terms(local_terms, slots)
 
             def shade(v):
@@ -90,17 +86,16 @@ def blockwise_normal_equations(model, phi, data: ModelData):
             root = jnp.sqrt(weight)
             jac = jax.vmap(linear)(tangents) * root  # (groups, pixels, 3)
             residual = (value - observed) * root
-            jtj, jtr, ssr = sums
+            jtj = jnp.zeros((local, local), phi.dtype)
+            jtr = jnp.zeros(local, phi.dtype)
             for c in range(3):  # channel c: the entries groups[:, c]
                 j = jac[:, :, c]
                 rows = groups[:, c]
                 jtj = jtj.at[rows[:, None], rows[None, :]].add(j @ j.T)
                 jtr = jtr.at[rows].add(j @ residual[:, c])
-            return (jtj, jtr, ssr + jnp.sum(residual**2)), None
+            return jtj, jtr, jnp.sum(residual**2)
 
-        zeros = (jnp.zeros((local, local), phi.dtype), jnp.zeros(local, phi.dtype),
-                 jnp.zeros((), phi.dtype))
-        (jtj, jtr, ssr), _ = jax.lax.scan(block, zeros, (terms, observed, weight))
+        jtj, jtr, ssr = sum_blocks(block, size, (data.terms, 0), (observed, 0), (weight, 0))
         all_jtj, all_jtr, all_ssr = totals
         return (all_jtj.at[where[:, None], where[None, :]].add(jtj),
                 all_jtr.at[where].add(jtr), all_ssr + ssr), None
@@ -109,18 +104,6 @@ def blockwise_normal_equations(model, phi, data: ModelData):
             jnp.zeros((), phi.dtype))
     (jtj, jtr, ssr), _ = jax.lax.scan(image, init, per_image)
     return jtj, jtr, ssr
-
-
-def _blocks(data: ModelData):
-    """The terms, observations and weights as blocks of at most CHUNK pixels, stacked on a
-    leading axis (the fit pads longer pixel lists to whole blocks: `pixel_count`)."""
-    size = data.observed.shape[1]
-    count = -(-size // CHUNK)
-    chunk = size // count
-    split = lambda a, axis: jnp.moveaxis(  # noqa: E731
-        a.reshape(*a.shape[:axis], count, chunk, *a.shape[axis + 1:]), axis, 0)
-    terms = jax.tree_util.tree_map(lambda a: split(a, 0), data.terms)
-    return terms, split(data.observed, 1), split(data.weight, 1)
 
 
 class NormalEquations(eqx.Module):
