@@ -1,0 +1,87 @@
+"""Peak memory of a fit: `phongfit fit` from process start to exit, against loading the same
+dataset alone and against the size of the dataset's arrays.
+
+Datasets (synthetic, noise 0.01): a 4096x4096 sphere with 3 point lights in one image (the
+largest size a user meets), and a 512x512 sphere seen in 48 images with one directional light
+each (a photometric-stereo capture of DiLiGenT's size: 48 lights, about 0.2 M masked pixels).
+Each figure is the peak resident memory (`ru_maxrss`) of its own process: `load` runs
+`phongfit.load_dataset` alone, `fit` the whole CLI fit (a warm run: the compilation cache and
+the stored solves filled by a run before it), `fit - load` is what the fit adds. The
+dataset's arrays are its images and its G-buffer as loaded (float64).
+
+Run: `python experiments/16_fit_memory.py [MODEL ...]` (default: phong; the 4096² rows are
+Phong's only, the 48-image rows every model named). Writes
+experiments/results/16_fit_memory.md.
+"""
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import publish  # noqa: E402
+
+PEAK = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, "
+        "capture_output=True); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+
+
+def peak_mb(command, cache: Path) -> tuple[float, float]:
+    """`(peak resident MB, seconds)` of `command` run in a process of its own, with
+    `cache` as phongfit's cache folder."""
+    start = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", PEAK, *command], check=True,
+                         capture_output=True, text=True,
+                         env={**os.environ, "PHONGFIT_CACHE": str(cache)})
+    return int(out.stdout.split()[-1]) / 1024, time.perf_counter() - start
+
+
+def arrays_mb(path: Path) -> float:
+    import numpy as np
+
+    import phongfit as pf
+
+    dataset = pf.load_dataset(path)
+    g = dataset.scene.gbuffer
+    gbuffer = sum(np.asarray(a).nbytes for a in (g.position, g.normal, g.mask)
+                  if a is not None)
+    visibility = 0 if g.visibility is None else np.asarray(g.visibility).nbytes
+    return (sum(e.pixels.nbytes for e in dataset.images) + gbuffer + visibility) / 2**20
+
+
+def main(models: list[str]) -> None:
+    import data_synth as ds
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = Path(tmp) / "cache"
+        large = ds.write_dataset(Path(tmp) / "large", size=4096, num_lights=3, noise=0.01,
+                                 seed=0, file_format="npy")
+        stereo = ds.write_dataset(Path(tmp) / "stereo", size=512, num_lights=48,
+                                  capture="stereo", light_kind="directional", noise=0.01,
+                                  seed=0, file_format="npy")
+        cases = [(large, "4096² sphere, 3 lights, 1 image", "phong")]
+        cases += [(stereo, "512² sphere, 48 images, 1 light each", m) for m in models]
+        for path, name, model in cases:
+            size = arrays_mb(path)
+            load, _ = peak_mb([sys.executable, "-c",
+                               f"import phongfit; phongfit.load_dataset({str(path)!r})"], cache)
+            for precision in ([], ["--float32"]):
+                command = [sys.executable, "-m", "phongfit", *precision, "fit", str(path),
+                           "--model", model, "--quiet", "--out", str(Path(tmp) / "r.json")]
+                peak_mb(command, cache)  # warms the caches: the figures are a warm run's
+                fit, seconds = peak_mb(command, cache)
+                rows.append(f"| {name} | {model} | {'float32' if precision else 'float64'} "
+                            f"| {size:.0f} | {load:.0f} | {fit:.0f} | {fit - load:.0f} | "
+                            f"{(fit - load) / size:.2f} | {seconds:.1f} |")
+                print(rows[-1], flush=True)
+    publish("16_fit_memory", [
+        "# Peak memory of `phongfit fit` (MB, resident, each in its own process)", "",
+        "| dataset | model | precision | dataset arrays | load | fit | fit - load | "
+        "(fit - load) / arrays | fit s |", "|---|---|---|---|---|---|---|---|---|", *rows])
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or ["phong"])
