@@ -7,7 +7,8 @@ each (a photometric-stereo capture of DiLiGenT's size: 48 lights, about 0.2 M ma
 Each figure is the peak resident memory (`ru_maxrss`) of its own process: `load` runs
 `phongfit.load_dataset` alone, `fit` the whole CLI fit (a warm run: the compilation cache and
 the stored solves filled by a run before it), `fit - load` is what the fit adds. The
-dataset's arrays are its images and its G-buffer as loaded (float64).
+dataset's arrays are its images (float64) and its G-buffer as loaded (in the fit's
+precision).
 
 Run: `python experiments/16_fit_memory.py [MODEL ...]` (default: phong; the 4096² rows are
 Phong's only, the 48-image rows every model named). Writes
@@ -38,7 +39,23 @@ def peak_mb(command, cache: Path) -> tuple[float, float]:
     return int(out.stdout.split()[-1]) / 1024, time.perf_counter() - start
 
 
-def arrays_mb(path: Path) -> float:
+LOAD = ("import jax; jax.config.update('jax_enable_x64', {}); import phongfit; "
+        "phongfit.load_dataset({!r})")
+
+
+def arrays_mb(path: Path, x64: bool) -> float:
+    """The dataset's arrays as a fit in that precision loads them (the G-buffer follows
+    JAX's precision; the images are float64)."""
+    out = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, "
+                          f"{str(Path(__file__).parent)!r}); import jax; "
+                          f"jax.config.update('jax_enable_x64', {x64}); "
+                          f"from importlib import import_module; "
+                          f"print(import_module('16_fit_memory')._arrays_mb({str(path)!r}))"],
+                         check=True, capture_output=True, text=True)
+    return float(out.stdout.split()[-1])
+
+
+def _arrays_mb(path: str) -> float:
     import numpy as np
 
     import phongfit as pf
@@ -65,10 +82,10 @@ def main(models: list[str]) -> None:
         cases = [(large, "4096² sphere, 3 lights, 1 image", "phong")]
         cases += [(stereo, "512² sphere, 48 images, 1 light each", m) for m in models]
         for path, name, model in cases:
-            size = arrays_mb(path)
-            load, _ = peak_mb([sys.executable, "-c",
-                               f"import phongfit; phongfit.load_dataset({str(path)!r})"], cache)
             for precision in ([], ["--float32"]):
+                x64 = not precision
+                size = arrays_mb(path, x64)
+                load, _ = peak_mb([sys.executable, "-c", LOAD.format(x64, str(path))], cache)
                 command = [sys.executable, "-m", "phongfit", *precision, "fit", str(path),
                            "--model", model, "--quiet", "--out", str(Path(tmp) / "r.json")]
                 peak_mb(command, cache)  # warms the caches: the figures are a warm run's
