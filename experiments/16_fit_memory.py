@@ -25,18 +25,22 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import publish  # noqa: E402
 
-PEAK = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, "
-        "capture_output=True); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+# Exit 0 or 1 (a fit that ran; 1: not converged or not all determined, said in the table);
+# anything else is a failure of the run.
+PEAK = ("import resource, subprocess, sys; code = subprocess.run(sys.argv[1:], "
+        "capture_output=True).returncode; code in (0, 1) or sys.exit(code); "
+        "print(code, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
 
 
-def peak_mb(command, cache: Path) -> tuple[float, float]:
-    """`(peak resident MB, seconds)` of `command` run in a process of its own, with
-    `cache` as phongfit's cache folder."""
+def peak_mb(command, cache: Path) -> tuple[float, float, int]:
+    """`(peak resident MB, seconds, exit code)` of `command` run in a process of its own,
+    with `cache` as phongfit's cache folder."""
     start = time.perf_counter()
     out = subprocess.run([sys.executable, "-c", PEAK, *command], check=True,
                          capture_output=True, text=True,
                          env={**os.environ, "PHONGFIT_CACHE": str(cache)})
-    return int(out.stdout.split()[-1]) / 1024, time.perf_counter() - start
+    code, peak = out.stdout.split()[-2:]
+    return int(peak) / 1024, time.perf_counter() - start, int(code)
 
 
 LOAD = ("import jax; jax.config.update('jax_enable_x64', {}); import phongfit; "
@@ -85,19 +89,22 @@ def main(models: list[str]) -> None:
             for precision in ([], ["--float32"]):
                 x64 = not precision
                 size = arrays_mb(path, x64)
-                load, _ = peak_mb([sys.executable, "-c", LOAD.format(x64, str(path))], cache)
+                load, _, _ = peak_mb([sys.executable, "-c", LOAD.format(x64, str(path))],
+                                     cache)
                 command = [sys.executable, "-m", "phongfit", *precision, "fit", str(path),
                            "--model", model, "--quiet", "--out", str(Path(tmp) / "r.json")]
                 peak_mb(command, cache)  # warms the caches: the figures are a warm run's
-                fit, seconds = peak_mb(command, cache)
+                fit, seconds, code = peak_mb(command, cache)
                 rows.append(f"| {name} | {model} | {'float32' if precision else 'float64'} "
                             f"| {size:.0f} | {load:.0f} | {fit:.0f} | {fit - load:.0f} | "
-                            f"{(fit - load) / size:.2f} | {seconds:.1f} |")
+                            f"{(fit - load) / size:.2f} | {seconds:.1f} | {code} |")
                 print(rows[-1], flush=True)
     publish("16_fit_memory", [
         "# Peak memory of `phongfit fit` (MB, resident, each in its own process)", "",
         "| dataset | model | precision | dataset arrays | load | fit | fit - load | "
-        "(fit - load) / arrays | fit s |", "|---|---|---|---|---|---|---|---|---|", *rows])
+        "(fit - load) / arrays | fit s | exit |", "|---|---|---|---|---|---|---|---|---|---|",
+        *rows, "", "exit 1: the fit ran but did not converge or left something undetermined "
+        "(for float32 with many images, the float32 identifiability note of experiment 11)."])
 
 
 if __name__ == "__main__":

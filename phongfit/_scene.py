@@ -9,6 +9,7 @@ from __future__ import annotations
 import warnings
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
@@ -49,7 +50,9 @@ def _point(value, name: str) -> np.ndarray:
 
 
 def _default_float(array: np.ndarray) -> Array:
-    return jnp.asarray(array, dtype=jnp.result_type(float))
+    # device_put of a NumPy array of the right dtype copies it once; jnp.asarray of a large
+    # one held two copies at its peak.
+    return jax.device_put(np.asarray(array, dtype=jnp.result_type(float)))
 
 
 def _toward(vector):
@@ -157,25 +160,17 @@ class GBuffer(eqx.Module):
             mask = mask.astype(bool)
         if not mask.any():
             raise InputError("the mask is empty: no pixel sees the object", field="mask")
-        shape = mask.shape
-        position = _float_array(position, "position", (*shape, 3))
-        normal = _float_array(normal, "normal", (*shape, 3))
-        position = np.where(mask[..., None], position, 0.0)
-        normal = np.where(mask[..., None], normal, 0.0)
-        for name, array in (("position", position), ("normal", normal)):
-            bad = ~np.all(np.isfinite(array), axis=-1) & mask
-            if bad.any():
-                row, col = np.argwhere(bad)[0]
-                raise InputError(
-                    f"{int(bad.sum())} masked pixels are not finite (first at row {row}, "
-                    f"column {col})",
-                    field=name,
-                )
+        # One array at a time, changed in place in our own copy, so that loading a large
+        # G-buffer holds at most one float64 copy beside the arrays already made.
+        position = _masked_finite(position, "position", mask)
+        normal = _masked_finite(normal, "normal", mask)
         self.position = _default_float(position)
+        del position
         self.normal = _default_float(_unit_normals(normal, mask))
+        del normal
         self.mask = jnp.asarray(mask)
         self.visibility = None if visibility is None else _default_float(
-            _visibility(visibility, shape)
+            _visibility(visibility, mask.shape)
         )
 
     @property
@@ -183,7 +178,25 @@ class GBuffer(eqx.Module):
         return tuple(self.mask.shape)
 
 
+def _masked_finite(value, name: str, mask: np.ndarray) -> np.ndarray:
+    """A float64 copy of a `(H, W, 3)` G-buffer array, zero outside `mask`; refused where a
+    masked pixel is not finite."""
+    try:
+        array = np.array(value, dtype=np.float64)  # a copy: the caller's array is not changed
+    except (TypeError, ValueError):
+        raise InputError(f"expected numbers, got {value!r}", field=name) from None
+    array = _float_array(array, name, (*mask.shape, 3))  # the shape check (no copy)
+    array[~mask] = 0.0
+    bad = ~np.all(np.isfinite(array), axis=-1) & mask
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise InputError(f"{int(bad.sum())} masked pixels are not finite (first at row {row}, "
+                         f"column {col})", field=name)
+    return array
+
+
 def _unit_normals(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """`normal` (our own copy, divided in place) at unit length where `mask` is set."""
     length = np.linalg.norm(normal, axis=-1)
     off = np.abs(length - 1.0) * mask
     if off.max() > NORMAL_TOLERANCE:
@@ -198,8 +211,9 @@ def _unit_normals(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
         warnings.warn(
             f"normals renormalised: up to {off.max():.2g} from unit length", stacklevel=3
         )
-    safe = np.where(mask, length, 1.0)
-    return normal / safe[..., None]
+    length[~mask] = 1.0
+    normal /= length[..., None]
+    return normal
 
 
 def _visibility(visibility, shape: tuple[int, int]) -> np.ndarray:

@@ -160,7 +160,9 @@ def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelD
     dtype = jnp.result_type(float)
     slots, slot_weight = light_slots(lights_on)
     tie, ratio = ties if ties is not None and np.any(ties[0] >= 0) else ((), None)
-    return ModelData(terms, jnp.asarray(observed, dtype), jnp.asarray(weight[..., None], dtype),
+    # device_put copies a large NumPy array once (jnp.asarray held two copies at its peak).
+    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    return ModelData(terms, put(observed), put(weight[..., None]),
                      jnp.asarray(lights_on, dtype), jnp.asarray(slots),
                      jnp.asarray(slot_weight, dtype), jnp.asarray(np.nan_to_num(values), dtype),
                      tuple(bool(f) for f in free),

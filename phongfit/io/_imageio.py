@@ -121,7 +121,11 @@ def read_image_and_range(path, encoding: str | None = None):
         raise InputError(f"expected a grey, RGB or RGBA image, got shape {raw.shape}",
                          file=str(path))
     colour = raw[..., :1] if raw.shape[2] in (1, 2) else raw[..., :3]
-    values = colour.astype(np.float64) / (full_range or 1)
+    # One float64 array: a float64 file's own (no copy), an integer file's converted copy,
+    # divided in place.
+    values = np.asarray(colour, dtype=np.float64)
+    if full_range:
+        values /= full_range
     encoding = encoding or ("srgb" if full_range else "linear")
     if encoding == "srgb":
         values = srgb_decode(values)
