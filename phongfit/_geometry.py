@@ -105,7 +105,6 @@ def shading_geometry(scene: Scene, pixels: np.ndarray | None = None, *,
 _geometry_jit = eqx.filter_jit(geometry_at)
 
 
-
 def take_pixels(geometry: ShadingGeometry, take, valid) -> ShadingGeometry:
     """The geometry at rows `take` of its pixel list (`valid` False marks padding)."""
     pick = lambda a: jnp.where(valid[:, None], a[take], 0)  # noqa: E731

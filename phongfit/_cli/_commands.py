@@ -129,7 +129,6 @@ def run_evaluate(args) -> int:
     return EXIT_OK
 
 
-
 def register(commands) -> None:
     render = commands.add_parser("render", help="render a dataset's images with parameters")
     render.add_argument("dataset")

@@ -170,7 +170,6 @@ def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
     return EXIT_OK if result.ok else EXIT_NOT_DETERMINED
 
 
-
 def register(commands) -> None:
     fit = commands.add_parser("fit", help="fit a dataset and write the result JSON")
     fit.add_argument("dataset", nargs="+", metavar="DATASET",

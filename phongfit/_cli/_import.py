@@ -41,7 +41,6 @@ def run_import_mesh(args) -> int:
     return EXIT_OK
 
 
-
 def register(commands) -> None:
     importer = commands.add_parser("import", help="convert a capture in another layout into "
                                                   "a dataset")

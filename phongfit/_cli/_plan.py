@@ -102,7 +102,6 @@ def run_plan(args) -> int:
     return EXIT_OK
 
 
-
 def register(commands) -> None:
     plan = commands.add_parser("plan", help="choose the lights (captures) that make the "
                                             "fitted parameters most certain")

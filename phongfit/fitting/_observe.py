@@ -155,7 +155,6 @@ def _take(data: ModelData, take, valid) -> ModelData:
                         data.weight[:, take] * keep))
 
 
-
 def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelData:
     dtype = jnp.result_type(float)
     slots, slot_weight = light_slots(lights_on)
