@@ -1,12 +1,14 @@
 """Experiment 3: speed and scale.
 
 Time to converge against image size (64^2 to 2048^2, 3 point lights) and number of lights
-(1-8 at 256^2), for phongfit in float64 and float32; scipy least_squares (trf) with a 2-point
-Jacobian and with the exact Jacobian on the NumPy model, and Adam (tuned rate 0.1) to the same
-accuracy (its loss within 1e-3 of phongfit's optimum), on the sizes where they finish in
-reasonable time; peak memory (resident set of a fresh process doing one fit, less that of a
-process that only renders). Each configuration runs in its own process; times are medians of
-3 runs after compilation and are given as ratios to one render.
+(1-8 at 256^2), for phongfit in float64 and float32: the warm fit (median of 5 after the
+first call, with min and max), the first result (that first call, compilation included: the
+cost of a one-off fit), both against one render (median of 5); peak memory (resident set of
+a fresh process doing one fit, less that of a process that only renders). Each
+configuration runs in its own process, which runs nothing but phongfit.
+
+The comparisons with other solvers (scipy, optimistix and jaxopt on the dense residual,
+Adam) are experiment 00's, on equal terms: the same start, pixels, precision and target.
 
 Writes experiments/results/03_speed_and_scale.md and .png.
 Run: `python experiments/03_speed_and_scale.py` (a few minutes).
@@ -24,7 +26,7 @@ from _results import median_time, publish, pyplot  # noqa: E402
 
 SIZES = (64, 128, 256, 512, 1024, 2048)
 LIGHTS = (1, 2, 4, 8)
-BASELINE_MAX = 256
+REPEATS = 5
 NOISE = 0.01
 
 
@@ -47,39 +49,23 @@ def worker(precision: str, size: int, num_lights: int, fit: bool) -> dict:
     known = {"Ia": [0.3] * 3, "IL": [np.asarray(truth.IL[0]).tolist()]
              + [None] * (num_lights - 1)}
 
-    def median(f, n=3):
-        return median_time(f, n)
-
-    render = median(lambda: pf.render(truth, scene).block_until_ready(), 5)
+    render = median_time(lambda: pf.render(truth, scene).block_until_ready(), REPEATS)
     out = {"render_s": render, "pixels": int(np.asarray(scene.gbuffer.mask).sum())}
     if fit:
         start = time.perf_counter()
         result = pf.fit(scene, image, known=known, saturation=None)
         out["first_fit_s"] = time.perf_counter() - start
-        out["fit_s"] = median(lambda: pf.fit(scene, image, known=known, saturation=None))
+        times = []
+        for _ in range(REPEATS):
+            start = time.perf_counter()
+            pf.fit(scene, image, known=known, saturation=None)
+            times.append(time.perf_counter() - start)
+        out["fit_s"], out["fit_min_s"], out["fit_max_s"] = (
+            float(np.median(times)), min(times), max(times))
         out["steps"] = result.steps
         out["rmse"] = result.rmse
-        if size <= BASELINE_MAX and precision == "float64":
-            out.update(_baselines(scene, image, known, result, median))
     out["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
-
-
-def _baselines(scene, image, known, result, median) -> dict:
-    import numpy as np
-    from _baselines import NumpyProblem, adam_fit
-
-    problem = NumpyProblem(scene, image, known)
-    two_point = median(problem.solve, 1)
-    exact = median(lambda: problem.solve(jac="exact"), 1)
-    target = result.rmse * np.sqrt(1 + 1e-3)
-    start = time.perf_counter()
-    curve, _ = adam_fit(scene, image, known, learning_rate=0.1, steps=20000)
-    adam_total = time.perf_counter() - start
-    reached = np.flatnonzero(curve <= target)
-    adam = adam_total * (reached[0] + 1) / curve.size if reached.size else float("inf")
-    return {"scipy_2point_s": two_point, "scipy_exact_s": exact, "adam_s": adam,
-            "adam_steps": int(reached[0] + 1) if reached.size else None}
 
 
 def run(precision, size, lights, fit=True) -> dict:
@@ -111,18 +97,21 @@ def _write(rows) -> None:
         return f"{row[key] / row['render_s']:.1f}" if key in row else "-"
 
     lines = ["# Experiment 3: speed and scale (2-core x86_64 CPU, no GPU; sphere, noise 0.01)",
-             "", "| precision | size | lights | pixels | render (ms) | fit (ms) | fit / render "
-             "| steps | scipy 2-point / fit | scipy exact / fit | Adam / fit | fit memory (MB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "", f"Warm fit: median of {REPEATS} after the first call (min-max); first "
+             "result: that first call, compilation included; fit memory: a fit process's "
+             "peak resident memory less a render-only process's. Comparisons with other "
+             "solvers: experiment 00 (results/benchmark.md).", "",
+             "| precision | size | lights | pixels | render (ms) | fit (ms) | min-max (ms) | "
+             "fit / render | first result (s) | steps | fit memory (MB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         memory = (f"{r['max_rss_mb'] - r['render_only_rss_mb']:.0f}"
                   if "render_only_rss_mb" in r else "-")
-        rel = {k: (f"{r[k] / r['fit_s']:.0f}" if k in r else "-") for k in
-               ("scipy_2point_s", "scipy_exact_s", "adam_s")}
         lines.append(f"| {r['precision']} | {r['size']}^2 | {r['lights']} | {r['pixels']} | "
-                     f"{1e3 * r['render_s']:.2f} | {1e3 * r['fit_s']:.1f} | {ratio(r, 'fit_s')} "
-                     f"| {r['steps']} | {rel['scipy_2point_s']} | {rel['scipy_exact_s']} | "
-                     f"{rel['adam_s']} | {memory} |")
+                     f"{1e3 * r['render_s']:.2f} | {1e3 * r['fit_s']:.1f} | "
+                     f"{1e3 * r['fit_min_s']:.1f}-{1e3 * r['fit_max_s']:.1f} | "
+                     f"{ratio(r, 'fit_s')} | {r['first_fit_s']:.2f} | {r['steps']} | "
+                     f"{memory} |")
     sized = [r for r in rows if r["lights"] == 3 and r["precision"] == "float64"]
     slope = _slope([r["pixels"] for r in sized[2:]], [r["fit_s"] for r in sized[2:]])
     lit = [r for r in rows if r["size"] == 256 and r["precision"] == "float64"]

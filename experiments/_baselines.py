@@ -1,6 +1,8 @@
 """Baselines the experiments compare phongfit with: the same model in NumPy for
-`scipy.optimize.least_squares`, and an Adam loop on phongfit's JAX renderer (as
-differentiable-rendering tutorials fit materials)."""
+`scipy.optimize.least_squares`; the same model in JAX on the same pixels (`JaxProblem`) for
+the solvers a JAX user would reach for (optimistix's Levenberg-Marquardt on the dense
+residual, jaxopt's, and Adam, as differentiable-rendering tutorials fit materials); and an
+Adam loop on phongfit's JAX renderer over the whole image."""
 
 import functools
 
@@ -63,6 +65,77 @@ class NumpyProblem:
         return scipy.optimize.least_squares(self.residual, self.generic_guess() if x0 is None
                                             else x0, jac=jac, method="trf",
                                             bounds=(lower, np.inf), xtol=1e-12, ftol=1e-12)
+
+
+class JaxProblem:
+    """`NumpyProblem`'s residual in JAX, on the same pixels and the same unknowns: what a
+    user who writes the dense residual and hands it to a generic solver runs."""
+
+    def __init__(self, problem: NumpyProblem):
+        self.size = problem.size
+        self.arrays = tuple(jnp.asarray(a) for a in (problem.d, problem.w, problem.lb,
+                                                      problem.y, problem.ia, problem.il0))
+
+    @staticmethod
+    def residual(x, arrays):
+        d, w, lb, y, ia, il0 = arrays
+        il = jnp.vstack([il0, x[10:].reshape(-1, 3)])
+        spec = w * jnp.exp(x[9] * lb)
+        return (ia * x[0:3] + x[3:6] * (d @ il) + x[6:9] * (spec @ il) - y).ravel()
+
+    def optimistix(self, x0, rtol=1e-10, atol=1e-12):
+        """optimistix's Levenberg-Marquardt on the dense residual (its Jacobian by JAX, the
+        linear solves by QR): `(x, steps)`."""
+        return _optimistix_lm(jnp.asarray(x0), self.arrays, rtol, atol)
+
+    def jaxopt(self, x0, tol=1e-12):
+        """jaxopt's LevenbergMarquardt (None if jaxopt does not install or import)."""
+        try:
+            import jaxopt
+        except Exception:
+            return None
+        solver = jaxopt.LevenbergMarquardt(self.residual, tol=tol, xtol=tol, gtol=tol,
+                                           maxiter=1000, jit=True)
+        run = jax.jit(lambda x, a: solver.run(x, a))
+        return lambda: run(jnp.asarray(x0), self.arrays)
+
+    def adam(self, x0, learning_rate, steps):
+        """Adam on the mean squared residual, in log-parameters (h = 1 + exp(u)), from
+        `x0`, with a cosine decay of the rate to 0: the final x."""
+        u0 = jnp.log(jnp.asarray(x0).at[9].add(-1))
+        return _adam_dense(u0, self.arrays, learning_rate, steps)
+
+
+@functools.partial(jax.jit, static_argnames=("rtol", "atol"))
+def _optimistix_lm(x0, arrays, rtol, atol):
+    import optimistix as optx
+
+    solution = optx.least_squares(lambda x, a: JaxProblem.residual(x, a),
+                                  optx.LevenbergMarquardt(rtol=rtol, atol=atol), x0,
+                                  args=arrays, max_steps=1000, throw=False)
+    return solution.value, solution.stats["num_steps"]
+
+
+@functools.partial(jax.jit, static_argnames="steps")
+def _adam_dense(u0, arrays, learning_rate, steps):
+    def loss(u):
+        x = jnp.exp(u).at[9].add(1)
+        return jnp.mean(JaxProblem.residual(x, arrays) ** 2)
+
+    grad = jax.grad(loss)
+
+    def step(state, i):
+        u, m, v = state
+        g = grad(u)
+        m = 0.9 * m + 0.1 * g
+        v = 0.999 * v + 0.001 * g**2
+        mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
+        rate = learning_rate * 0.5 * (1 + jnp.cos(jnp.pi * i / steps))
+        return (u - rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), None
+
+    (u, _, _), _ = jax.lax.scan(step, (u0, jnp.zeros_like(u0), jnp.zeros_like(u0)),
+                                jnp.arange(steps))
+    return jnp.exp(u).at[9].add(1)
 
 
 def adam_fit(scene, image, known, *, learning_rate=0.03, steps=3000):
