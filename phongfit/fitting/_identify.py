@@ -98,7 +98,7 @@ def analyse(jtj, phi, free, *, names, candidates, lights_used, highlight_fields=
                 applied.append(candidate)
                 sentences.append(candidate.sentence)
     remaining = null
-    if gauge and gauge_vectors:
+    if gauge_vectors:  # applied or not, each is said once: as a gauge, or as a product below
         basis, _ = np.linalg.qr(np.stack(gauge_vectors, axis=1))
         remaining = null - basis @ (basis.T @ null)
     undetermined, messages = _describe(remaining, names[free_index], lights_used,
