@@ -38,7 +38,9 @@ _IDENTIFY_TESTS = [
     "tests/test_protocol.py::test_gauged_null_directions_leave_nothing_undetermined_at_"
     "float32_rounding",
     "tests/test_protocol.py::test_identifiability_report_names_what_one_image_with_"
-    "nothing_known_leaves_open"]
+    "nothing_known_leaves_open",
+    "tests/test_protocol.py::test_a_weak_direction_below_float32_resolution_is_said_to_be_"
+    "unresolved"]
 _JACOBIAN_TESTS = ["tests/test_protocol.py::test_normal_equations_match_the_dense_jacobian"]
 TARGETS = {
     "phongfit/_srgb.py": ["tests/test_dataset.py"],
@@ -48,7 +50,8 @@ TARGETS = {
                                   "tests/test_models.py", "tests/test_fit.py",
                                   *_IDENTIFY_TESTS, *_JACOBIAN_TESTS],
     "phongfit/_stats.py": ["tests/test_fit.py"],
-    "phongfit/fitting/_identify.py": ["tests/test_fit.py", *_IDENTIFY_TESTS],
+    "phongfit/fitting/_identify.py": ["tests/test_identify.py", "tests/test_fit.py",
+                                      *_IDENTIFY_TESTS],
 }
 PER_MODULE = 20
 TIMEOUT = 600  # s per mutant's tests
