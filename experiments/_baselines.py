@@ -116,6 +116,16 @@ def _optimistix_lm(x0, arrays, rtol, atol):
     return solution.value, solution.stats["num_steps"]
 
 
+def _adam_update(state, g, i, rate):
+    """One Adam step (beta1 0.9, beta2 0.999) of `state` `(u, m, v)` with gradient `g` at
+    step `i` (from 0) and learning rate `rate`."""
+    u, m, v = state
+    m = 0.9 * m + 0.1 * g
+    v = 0.999 * v + 0.001 * g**2
+    mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
+    return u - rate * mh / (jnp.sqrt(vh) + 1e-12), m, v
+
+
 @functools.partial(jax.jit, static_argnames="steps")
 def _adam_dense(u0, arrays, learning_rate, steps):
     def loss(u):
@@ -125,13 +135,8 @@ def _adam_dense(u0, arrays, learning_rate, steps):
     grad = jax.grad(loss)
 
     def step(state, i):
-        u, m, v = state
-        g = grad(u)
-        m = 0.9 * m + 0.1 * g
-        v = 0.999 * v + 0.001 * g**2
-        mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
         rate = learning_rate * 0.5 * (1 + jnp.cos(jnp.pi * i / steps))
-        return (u - rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), None
+        return _adam_update(state, grad(state[0]), i, rate), None
 
     (u, _, _), _ = jax.lax.scan(step, (u0, jnp.zeros_like(u0), jnp.zeros_like(u0)),
                                 jnp.arange(steps))
@@ -169,12 +174,8 @@ def _adam_run(u, scene, target, mask, fixed, free, learning_rate, steps):
     grad = jax.value_and_grad(_loss)
 
     def step(state, i):
-        u, m, v = state
-        loss, g = grad(u, scene, target, mask, fixed, free)
-        m = 0.9 * m + 0.1 * g
-        v = 0.999 * v + 0.001 * g**2
-        mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
-        return (u - learning_rate * mh / (jnp.sqrt(vh) + 1e-12), m, v), loss
+        loss, g = grad(state[0], scene, target, mask, fixed, free)
+        return _adam_update(state, g, i, learning_rate), loss
 
     (u, _, _), losses = jax.lax.scan(step, (u, jnp.zeros_like(u), jnp.zeros_like(u)),
                                      jnp.arange(steps))
