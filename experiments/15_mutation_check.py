@@ -16,7 +16,9 @@ Survivors are listed with the change; `REASONS` says, for those reviewed, why th
 cannot tell (an equivalent mutant) or that a test is missing.
 
 Writes experiments/results/15_mutation_check.md.
-Run: `python experiments/15_mutation_check.py` (about 20 minutes on 2 cores); after a review,
+Run: `python experiments/15_mutation_check.py` (an hour or more on 2 cores: a surviving
+mutant runs its tests to the end); `--only MODULE ...` checks those modules alone and writes
+`15_mutation_check_STEM.md` (STEM: the first module's name); after a review,
 `python experiments/15_mutation_check.py --annotate` fills the survivors' reasons from
 `REASONS` into that file without running again.
 """
@@ -208,7 +210,12 @@ def _run_tests(clone: Path, tests) -> tuple[bool, float]:
     return passed, time.perf_counter() - start
 
 
-def main() -> None:
+def main(only: list[str] | None = None) -> None:
+    """Every module of `TARGETS`, or those of `only` (their own results file, named after
+    the first: `15_mutation_check_STEM.md`)."""
+    targets = {m: t for m, t in TARGETS.items() if not only or m in only}
+    if only and len(targets) != len(only):
+        raise SystemExit(f"not in TARGETS: {sorted(set(only) - set(targets))}")
     clone = Path(tempfile.mkdtemp(prefix="phongfit-mutants-"))
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
     lines = ["# Mutation check: the share of small wrong changes the tests catch", "",
@@ -218,10 +225,10 @@ def main() -> None:
              "| module | tests | mutants | killed | share |", "|---|---|---|---|---|"]
     survivors, total, killed_all = [], 0, 0
     try:
-        passed, seconds = _run_tests(clone, sorted({t for ts in TARGETS.values() for t in ts}))
+        passed, seconds = _run_tests(clone, sorted({t for ts in targets.values() for t in ts}))
         if not passed:
             raise SystemExit("the unmutated tests fail: nothing to measure")
-        for module, tests in TARGETS.items():
+        for module, tests in targets.items():
             path = clone / module
             original = path.read_text()
             sites = _sample(mutation_sites(original), PER_MODULE)
@@ -252,7 +259,8 @@ def main() -> None:
         for module, line, change in survivors:
             reason = REASONS.get((module, line, change), "not yet reviewed")
             lines.append(f"| {module} | {line} | {change} | {reason} |")
-    publish("15_mutation_check", lines)
+    stem = "15_mutation_check" + (f"_{Path(only[0]).stem.lstrip('_')}" if only else "")
+    publish(stem, lines)
 
 
 def annotate() -> None:
@@ -272,5 +280,7 @@ def annotate() -> None:
 if __name__ == "__main__":
     if sys.argv[1:] == ["--annotate"]:
         annotate()
+    elif sys.argv[1:2] == ["--only"]:
+        main(sys.argv[2:])
     else:
         main()
