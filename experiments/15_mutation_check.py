@@ -264,17 +264,17 @@ def main(only: list[str] | None = None) -> None:
 
 
 def annotate() -> None:
-    """Fill the survivors' reasons of the written results from `REASONS` (a review after the
-    run; the measured rows are left as they are)."""
-    path = Path(__file__).parent / "results" / "15_mutation_check.md"
-    out = []
-    for line in path.read_text().splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) == 4 and cells[0].startswith("phongfit/") and cells[1].isdigit():
-            reason = REASONS.get((cells[0], int(cells[1]), cells[2]), cells[3])
-            line = f"| {cells[0]} | {cells[1]} | {cells[2]} | {reason} |"
-        out.append(line)
-    path.write_text("\n".join(out) + "\n")
+    """Fill the survivors' reasons of the written results (every `15_mutation_check*.md`)
+    from `REASONS` (a review after the run; the measured rows are left as they are)."""
+    for path in sorted((Path(__file__).parent / "results").glob("15_mutation_check*.md")):
+        out = []
+        for line in path.read_text().splitlines():
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if len(cells) == 4 and cells[0].startswith("phongfit/") and cells[1].isdigit():
+                reason = REASONS.get((cells[0], int(cells[1]), cells[2]), cells[3])
+                line = f"| {cells[0]} | {cells[1]} | {cells[2]} | {reason} |"
+            out.append(line)
+        path.write_text("\n".join(out) + "\n")
 
 
 if __name__ == "__main__":
