@@ -115,6 +115,9 @@ REASONS: dict[tuple[str, int, str], str] = {
     ("phongfit/fitting/_identify.py", 189, "constant 1 -> 2"):
         _EQUIVALENT + "a parameter name has one dot, so splitting at most once or twice "
         "agrees",
+    ("phongfit/fitting/_identify.py", 71, "LtE -> Lt"):
+        _EQUIVALENT + "differs only for a singular value of exactly tol times the largest "
+        "(and for an all-zero J^T J both call every direction null)",
     ("phongfit/fitting/_identify.py", 108, "Gt -> GtE"):
         _EQUIVALENT + "differs only for a component of exactly 1e-9",
     ("phongfit/fitting/_identify.py", 71, "constant 0 -> 1"):
