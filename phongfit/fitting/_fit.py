@@ -144,24 +144,27 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     notes = left_out_notes(counts) + notes + bound
     out = report(spec, solved, data, used, gauge=gauge, notes=notes, bound_sentences=sentences)
     warnings = out.warnings
+    dtype = data.observed.dtype
+    kept = dict(steps=int(solved.steps), result=result_message(solved.result),
+                start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
+                IL_scale=_common_scale(spec, out.phi, data))
     if compare and spec.simpler is not None:
-        warnings += _against_simpler(spec, out.rmse, data, dict(
+        scale = _data_rms(data)
+        # This fit's arrays are let go before the simpler model's are made, so that the peak
+        # memory is the larger of the two fits, not their sum.
+        del data, start_data, solved
+        warnings += _against_simpler(spec, out.rmse, scale, dict(
             scene=scene, images=images, lights=lights, known=known,
             mask=mask if seen is None else seen if mask is None else np.asarray(mask) & seen,
             saturation=saturation, max_steps=max_steps))
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
-    dtype = data.observed.dtype
     return FitResult(
         params=spec.from_vector(jnp.asarray(out.phi, dtype), num_lights), model=spec.name,
         stderr=stderr_by_field(spec, err, num_lights), covariance=out.covariance,
-        param_names=spec.names(num_lights), rmse=out.rmse, steps=int(solved.steps),
-        converged=out.converged, result=result_message(solved.result),
+        param_names=spec.names(num_lights), rmse=out.rmse, converged=out.converged,
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
-        warnings=warnings,
-        start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
-        IL_scale=_common_scale(spec, out.phi, data), devices=count,
-        processes=processes())
+        warnings=warnings, devices=count, processes=processes(), **kept)
 
 
 def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
@@ -200,10 +203,15 @@ def _holding_out(dataset, images, lights, mask, every, options) -> FitResult:
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
 
 
-def _against_simpler(spec, rmse: float, data, arguments: dict) -> tuple[str, ...]:
-    """A warning when the simpler model fits the same data much better."""
+def _data_rms(data) -> float:
+    """The weighted RMS of the observed values."""
     weight = jnp.broadcast_to(data.weight, data.observed.shape)
-    scale = float(jnp.sqrt(jnp.sum(weight * data.observed**2) / jnp.maximum(weight.sum(), 1)))
+    return float(jnp.sqrt(jnp.sum(weight * data.observed**2) / jnp.maximum(weight.sum(), 1)))
+
+
+def _against_simpler(spec, rmse: float, scale: float, arguments: dict) -> tuple[str, ...]:
+    """A warning when the simpler model fits the same data much better (`scale`: the data's
+    weighted RMS)."""
     if not rmse > 1e-6 * scale:  # (nearly) exact: nothing fits better
         return ()
     fields = {*get_model(spec.simpler).fields(), "IL_scale"}
