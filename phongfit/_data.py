@@ -54,6 +54,16 @@ class ModelData(eqx.Module):
         return self.terms
 
 
+@eqx.filter_jit
+def weighted_energy(data: ModelData):
+    """`(sum of weight * observed^2, sum of the weights over every value)`, fused by XLA
+    into one pass (eager, each product would be an array the size of the observations)."""
+    if data.weight.shape[-1] == 1:  # one weight per pixel and image (no broadcast made)
+        squares = jnp.sum(data.observed**2, axis=-1, keepdims=True)
+        return jnp.sum(data.weight * squares), data.observed.shape[-1] * jnp.sum(data.weight)
+    return jnp.sum(data.weight * data.observed**2), jnp.sum(data.weight)
+
+
 def block_count(size: int, chunk: int | None = None) -> int:
     """How many blocks of at most `chunk` (default `CHUNK`) a list of `size` pixels is cut
     into: the fewest that divide it evenly."""

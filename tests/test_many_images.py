@@ -124,7 +124,12 @@ def test_compiles_do_not_grow_from_8_to_64_images():
 def test_the_start_subsample_holds_at_most_eight_images_of_pixels():
     """One image keeps up to START_PIXELS rows (its brightest highlights among them); 96 images
     keep a twelfth as many, still with the brightest; few pixels are kept whole."""
-    from phongfit.fitting._observe import START_PIXELS, START_VALUES, start_rows
+    from phongfit.fitting._observe import (
+        START_PIXELS,
+        START_VALUES,
+        highlight_score,
+        start_rows,
+    )
 
     rng = np.random.default_rng(0)
     pixels = 50_000
@@ -134,11 +139,11 @@ def test_the_start_subsample_holds_at_most_eight_images_of_pixels():
     brightest = np.argsort(-score.max(axis=1))[:100]
     for images, expected in ((1, START_PIXELS), (8, START_PIXELS),
                              (96, START_VALUES // 96)):
-        take, valid = start_rows(used, weight, score, images)
+        take, valid = start_rows(used, np.asarray(highlight_score(weight, score)), images)
         kept = take[valid]
         assert 0.95 * expected <= kept.size <= expected, (images, kept.size, expected)
         assert set(brightest) <= set(kept.tolist()), images
-    assert start_rows(np.ones(600, bool), weight[:600], score[:600], 96) is None
+    assert start_rows(np.ones(600, bool), None, 96) is None
 
 
 def test_the_refine_limit_bounds_the_work_of_a_start_on_many_images():

@@ -14,8 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .._data import weighted_energy
 from .._errors import InputError
 from .._known import merge_known
+from .._memory import release
 from .._scene import Scene
 from .._solve import Solved, default_tolerances, make_solver, solve_from
 from ..models import ModelData, NormalEquations, get_model
@@ -126,6 +128,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
                                                 usable, saturation,
                                                 spec.ties(known, num_lights), seen)
+    release()  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
     start_data, _ = shard_pixels(start_data, count)
@@ -135,6 +138,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
     solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
                                    callback), SOLVED)
+    release()
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
@@ -153,6 +157,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         # This fit's arrays are let go before the simpler model's are made, so that the peak
         # memory is the larger of the two fits, not their sum.
         del data, start_data, solved
+        release()
         warnings += _against_simpler(spec, out.rmse, scale, dict(
             scene=scene, images=images, lights=lights, known=known,
             mask=mask if seen is None else seen if mask is None else np.asarray(mask) & seen,
@@ -205,8 +210,8 @@ SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a
 
 def _data_rms(data) -> float:
     """The weighted RMS of the observed values."""
-    weight = jnp.broadcast_to(data.weight, data.observed.shape)
-    return float(jnp.sqrt(jnp.sum(weight * data.observed**2) / jnp.maximum(weight.sum(), 1)))
+    energy, weight = weighted_energy(data)
+    return float(jnp.sqrt(energy / jnp.maximum(weight, 1)))
 
 
 def _against_simpler(spec, rmse: float, scale: float, arguments: dict) -> tuple[str, ...]:
@@ -326,6 +331,9 @@ def _polish(model, phi0, data: ModelData, solver, max_steps: int) -> Solved:
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
+ONWARD_STEPS = 64
+
+
 def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     """Free unit-range parameters heading for a bound of their map (c = 1, metallic = 0) are
     fixed there and the rest solved again; that is kept if it fits as well, and said.
@@ -346,9 +354,12 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     polished = _polish(model, fixed, bounded, optimiser, max_steps)
     # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
-    # from where it stopped, and the bound is kept only if it fits at least as well.
-    onward = _polish(model, solved.phi, data, optimiser, max_steps)
-    floor = rtol**2 * float(jnp.sum(data.weight * data.observed**2))
+    # from where it stopped, and the bound is kept only if it fits at least as well. It goes
+    # on for ONWARD_STEPS at most: near an optimum inside the range it converges in a few,
+    # and toward the bound it only crawls (the logistic map's slope falls with the distance
+    # to the bound), which cost up to max_steps passes over every pixel for nothing.
+    onward = _polish(model, solved.phi, data, optimiser, min(max_steps, ONWARD_STEPS))
+    floor = rtol**2 * float(weighted_energy(data)[0])
     best_free = min(float(solved.ssr), float(onward.ssr))
     if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
         if float(onward.ssr) < float(solved.ssr):

@@ -79,7 +79,9 @@ def observations(images, index, valid, usable, saturation, seen=None):
     used, and how many were left out and why. A pixel with any channel saturated or
     non-finite is left out whole. `usable`, `seen`: `(H, W)` or per image `(n, H, W)`, the
     pixels to use, and (multi-view) those each image's view sees, which no count counts."""
-    observed = np.stack([im.reshape(-1, 3)[index] for im in images])
+    observed = np.empty((len(images), len(index), 3))  # filled in place: no second copy
+    for i, image in enumerate(images):
+        np.take(image.reshape(-1, 3), index, axis=0, out=observed[i])
     at = lambda mask: np.asarray(mask).reshape(  # noqa: E731
         len(images) if np.ndim(mask) == 3 else 1, -1)[:, index]
     valid = valid[None, :] & (True if seen is None else at(seen))
@@ -88,7 +90,10 @@ def observations(images, index, valid, usable, saturation, seen=None):
         inside &= at(usable)
     finite = np.all(np.isfinite(observed), axis=-1)
     level = saturation_levels(saturation, len(images))[:, None, None]
-    saturated = np.any(np.where(np.isfinite(observed), observed, 0) >= level, axis=-1)
+    # In place (observed is this function's own copy): a non-finite value becomes 0, which
+    # is below every level.
+    np.copyto(observed, 0, where=~np.isfinite(observed))
+    saturated = np.any(observed >= level, axis=-1)
     weight = inside & finite & ~saturated
     counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
               "nonfinite": int((~finite & inside).sum()),
@@ -96,7 +101,7 @@ def observations(images, index, valid, usable, saturation, seen=None):
     if not weight.any():
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
-    return np.where(np.isfinite(observed), observed, 0), weight, counts
+    return observed, weight, counts
 
 
 def saturation_levels(saturation, count: int) -> np.ndarray:
@@ -118,26 +123,42 @@ def _start_data(data: ModelData, used: np.ndarray) -> ModelData:
     """The pixels the start searches h on: every pixel when there are few, else the
     brightest-highlight pixels (largest R.V) and an even sample of the rest."""
     geometry = data.geometry
-    chosen = start_rows(used, geometry.spec_weight, geometry.log_base, data.observed.shape[0])
+    base = highlight_score(geometry.spec_weight, geometry.log_base)
+    chosen = start_rows(used, np.asarray(base), data.observed.shape[0])
     if chosen is None:
         return data
     take, valid = chosen
     return _take(data, jnp.asarray(take), jnp.asarray(valid))
 
 
-def start_rows(used: np.ndarray, spec_weight, log_base, images: int = 1):
+@jax.jit
+def highlight_score(weight, score):
+    """Per pixel, the highest `score` over the lights where `weight` > 0 (-inf where none),
+    in one fused pass (the per-light arrays are pixels x lights)."""
+    return jnp.max(jnp.where(weight > 0, score, -jnp.inf), axis=1)
+
+
+@eqx.filter_jit
+def _highlight_base(model, terms):
+    """`highlight_score` of the model's `highlight`, inside one compiled function; None
+    where the model names no highlight."""
+    highlight = model.highlight(terms)
+    return None if highlight is None else highlight_score(*highlight)
+
+
+def start_rows(used: np.ndarray, base: np.ndarray | None, images: int = 1):
     """`(take, valid)`, rows of a pixel subsample padded to a bucketed size, or None where
-    there are few pixels: the `START_HIGHLIGHT_PIXELS` of the highest lobe cosine
-    (`log_base`, where `spec_weight` > 0) and an even sample of the rest; both cut in
-    proportion where `images` would make it more than `START_VALUES` pixel-images."""
+    there are few pixels: the `START_HIGHLIGHT_PIXELS` of the highest lobe score `base`
+    (per pixel, `highlight_score`; None: an even sample) and an even sample of the rest;
+    both cut in proportion where `images` would make it more than `START_VALUES`
+    pixel-images."""
     rows = np.flatnonzero(used)
     share = min(1.0, START_VALUES / (START_PIXELS * max(images, 1)))
     pixels, highlight = int(START_PIXELS * share), int(START_HIGHLIGHT_PIXELS * share)
     if rows.size <= pixels:
         return None
-    spec_weight, log_base = np.asarray(spec_weight), np.asarray(log_base)
-    base = np.max(np.where(spec_weight > 0, log_base, -np.inf), axis=1)[rows]
-    top = np.argpartition(-base, highlight)[:highlight]
+    base = np.full(used.size, -np.inf) if base is None else base
+    top = np.argpartition(-base[rows], highlight)[:highlight]
     rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
     stride = -(-rest.size // (pixels - highlight))
     chosen = np.sort(rows[np.concatenate([top, rest[::stride]])])
@@ -155,13 +176,21 @@ def _take(data: ModelData, take, valid) -> ModelData:
                         data.weight[:, take] * keep))
 
 
+def _put(array):
+    """A host array on the device in JAX's float precision: device_put copies it once
+    (jnp.asarray held two copies at its peak); a device array is kept as it is."""
+    if isinstance(array, jax.Array):
+        return array
+    return jax.device_put(np.asarray(array, jnp.result_type(float)))
+
+
 def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelData:
+    """`weight`: `(images, pixels)`, or with a last axis of 1 added."""
     dtype = jnp.result_type(float)
     slots, slot_weight = light_slots(lights_on)
     tie, ratio = ties if ties is not None and np.any(ties[0] >= 0) else ((), None)
-    # device_put copies a large NumPy array once (jnp.asarray held two copies at its peak).
-    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
-    return ModelData(terms, put(observed), put(weight[..., None]),
+    weight = weight[..., None] if weight.ndim == 2 else weight
+    return ModelData(terms, _put(observed), _put(weight),
                      jnp.asarray(lights_on, dtype), jnp.asarray(slots),
                      jnp.asarray(slot_weight, dtype), jnp.asarray(np.nan_to_num(values), dtype),
                      tuple(bool(f) for f in free),
@@ -214,12 +243,12 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     take[: index.size] = index
     valid = np.arange(size) < index.size
     observed, weight, counts = observations(images, take, valid, usable, saturation, seen)
+    used, images, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
+    # On the device before the terms are made, so that the host copies are let go first.
+    observed, weight = _put(observed), _put(weight[..., None])
     terms = _terms(model, scene, jnp.asarray(take), jnp.asarray(valid))
     data = _data(terms, observed, weight, lights_on, values, free, ties)
-    highlight = model.highlight(terms)
-    used = weight.any(axis=0)
-    images = observed.shape[0]
-    chosen = (start_rows(used, *map(np.asarray, highlight), images) if highlight is not None
-              else start_rows(used, np.zeros((size, 1)), np.zeros((size, 1)), images))
+    base = _highlight_base(model, terms)
+    chosen = start_rows(used, None if base is None else np.asarray(base), images)
     start_data = data if chosen is None else _take_rows(data, *map(jnp.asarray, chosen))
-    return data, start_data, counts, int(weight.sum()) * 3
+    return data, start_data, counts, values_used

@@ -56,8 +56,14 @@ def tangent_groups(model, num_lights: int, width: int) -> np.ndarray:
 
 def blockwise_normal_equations(model, phi, data: ModelData):
     """`(J^T J, J^T r, |r|^2)` over the physical parameters (rows and columns of known
-    entries 0). Image by image, over its local parameters (the IL of its own lights only),
-    a block of pixels at a time; each image's sums are added into the global ones."""
+    entries 0). A block of pixels at a time, and in each block image by image, over the
+    image's local parameters (the IL of its own lights only); each image's sums are added
+    into the block's, and the blocks' are summed.
+
+    The blocks are the outer loop and the images the inner one: with the images outer, the
+    cutting of the terms into blocks does not depend on the image, and differentiating the
+    solve (optimistix linearizes the residual) hoisted it out of the image loop, a copy of
+    every term (pixels x lights) in memory."""
     width = data.slots.shape[1]
     index = local_index(model, data)
     groups = tangent_groups(model, data.num_lights, width)
@@ -69,15 +75,12 @@ def blockwise_normal_equations(model, phi, data: ModelData):
     seeds = jnp.asarray(seeds, phi.dtype)
     groups = jnp.asarray(groups)
     free = jnp.asarray(np.asarray(data.free))
-    per_image = (index, data.slots, data.slot_weight, data.observed, data.weight)
-    size = data.observed.shape[1]
 
-    def image(totals, inputs):
-        where, slots, on, observed, weight = inputs
-        tangents = seeds * free[where][None, :].astype(phi.dtype)  # known entries: none
-
-        def block(local_terms, observed, weight):
-            local_terms = model.light_terms(local_terms, slots)
+    def block(terms, observed, weight):
+        def image(totals, inputs):
+            where, slots, on, observed, weight = inputs
+            tangents = seeds * free[where][None, :].astype(phi.dtype)  # known entries: none
+            local_terms = model.light_terms(terms, slots)
 
             def shade(v):
                 return model.shade(model.from_vector(v, width), local_terms, on[None])[0]
@@ -93,17 +96,17 @@ def blockwise_normal_equations(model, phi, data: ModelData):
                 rows = groups[:, c]
                 jtj = jtj.at[rows[:, None], rows[None, :]].add(j @ j.T)
                 jtr = jtr.at[rows].add(j @ residual[:, c])
-            return jtj, jtr, jnp.sum(residual**2)
+            all_jtj, all_jtr, all_ssr = totals
+            return (all_jtj.at[where[:, None], where[None, :]].add(jtj),
+                    all_jtr.at[where].add(jtr), all_ssr + jnp.sum(residual**2)), None
 
-        jtj, jtr, ssr = sum_blocks(block, size, (data.terms, 0), (observed, 0), (weight, 0))
-        all_jtj, all_jtr, all_ssr = totals
-        return (all_jtj.at[where[:, None], where[None, :]].add(jtj),
-                all_jtr.at[where].add(jtr), all_ssr + ssr), None
+        init = (jnp.zeros((phi.size, phi.size), phi.dtype), jnp.zeros(phi.size, phi.dtype),
+                jnp.zeros((), phi.dtype))
+        per_image = (index, data.slots, data.slot_weight, observed, weight)
+        return jax.lax.scan(image, init, per_image)[0]
 
-    init = (jnp.zeros((phi.size, phi.size), phi.dtype), jnp.zeros(phi.size, phi.dtype),
-            jnp.zeros((), phi.dtype))
-    (jtj, jtr, ssr), _ = jax.lax.scan(image, init, per_image)
-    return jtj, jtr, ssr
+    size = data.observed.shape[1]
+    return sum_blocks(block, size, (data.terms, 0), (data.observed, 1), (data.weight, 1))
 
 
 class NormalEquations(eqx.Module):
