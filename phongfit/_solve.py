@@ -38,15 +38,8 @@ SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
 @dataclasses.dataclass(frozen=True)
 class Bounds:
     """Where each parameter may go, and the smooth map from the solver's unconstrained
-    coordinate onto it: [0, 1] through (1 + sin theta) / 2 where `unit`, else [lower, inf)
-    through softplus. Hashable, so it can be a static argument.
-
-    The sine map (MINUIT's for a parameter with two limits; James and Roos 1975) reaches
-    each bound at a finite theta, where it is flat: near a bound the residual is quadratic
-    in theta, so a fit whose optimum lies at or beyond the bound (a dielectric's metallic
-    = 0) converges there in a few steps. Through the logistic map it only crawled toward
-    it (theta -> -inf, each step a factor of about e): hundreds of steps, and the step
-    criterion on theta never met."""
+    coordinate onto it: (0, 1) through the logistic function where `unit`, else
+    [lower, inf) through softplus. Hashable, so it can be a static argument."""
 
     lower: tuple[float, ...]
     unit: tuple[bool, ...]
@@ -72,7 +65,7 @@ def to_physical(theta, data: ModelData, bounds: Bounds | None = None):
     h)."""
     free = np.asarray(data.free)
     lower, unit = _bounds(data, bounds).arrays(free)
-    values = jnp.where(unit, (1 + jnp.sin(theta)) / 2,
+    values = jnp.where(unit, jax.nn.sigmoid(theta),
                        jnp.asarray(lower, theta.dtype) + jax.nn.softplus(theta))
     return tie_up(data.known.at[np.flatnonzero(free)].set(values), data)
 
@@ -80,7 +73,8 @@ def to_physical(theta, data: ModelData, bounds: Bounds | None = None):
 def _slope(theta, data, bounds: Bounds | None):
     """d phi / d theta on the free entries."""
     _, unit = _bounds(data, bounds).arrays(np.asarray(data.free))
-    return jnp.where(unit, jnp.cos(theta) / 2, jax.nn.sigmoid(theta))
+    logistic = jax.nn.sigmoid(theta)
+    return jnp.where(unit, logistic * (1 - logistic), logistic)
 
 
 def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
@@ -88,9 +82,9 @@ def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
     free = np.asarray(data.free)
     lower, unit = _bounds(data, bounds).arrays(free)
     x = phi[free] - jnp.asarray(lower, phi.dtype)
-    inside = jnp.clip(2 * phi[free] - 1, -1, 1)
-    positive = jnp.where(unit, 1.0, x)  # where unit, x may be 0 (a start at the bound)
-    return jnp.where(unit, jnp.arcsin(inside), positive + jnp.log(-jnp.expm1(-positive)))
+    inside = jnp.clip(phi[free], 1e-12, 1 - 1e-12)
+    return jnp.where(unit, jnp.log(inside) - jnp.log1p(-inside),
+                     x + jnp.log(-jnp.expm1(-x)))
 
 
 def _compress(theta, data: ModelData, normal_fn, bounds):

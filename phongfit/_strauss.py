@@ -131,8 +131,8 @@ def reflectivity(geometry: StraussGeometry, s, m, t):
     fresnel = _fresnel(geometry.incidence)  # pixels, lights
     j = fresnel * _shadow(geometry.incidence) * _shadow(geometry.view_angle)[:, None]
     rj = jnp.minimum(1.0, rn + (rn + KJ) * j)
-    # s comes through the solver's map, which reaches exactly 1 (and rounds to it in float32
-    # near it): 1 - s is floored at the precision's epsilon so that h and its derivative
+    # s comes through the logistic map, which rounds to exactly 1 in float32 long before the
+    # fit is done: 1 - s is floored at the precision's epsilon so that h and its derivative
     # stay finite (h is 3e7 there in float32, a lobe no pixel resolves).
     lobe = geometry.spec_weight * jnp.exp(geometry.log_rv * 3 / jnp.maximum(1 - s, _EPS(s))) * rj
     return rd, d, fresnel, lobe

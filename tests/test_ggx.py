@@ -153,8 +153,8 @@ def test_cli_fits_and_renders_ggx(tmp_path):
 
 
 def test_shading_and_its_derivatives_stay_finite_as_roughness_goes_to_0():
-    """A fit can drive roughness to 0 (the solver's map reaches the bound, and values such as
-    1e-100 on the way); D grows as 1 / alpha^2 at its peak, and alpha^2 underflows to 0 there, so
+    """A fit can drive roughness toward 0 through the logistic map (1e-100 is reachable in
+    float64); D grows as 1 / alpha^2 at its peak, and alpha^2 underflows to 0 there, so
     without a floor the shading at the mirror direction was 0/0."""
     sc = single_pixel_scene([0, 0, 1], [0, 0, 1], [pf.DirectionalLight([0, 0, 1])])
     terms = GGX.terms(sc, jnp.arange(1), jnp.ones(1, bool))

@@ -356,7 +356,7 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
     # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
     # from where it stopped, and the bound is kept only if it fits at least as well. It goes
     # on for ONWARD_STEPS at most: near an optimum inside the range it converges in a few,
-    # and toward the bound it only crawls (through a map whose slope falls with the distance
+    # and toward the bound it only crawls (the logistic map's slope falls with the distance
     # to the bound), which cost up to max_steps passes over every pixel for nothing.
     onward = _polish(model, solved.phi, data, optimiser, min(max_steps, ONWARD_STEPS))
     floor = rtol**2 * float(weighted_energy(data)[0])

@@ -26,8 +26,8 @@ from .._scene import Scene
 from .._solve import Bounds
 from ._normal import blockwise_normal_equations
 
-# The maps the solver fits through (`phongfit._solve.Bounds`): [0, 1] by (1 + sin) / 2;
-# [0, inf) and [1, inf) by softplus.
+# The maps the solver fits through: (0, 1) by the logistic function; [0, inf) and [1, inf)
+# by softplus.
 UNIT, POSITIVE, AT_LEAST_ONE = "unit", "positive", "at least one"
 _LOWER = {UNIT: 0.0, POSITIVE: 0.0, AT_LEAST_ONE: 1.0}
 

@@ -100,7 +100,7 @@ def _factor(x, data, free, known, colour: str) -> dict:
 
 def _vector(model, values: dict, free: dict, known: dict):
     """The flat start: known entries as given, free unit-range values kept inside (0.02,
-    0.98) so that the sine map of the solver is not flat there."""
+    0.98) so that the logistic map is not flat there."""
     parts = []
     for field in model.fields():
         value = jnp.broadcast_to(jnp.asarray(values[field], known[field].dtype),
