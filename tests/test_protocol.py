@@ -4,6 +4,7 @@ Jacobian, noise-free recovery from the default start, no recompilation, float32,
 identifiability report, and left-out pixels."""
 
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -264,3 +265,49 @@ def test_the_cramer_rao_bound_is_sigma_squared_over_the_dense_fisher_information
     np.testing.assert_allclose(bound[np.ix_(free, free)], expected, rtol=1e-8,
                                atol=1e-12 * np.abs(expected).max())
     assert not np.any(bound[~free])
+
+
+@pytest.mark.parametrize("name", ["ggx", "strauss"])
+def test_a_solve_holds_no_copy_of_the_terms(name, monkeypatch):
+    """Linearizing the compressed residual (what optimistix does at every step) needs XLA
+    temporaries of one block of pixels, not of every term: with the images as the outer loop
+    of the blockwise normal equations, JAX hoisted the cutting of the terms into blocks out of
+    it, a copy of every pixel's terms (GGX, 48 images of 512²: 263 MB), so the temporaries
+    were at least the terms' size (here 1.8x and 1.6x; 0.6x and less now)."""
+    from phongfit._solve import compressed_residual, to_unconstrained
+    from phongfit.models import NormalEquations
+
+    monkeypatch.setattr(_data, "CHUNK", 128)
+    monkeypatch.setattr(_observe, "CHUNK", 128)
+    spec = pf.get_model(name)
+    sc = scene(size=64)
+    params = next(case[1] for case in MODEL_CASES if case[0] == name)
+    images = _images(name, params, sc, lights=[[0], [1], [2]])
+    values, free = spec.parse_known({}, 3)
+    data, _, _, _ = _observe.model_data(spec, sc, images, np.eye(3), values, free, None, None)
+    terms = sum(a.nbytes for a in jax.tree_util.tree_leaves(data.terms))
+    assert data.observed.shape[1] >= 16 * 128 and terms > 100_000
+    bounds, normal_fn = spec.bounds(3), NormalEquations(spec)
+    theta = to_unconstrained(spec.to_vector(params), data, bounds)
+
+    def linearized(t, d):
+        out, tangent = jax.linearize(lambda x: compressed_residual(x, d, normal_fn, bounds), t)
+        return out, tangent(t)
+
+    compiled = eqx.filter_jit(linearized).lower(theta, data).compile()
+    temp = getattr(compiled, "compiled", compiled).memory_analysis().temp_size_in_bytes
+    assert temp < terms, (temp, terms)
+
+
+def test_weighted_energy_equals_the_sum_by_hand():
+    """Per value and per pixel (last axis 1) weights, against NumPy."""
+    rng = np.random.default_rng(3)
+    observed = rng.normal(size=(2, 5, 3))
+    for weight in (rng.uniform(size=(2, 5, 1)), rng.uniform(size=(2, 5, 3))):
+        data = _data.ModelData(None, jnp.asarray(observed), jnp.asarray(weight),
+                               jnp.ones((2, 1)), jnp.zeros((2, 1), jnp.int32),
+                               jnp.ones((2, 1)), jnp.zeros(1), (True,))
+        energy, total = map(float, _data.weighted_energy(data))
+        full = np.broadcast_to(weight, observed.shape)
+        np.testing.assert_allclose(energy, np.sum(full * observed**2), rtol=1e-12)
+        np.testing.assert_allclose(total, full.sum(), rtol=1e-12)
