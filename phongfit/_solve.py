@@ -23,7 +23,6 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
-from jax.custom_derivatives import SymbolicZero
 
 from ._data import ModelData, tie_up
 from ._errors import InputError
@@ -124,19 +123,13 @@ def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, boun
     return _compress(theta, data, normal_fn, bounds)[0]
 
 
+@compressed_residual.defjvp
 def _compressed_jvp(normal_fn, bounds, primals, tangents):
-    # Only the parameters are differentiated; the data's tangents are ignored. They come as
-    # symbolic zeros: instantiated, they were arrays the size of the data (observations and
-    # terms) inside every solve.
+    # Only the parameters are differentiated; the data's tangents are ignored.
     theta, data = primals
     theta_dot, _ = tangents
     out, jac, _ = _compress(theta, data, normal_fn, bounds)
-    if isinstance(theta_dot, SymbolicZero):
-        return out, jnp.zeros_like(out)
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
-
-
-compressed_residual.defjvp(_compressed_jvp, symbolic_zeros=True)
 
 
 def make_solver(name: str, rtol: float, atol: float):
