@@ -138,13 +138,15 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
     solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
                                    callback), SOLVED)
-    release()
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
                                         loss_scale, max_steps=max_steps, callback=callback)
     solved, data, sentences, bound = _settle_bounds(spec, solved, data, optimiser, rtol,
                                                     max_steps)
+    # After the settle step, which waits for the solve's result (JAX dispatches it
+    # asynchronously): what the solves freed is handed back, not what they still hold.
+    release()
     notes = left_out_notes(counts) + notes + bound
     out = report(spec, solved, data, used, gauge=gauge, notes=notes, bound_sentences=sentences)
     warnings = out.warnings
