@@ -286,6 +286,20 @@ class Scene(eqx.Module):
         row, height, width = self.views[view]
         return image[row:row + height, :width]
 
+    def single_view(self, view: int) -> Scene:
+        """View `view` as a scene of its own: its camera and its block of the G-buffer
+        (a single-view scene: itself)."""
+        if not self.views:
+            return self
+        row = self.views[view][0]
+        anchor = np.asarray(self.camera.anchor)[row, 0]
+        camera = (DistantCamera(anchor) if bool(np.asarray(self.camera.distant)[row, 0])
+                  else EyeCamera(anchor))
+        g = self.gbuffer
+        crop = lambda a: None if a is None else self.crop(np.asarray(a), view)  # noqa: E731
+        return Scene(camera, self.lights, GBuffer(crop(g.position), crop(g.normal),
+                                                  crop(g.mask), crop(g.visibility)))
+
     def view_shape(self, view: int) -> tuple[int, int]:
         return tuple(self.views[view][1:]) if self.views else self.gbuffer.shape
 

@@ -180,3 +180,103 @@ def test_cli_plans_point_lights_across_a_prior_range(tmp_path):
                                "ranges": {"h": [0.1, 5]}}))
     assert main(["plan", str(path), "--candidates", "points:12:4", "--images", "2",
                  "--prior", str(bad), "--out", str(tmp_path / "o")]) == 2
+
+
+def _two_view_scene(half_angle=20.0, size=24):
+    """The patch of `_patch_scene` seen from +z (view 0) and from 30 degrees above the
+    horizon toward +x (view 1), both distant, in one multi-view scene."""
+    patch = _patch_scene(size, half_angle).gbuffer
+    tilted = [np.cos(np.radians(30)), 0.0, np.sin(np.radians(30))]
+    return pf.Scene.from_views([(pf.DistantCamera([0, 0, 1]), patch),
+                                (pf.DistantCamera(tilted), patch)],
+                               [pf.DirectionalLight([0, 0, 1])])
+
+
+def _halfway_elevation_off(light, view) -> float:
+    half = np.add(light, view) / np.linalg.norm(np.add(light, view))
+    return float(np.degrees(np.arccos(half[2])))
+
+
+def test_the_planner_picks_the_view_and_light_that_put_the_highlight_on_the_patch():
+    """Of 2 views x 16 lights, a narrow highlight falls on the patch only for view 0 with
+    the 8 high lights, and for view 1 with the one low light opposite it: 9 of 32 pairs.
+    Asked for h and rs, every pick is one of them (half-vector within 20 degrees of +z)."""
+    scene = _two_view_scene()
+    candidates = pf.ring(8, 75.0) + pf.ring(8, 15.0)
+    plan = pf.plan(scene, candidates, prior=GLOSSY, images=3, target=["h", "rs"])
+    viewers = [np.asarray(scene.single_view(v).camera.view_dir) for v in range(2)]
+    assert len(plan.views) == 3
+    for c, v in zip(plan.chosen, plan.views):
+        assert _halfway_elevation_off(np.asarray(candidates[c].direction), viewers[v]) < 20, \
+            (c, v)
+    # Restricted to view 1, only its one low light opposite shows the highlight.
+    only = pf.plan(scene, candidates, prior=GLOSSY, images=1, target=["h", "rs"], views=[1])
+    opposite = 8 + int(np.argmin([np.asarray(li.direction)[0] for li in candidates[8:]]))
+    assert only.views == (1,) and only.chosen == (opposite,)  # ring(8, 15)'s toward -x
+
+
+def test_a_multi_view_plan_predicts_the_cramer_rao_bound_of_its_design():
+    scene = _two_view_scene(half_angle=60.0, size=16)
+    candidates = pf.hemisphere(12)
+    plan = pf.plan(scene, candidates, prior=GLOSSY, images=4, noise=0.02)
+    lights = [candidates[c] for c in plan.chosen]
+    design = pf.Scene(scene.camera, lights, scene.gbuffer, scene.views)
+    mask = np.zeros((4, *scene.gbuffer.shape), bool)
+    for i, v in enumerate(plan.views):
+        mask[i] = scene.lift(np.ones((*scene.view_shape(v), 1)), v)[..., 0] == 1
+    params = pf.PhongParams(GLOSSY.ra, GLOSSY.rd, GLOSSY.rs, GLOSSY.h, GLOSSY.Ia,
+                            [[1.0] * 3] * 4)
+    bound = pf.cramer_rao_bound(design, params, sigma=0.02, lights=[[0], [1], [2], [3]],
+                                known={"Ia": 0.3, "IL": [[1.0] * 3] * 4}, mask=mask)
+    names = pf.get_model("phong").names(4)
+    expected = {n: np.sqrt(bound[i, i]) for i, n in enumerate(names) if bound[i, i] > 0}
+    predicted = dict(zip(plan.names, plan.stderr[-1]))
+    assert set(predicted) == set(expected)
+    for name in expected:
+        assert predicted[name] == pytest.approx(expected[name], rel=1e-8), name
+    # One view named: the plan of that view as a scene of its own.
+    one = pf.plan(scene, candidates, prior=GLOSSY, images=3, noise=0.02, views=[1])
+    alone = pf.plan(scene.single_view(1), candidates, prior=GLOSSY, images=3, noise=0.02)
+    assert one.views == (1, 1, 1) and one.chosen == alone.chosen
+    np.testing.assert_allclose(one.stderr, alone.stderr, rtol=1e-10)
+
+
+@pytest.mark.parametrize("views, images, field", [([2], 1, "views"), ([0, 0], 1, "views"),
+                                                  ([], 1, "views"), (None, 25, "images")])
+def test_bad_views_are_refused(views, images, field):
+    with pytest.raises(pf.InputError) as caught:
+        pf.plan(_two_view_scene(size=8), pf.hemisphere(12), prior=GLOSSY, images=images,
+                views=views)
+    assert caught.value.field == field
+
+
+def test_cli_plans_views_of_a_multi_view_dataset_with_shadows(tmp_path, capsys):
+    """A multi-view dataset whose G-buffer has visibility for its own lights: the plan
+    writes one G-buffer per view (without that visibility) and a view per image, and the
+    folder, once its images are captured, loads as a dataset."""
+    scene = _two_view_scene(half_angle=50.0, size=12)
+    g = scene.gbuffer
+    shadowed = pf.Scene(scene.camera, scene.lights,
+                        pf.GBuffer(g.position, g.normal, g.mask,
+                                   np.full((*g.shape, 1), 0.5)), scene.views)
+    path = pf.save_dataset(tmp_path / "views", shadowed, [np.zeros((12, 12, 3))] * 2,
+                           files=["a.npy", "b.npy"], views=[0, 1])
+    prior = tmp_path / "prior.json"
+    prior.write_text(json.dumps(pf.get_model("phong").to_dict(GLOSSY)))
+    out = tmp_path / "plan"
+    assert main(["plan", str(path), "--candidates", "hemisphere:10", "--images", "3",
+                 "--target", "h,rs", "--prior", str(prior), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    doc = json.loads((out / "scene.json").read_text())
+    planned = json.loads((out / "plan.json").read_text())
+    assert [e["view"] for e in doc["images"]] == planned["views"]
+    assert printed.count("view ") == 3 and len(doc["views"]) == 2
+    for v in range(2):
+        assert "visibility" not in np.load(out / f"view_{v:03d}.npz")
+    for entry in doc["images"]:
+        pf.write_image(out / entry["file"], np.zeros((12, 12, 3)))
+    captured = pf.load_dataset(out)
+    assert captured.scene.views == scene.views and len(captured.images) == 3
+    assert main(["plan", str(path), "--candidates", "hemisphere:10", "--images", "1",
+                 "--views", "0,7", "--prior", str(prior), "--out", str(tmp_path / "o")]) == 2
+    assert "views" in capsys.readouterr().err

@@ -53,45 +53,54 @@ def _read_prior(path: Path):
                          field=(error.field or "").removeprefix("prior.")) from None
 
 
-def run_plan(args) -> int:
-    import shutil
+def _view_list(text: str | None):
+    from .._errors import InputError
 
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"expected view indices such as 0,2,5, got {text!r}",
+                         field="--views") from None
+
+
+def run_plan(args) -> int:
     import phongfit
 
     from ..io._imageio import atomic_write_text
     from ..io._plot import plan_figure
+    from ..io._save import write_capture_scene
 
     dataset = phongfit.load_dataset(args.dataset)
-    candidates = _candidates(args.candidates, dataset.scene)
+    scene = dataset.scene
+    candidates = _candidates(args.candidates, scene)
     prior, model = _read_prior(Path(args.prior))
     target = None if args.target is None else [t.strip() for t in args.target.split(",")]
-    planned = phongfit.plan(dataset.scene, candidates, prior=prior, model=args.model or model,
+    planned = phongfit.plan(scene, candidates, prior=prior, model=args.model or model,
                             images=args.images, target=target, criterion=args.criterion,
-                            noise=args.noise)
+                            noise=args.noise, views=_view_list(args.views))
     out = Path(args.out)
-    for i, (c, row) in enumerate(zip(planned.chosen, planned.to_dict()["after_each_image"])):
+    for i, (c, v, row) in enumerate(zip(planned.chosen, planned.views,
+                                        planned.to_dict()["after_each_image"])):
         shown = ", ".join(f"{n} {row['stderr'][n]:.3g}" if row["stderr"][n] is not None
                           else f"{n} undetermined" for n in planned.target)
-        print(f"image {i + 1}: candidate {c}: predicted stderr {shown}")
-    from ..io._save import scene_json
-
-    camera, lights = scene_json(phongfit.Scene(dataset.scene.camera,
-                                               [li for group in planned.lights for li in group],
-                                               dataset.scene.gbuffer))
-    images, at = [], 0
-    for i, group in enumerate(planned.lights):
-        images.append({"file": f"image_{i:03d}.png", "lights": list(range(at, at + len(group)))})
+        where = f"view {v}, " if scene.views else ""
+        print(f"image {i + 1}: {where}candidate {c}: predicted stderr {shown}")
+    flat = [li for group in planned.lights for li in group]
+    on, at = [], 0
+    for group in planned.lights:
+        on.append(list(range(at, at + len(group))))
         at += len(group)
-    # Capture each image with its lights on and save it under its file name: then the
-    # folder is a dataset.
-    capture = {"format": 1, "camera": camera, "lights": lights, "gbuffer": "gbuffer.npz",
-               "images": images}
+    # The G-buffer(s) without visibility: it belongs to the dataset's own lights.
+    g = scene.gbuffer
+    capture = phongfit.Scene(scene.camera, flat, phongfit.GBuffer(g.position, g.normal, g.mask),
+                             scene.views)
     with Interrupts.writing_outputs():
         out.mkdir(parents=True, exist_ok=True)
-        gbuffer = dataset.path / json.loads((dataset.path / "scene.json").read_text()).get(
-            "gbuffer", "gbuffer.npz")
-        shutil.copyfile(gbuffer, out / "gbuffer.npz")
-        atomic_write_text(out / "scene.json", json.dumps(capture, indent=2) + "\n")
+        # Capture each image with its lights on (from its view) and save it under its file
+        # name: then the folder is a dataset.
+        write_capture_scene(out, capture, on, list(planned.views) if scene.views else None)
         atomic_write_text(out / "plan.json", json.dumps(
             {"phongfit_version": phongfit.__version__, "model": args.model or model,
              "noise": args.noise, "candidates": args.candidates, **planned.to_dict()},
@@ -126,7 +135,10 @@ def register(commands) -> None:
                            "relative standard error (default A)")
     plan.add_argument("--noise", type=float, default=0.01,
                       help="Gaussian noise sigma per linear value (default 0.01)")
+    plan.add_argument("--views", metavar="V,W,...",
+                      help="a multi-view dataset's views an image may be taken from "
+                           "(default: every view; the plan chooses the view of each image)")
     plan.add_argument("--out", required=True, help="folder: scene.json ready for capture, "
-                                                   "gbuffer.npz, plan.json, plan.png")
+                                                   "the G-buffer(s), plan.json, plan.png")
     plan.add_argument("--quiet", action="store_true")
     plan.set_defaults(run=run_plan)

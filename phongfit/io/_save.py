@@ -11,7 +11,14 @@ import numpy as np
 
 from .._errors import InputError
 from .._scene import EyeCamera, PointLight, Scene
-from ._imageio import FORMATS, READ_FORMATS, atomic_folder, write_image
+from ._imageio import (
+    FORMATS,
+    READ_FORMATS,
+    _atomic_write,
+    atomic_folder,
+    atomic_write_text,
+    write_image,
+)
 
 
 def _stored_as_integer(file: str, bits: int | None) -> bool:
@@ -37,12 +44,7 @@ def scene_json(scene: Scene) -> tuple[dict, list]:
 
 def view_cameras(scene: Scene) -> list[dict]:
     """The `camera` JSON of each view of a multi-view `Scene`."""
-    cameras = []
-    for row, _, _ in scene.views:
-        anchor = _floats(np.asarray(scene.camera.anchor)[row, 0])
-        distant = bool(np.asarray(scene.camera.distant)[row, 0])
-        cameras.append({"view_dir": anchor} if distant else {"eye": anchor})
-    return cameras
+    return [scene_json(scene.single_view(v))[0] for v in range(len(scene.views))]
 
 
 def _gbuffer_arrays(scene: Scene, view: int) -> dict:
@@ -97,39 +99,20 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     for name in files:
         if Path(name).suffix.lower().lstrip(".") not in (READ_FORMATS if copy else FORMATS):
             raise InputError(f"unsupported image format for {name!r}", field="files")
-    light_json = [_light_json(light, _floats) for light in scene.lights]
-    if scene.views:
-        views = [0] * len(images) if views is None else [int(v) for v in views]
-        if len(views) != len(images) or not all(0 <= v < len(scene.views) for v in views):
-            raise InputError(f"expected one view index (0 to {len(scene.views) - 1}) per "
-                             f"image ({len(images)}), got {views}", field="views")
-        if not copy:
-            images = [image if np.shape(image)[:2] == scene.view_shape(v)
-                      else scene.crop(np.asarray(image), v) for image, v in zip(images, views)]
-        layout = {"views": [{"camera": camera, "gbuffer": f"view_{v:03d}.npz"}
-                            for v, camera in enumerate(view_cameras(scene))]}
-    else:
-        layout = {"camera": scene_json(scene)[0], "gbuffer": "gbuffer.npz"}
-    entries = []
-    for i, (name, on) in enumerate(zip(files, lights)):
-        entry = {"file": name}
-        if on is not None:
-            entry["lights"] = [int(k) for k in on]
-        if scene.views:
-            entry["view"] = views[i]
-        entries.append(entry)
-    doc = {"format": 1, **layout, "lights": light_json, "images": entries,
-           "encoding": encoding}
+    views = _image_views(scene, views, len(images))
+    if scene.views and not copy:
+        images = [image if np.shape(image)[:2] == scene.view_shape(v)
+                  else scene.crop(np.asarray(image), v) for image, v in zip(images, views)]
+    doc = _scene_document(scene, files, lights, views)
+    doc["encoding"] = encoding
     if known:
         doc["known"] = known
     if saturation is not None:
         doc["saturation"] = float(saturation)
-    if saturation is not None or "IL_scale" in (known or {}) or scene.views or any(
-            "falloff" in light for light in light_json):
+    if saturation is not None or "IL_scale" in (known or {}):
         doc["format"] = 2  # it uses keys a version-1 reader would miss
     with atomic_folder(root) as tmp:
-        for v in range(scene.num_views):
-            name = f"view_{v:03d}.npz" if scene.views else "gbuffer.npz"
+        for v, name in enumerate(_gbuffer_files(scene)):
             np.savez_compressed(tmp / name, **_gbuffer_arrays(scene, v))
         integer = [_stored_as_integer(name, bits) for name in files]
         for name, image, is_int in zip(files, images, integer):
@@ -146,3 +129,56 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     return root
 
 
+
+
+def write_capture_scene(folder, scene: Scene, lights, views=None) -> None:
+    """`scene.json` and the G-buffer(s) of a capture still to be made, in `folder` (which
+    may hold other files): one image entry per element of `lights` (the lights on in it),
+    named `image_000.png`, ..., and no images. Capture each image under its name and the
+    folder is a dataset. Each file is written whole (through a temporary file)."""
+    root = Path(folder)
+    lights = [list(on) for on in lights]
+    files = [f"image_{i:03d}.png" for i in range(len(lights))]
+    doc = _scene_document(scene, files, lights, _image_views(scene, views, len(lights)))
+    for v, name in enumerate(_gbuffer_files(scene)):
+        arrays = _gbuffer_arrays(scene, v)
+        _atomic_write(root / name, lambda tmp, a=arrays: np.savez_compressed(tmp, **a))
+    atomic_write_text(root / "scene.json", json.dumps(doc, indent=2) + "\n")
+
+
+def _image_views(scene: Scene, views, count: int) -> list[int] | None:
+    """Per image, its view (None for a single-view scene), checked."""
+    if not scene.views:
+        return None
+    views = [0] * count if views is None else [int(v) for v in views]
+    if len(views) != count or not all(0 <= v < len(scene.views) for v in views):
+        raise InputError(f"expected one view index (0 to {len(scene.views) - 1}) per "
+                         f"image ({count}), got {views}", field="views")
+    return views
+
+
+def _gbuffer_files(scene: Scene) -> list[str]:
+    return ([f"view_{v:03d}.npz" for v in range(len(scene.views))] if scene.views
+            else ["gbuffer.npz"])
+
+
+def _scene_document(scene: Scene, files, lights, views) -> dict:
+    """`scene.json` without encoding, known values or saturation: the camera(s), the
+    G-buffer file(s), the lights and one entry per image file (its lights on, its view)."""
+    light_json = [_light_json(light, _floats) for light in scene.lights]
+    if scene.views:
+        layout = {"views": [{"camera": camera, "gbuffer": name} for camera, name
+                            in zip(view_cameras(scene), _gbuffer_files(scene))]}
+    else:
+        layout = {"camera": scene_json(scene)[0], "gbuffer": "gbuffer.npz"}
+    entries = []
+    for i, (name, on) in enumerate(zip(files, lights)):
+        entry = {"file": name}
+        if on is not None:
+            entry["lights"] = [int(k) for k in on]
+        if views is not None:
+            entry["view"] = views[i]
+        entries.append(entry)
+    # version 2 where it uses keys a version-1 reader would miss
+    version = 2 if scene.views or any("falloff" in light for light in light_json) else 1
+    return {"format": version, **layout, "lights": light_json, "images": entries}

@@ -1,7 +1,9 @@
-"""`plan`: choose the captures (lights) that pin down what is uncertain, and say in advance
-how certain the fit will be.
+"""`plan`: choose the captures (lights, and views) that pin down what is uncertain, and say
+in advance how certain the fit will be.
 
-Each candidate is one image with one or several lights on. Its Fisher information at a
+Each candidate is one image with one or several lights on, taken from one view (a
+multi-view scene: every view the plan may use, with every candidate light). Its Fisher
+information at a
 material of the prior is `J_c^T J_c / sigma^2`, the per-image block of the model's normal
 equations (one pass over the pixels for all candidates, no fit). A design S has the
 information `F(S) = sum_c J_c^T J_c / sigma^2` and predicts the covariance `F(S)^-1` over the
@@ -17,6 +19,9 @@ exchange pass swaps a pick for an unpicked candidate while that lowers it. While
 still too small to determine every target, the criterion is taken with a weak prior (a
 relative standard deviation of `WEAK_PRIOR` on each parameter), so that the first picks are
 compared by how much they tell; every reported figure is the exact bound, without it.
+
+Shadows under a candidate light are not modelled: a G-buffer's visibility belongs to its
+dataset's own lights, and is left out.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 
 from .._data import light_slots
 from .._errors import InputError
-from .._scene import DirectionalLight, PointLight, Scene
+from .._scene import DirectionalLight, GBuffer, PointLight, Scene
 from ..fitting._identify import null_tolerance
 from ..fitting._observe import lights_per_image, model_data
 from ..fitting._report import information_inverse
@@ -46,7 +51,9 @@ class Plan:
     """What `plan` chose and predicts.
 
     - `chosen`: indices into the candidates, in the order they were added (after exchange,
-      the final design in the order of its greedy build where kept).
+      the final design in the order of its greedy build where kept). With several views, a
+      light may be chosen for more than one view.
+    - `views`: the view each chosen image is taken from (0 for a single-view scene).
     - `lights`: the chosen candidates' lights, one tuple per image.
     - `target`: the names of the target parameters; `names`: every free parameter.
     - `stderr`: per image added (row i: the first i + 1 picks), the predicted standard error
@@ -55,7 +62,7 @@ class Plan:
     - `criterion`, `scores`: the criterion's name, and its value after each image of the
       greedy build (with the weak prior); the last is the exact value of the final design.
     - `alone`: per candidate, the criterion with that candidate alone (with the weak prior;
-      lower: more informative), for the figure.
+      lower: more informative), from its best view, for the figure.
     """
 
     chosen: tuple[int, ...]
@@ -67,17 +74,19 @@ class Plan:
     criterion: str
     scores: tuple[float, ...]
     alone: np.ndarray
+    views: tuple[int, ...]
 
     def to_dict(self) -> dict:
-        return {"chosen": list(self.chosen), "target": list(self.target),
-                "criterion": self.criterion, "scores": list(self.scores),
+        return {"chosen": list(self.chosen), "views": list(self.views),
+                "target": list(self.target), "criterion": self.criterion,
+                "scores": list(self.scores),
                 "after_each_image": [
-                    {"images": i + 1, "candidate": int(c),
+                    {"images": i + 1, "candidate": int(c), "view": int(v),
                      "stderr": {n: (float(e) if np.isfinite(e) else None)
                                 for n, e in zip(self.names, row)},
                      "determined": list(d)}
-                    for i, (c, row, d) in enumerate(zip(self.chosen, self.stderr,
-                                                        self.determined))]}
+                    for i, (c, v, row, d) in enumerate(zip(self.chosen, self.views,
+                                                           self.stderr, self.determined))]}
 
 
 def _candidate_lights(candidates) -> list[tuple]:
@@ -173,12 +182,13 @@ def _score(information, theta, target, criterion, weak: bool) -> float:
 
 def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = None,
          target=None, criterion: str = "A", noise: float = 0.01, known=None,
-         intensity=None) -> Plan:
-    """Choose `images` captures from `candidates` for the scene's geometry and camera.
+         intensity=None, views=None) -> Plan:
+    """Choose `images` captures from `candidates` for the scene's geometry and camera(s).
 
     **Arguments:**
 
-    - `scene`: the geometry and camera (its own lights are ignored).
+    - `scene`: the geometry and camera (its own lights are ignored); a multi-view scene
+      (`Scene.from_views`, a multi-view dataset's) also has the views chosen.
     - `candidates`: lights (`DirectionalLight`, `PointLight`), or tuples of lights on
       together, one per candidate image; `hemisphere(n)` and `ring(n, elevation)` make them.
     - `prior`: a material of the model (its parameter pytree, any number of lights: its
@@ -191,15 +201,16 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
       noise sigma per value.
     - `known`: known values (default: `Ia` and every light's intensity, a calibrated rig).
     - `intensity`: each candidate light's intensity (default: the prior's first `IL`).
+    - `views`: the views of a multi-view scene an image may be taken from (default all);
+      each candidate image is one of them with one candidate's lights on.
     """
-    if scene.views:
-        raise InputError(f"planning takes one view; this scene has {len(scene.views)} (plan "
-                         "each camera's lights on a dataset of that view)", field="scene")
     lights = _candidate_lights(candidates)
-    if isinstance(images, bool) or not isinstance(images, int) or not 1 <= images <= len(
-            lights):
-        raise InputError(f"expected 1 to {len(lights)} images (the candidates), got "
-                         f"{images!r}", field="images")
+    views = _views(scene, views)
+    pairs = len(views) * len(lights)
+    if isinstance(images, bool) or not isinstance(images, int) or not 1 <= images <= pairs:
+        what = "the candidates" if len(views) == 1 else "candidates x views"
+        raise InputError(f"expected 1 to {pairs} images ({what}), got {images!r}",
+                         field="images")
     if criterion not in CRITERIA:
         raise InputError(f"unknown criterion {criterion!r}; choose one of "
                          f"{', '.join(CRITERIA)}", field="criterion")
@@ -215,13 +226,16 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
     for group in lights:
         index.append(list(range(at, at + len(group))))
         at += len(group)
-    design = Scene(scene.camera, flat, scene.gbuffer)
+    designs = [_unshadowed(scene.single_view(v), flat) for v in views]
     blocks, thetas, free = [], [], None
     for sample in samples:
         params = _with_lights(spec, sample, len(flat), intensity)
         given = known if known is not None else {
             "Ia": np.asarray(params.Ia).tolist(), "IL": np.asarray(params.IL).tolist()}
-        info, free, phi = _information(spec, design, params, given, index)
+        # pair p: view views[p // len(lights)] with candidate p % len(lights)
+        per_view = [_information(spec, design, params, given, index) for design in designs]
+        free, phi = per_view[0][1], per_view[0][2]
+        info = np.concatenate([block for block, _, _ in per_view])
         blocks.append(info[:, free][:, :, free] / noise**2)
         thetas.append(phi[free])
     names = tuple(np.asarray(spec.names(len(flat)))[free])
@@ -233,9 +247,33 @@ def plan(scene: Scene, candidates, *, prior, images: int, model: str | None = No
     final = [_score(sum(b[chosen]), t, chosen_target, criterion, False)
              for b, t in zip(blocks, thetas)]
     scores = (*scores[:-1], float(np.mean(final)))
-    return Plan(tuple(int(c) for c in chosen), tuple(lights[c] for c in chosen),
+    picks = [c % len(lights) for c in chosen]
+    return Plan(tuple(picks), tuple(lights[c] for c in picks),
                 tuple(names[t] for t in chosen_target), names, stderr, determined, criterion,
-                scores, alone)
+                scores, alone.reshape(len(views), len(lights)).min(axis=0),
+                tuple(views[c // len(lights)] for c in chosen))
+
+
+def _views(scene: Scene, views) -> list[int]:
+    """The views an image may be taken from (a single-view scene: its one, 0)."""
+    count = len(scene.views)
+    if views is None:
+        return list(range(max(count, 1)))
+    chosen = [views] if isinstance(views, int) else list(views)
+    if not chosen or not all(isinstance(v, int | np.integer) and not isinstance(v, bool)
+                             and 0 <= v < max(count, 1) for v in chosen):
+        raise InputError(f"expected view indices 0 to {max(count, 1) - 1}, got {views!r}",
+                         field="views")
+    if len(set(chosen)) != len(chosen):
+        raise InputError(f"a view is named twice: {views!r}", field="views")
+    return [int(v) for v in chosen]
+
+
+def _unshadowed(scene: Scene, lights) -> Scene:
+    """One view's geometry and camera with the candidate lights, without the G-buffer's
+    visibility (it belongs to the dataset's own lights)."""
+    g = scene.gbuffer
+    return Scene(scene.camera, lights, GBuffer(g.position, g.normal, g.mask))
 
 
 def _with_lights(spec, sample, count: int, intensity):
