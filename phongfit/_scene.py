@@ -143,6 +143,9 @@ class GBuffer(eqx.Module):
     - `mask`: `(H, W)` bool, the pixels that see the object. Only these are shaded and fitted;
       outside it `position` and `normal` may hold anything (they are replaced by zeros).
     - `visibility`: optional `(H, W, M)`, 1 where light m reaches the point, 0 in its shadow.
+
+    `position` and `normal` may also be functions returning a new array, called when that
+    array is converted: a loader's way to hold one host copy of them at a time.
     """
 
     position: Float[Array, "height width 3"]
@@ -160,14 +163,11 @@ class GBuffer(eqx.Module):
             mask = mask.astype(bool)
         if not mask.any():
             raise InputError("the mask is empty: no pixel sees the object", field="mask")
-        # One array at a time, changed in place in our own copy, so that loading a large
-        # G-buffer holds at most one float64 copy beside the arrays already made.
-        position = _masked_finite(position, "position", mask)
-        normal = _masked_finite(normal, "normal", mask)
-        self.position = _default_float(position)
-        del position
-        self.normal = _default_float(_unit_normals(normal, mask))
-        del normal
+        # One array at a time, changed in place in our own copy and let go once converted,
+        # so that loading a large G-buffer holds one float64 copy beside the arrays made.
+        self.position = _default_float(_masked_finite(position, "position", mask))
+        self.normal = _default_float(_unit_normals(_masked_finite(normal, "normal", mask),
+                                                   mask))
         self.mask = jnp.asarray(mask)
         self.visibility = None if visibility is None else _default_float(
             _visibility(visibility, mask.shape)
@@ -180,11 +180,17 @@ class GBuffer(eqx.Module):
 
 def _masked_finite(value, name: str, mask: np.ndarray) -> np.ndarray:
     """A float64 copy of a `(H, W, 3)` G-buffer array, zero outside `mask`; refused where a
-    masked pixel is not finite."""
-    try:
-        array = np.array(value, dtype=np.float64)  # a copy: the caller's array is not changed
+    masked pixel is not finite. `value` may be a function returning a new array (ours to
+    change: no copy is made of it)."""
+    new = callable(value)
+    value = value() if new else value
+    try:  # a copy unless the array is new: the caller's array is not changed
+        array = np.asarray(value, np.float64) if new else np.array(value, np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"expected numbers, got {value!r}", field=name) from None
+        shown = (f"an array of {value.dtype}" if isinstance(value, np.ndarray)
+                 else repr(value))
+        raise InputError(f"expected numbers, got {shown}", field=name) from None
+    del value  # a new array stored in another type is let go once converted
     array = _float_array(array, name, (*mask.shape, 3))  # the shape check (no copy)
     array[~mask] = 0.0
     bad = ~np.all(np.isfinite(array), axis=-1) & mask

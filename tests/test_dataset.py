@@ -156,6 +156,15 @@ def _nan_normal(arrays):
     arrays["normal"][rows[0], cols[0]] = np.nan
 
 
+def _damage_position_member(path):
+    """Bytes changed inside the deflated position array, the zip's directory intact: the
+    member fails only when it is read (after the mask)."""
+    raw = bytearray((path / "gbuffer.npz").read_bytes())
+    at = raw.index(b"position.npy") + 200
+    raw[at:at + 64] = bytes(64)
+    (path / "gbuffer.npz").write_bytes(bytes(raw))
+
+
 BAD = {
     "missing scene.json": (lambda p: (p / "scene.json").unlink(), "scene.json"),
     "malformed scene.json": (lambda p: (p / "scene.json").write_text("{not json"), "JSON"),
@@ -171,6 +180,9 @@ BAD = {
     "light without position": (_edit_scene(lambda d: d["lights"][0].pop("position")),
                                "position"),
     "NaN normal in mask": (_edit_gbuffer(_nan_normal), "normal"),
+    "position not numbers": (_edit_gbuffer(lambda a: a.update(
+        position=np.full(a["position"].shape, "x"))), "expected numbers, got an array of <U1"),
+    "damaged G-buffer member": (_damage_position_member, "cannot read the G-buffer"),
     "empty mask": (_edit_gbuffer(lambda a: a.update(mask=np.zeros_like(a["mask"]))), "mask"),
     "negative known intensity": (_edit_scene(lambda d: d["known"].update(Ia=[-0.1, 0.2, 0.3])),
                                  "known.Ia"),

@@ -120,27 +120,36 @@ def _lights(data, file):
 def _gbuffer(path: Path, num_lights: int):
     if not path.is_file():
         _fail("the G-buffer file does not exist", file=str(path))
+    def read(npz, name):
+        try:
+            return npz[name]
+        except Exception as error:  # numpy, zipfile and zlib each raise their own errors
+            _fail(f"cannot read the G-buffer ({type(error).__name__}: {error})",
+                  file=str(path))
+
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as error:  # numpy, zipfile and zlib each raise their own errors
+        npz = np.load(path, allow_pickle=False)
+    except Exception as error:
         _fail(f"cannot read the G-buffer ({type(error).__name__}: {error})", file=str(path))
-    for name in ("position", "normal", "mask"):
-        if name not in arrays:
-            _fail(f"missing array '{name}' (has {sorted(arrays)})", file=str(path))
-    vis = arrays.get("visibility")
-    if vis is not None and (vis.ndim != 3 or vis.shape[-1] != num_lights):
-        _fail(f"expected shape (H, W, {num_lights}) (one layer per light), got {vis.shape}",
-              "visibility", str(path))
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            gbuffer = GBuffer(arrays["position"], arrays["normal"], arrays["mask"], vis)
-        for warning in caught:
-            warnings.warn(f"{path}: {warning.message}", stacklevel=4)
-        return gbuffer
-    except InputError as error:
-        _fail(error.message, error.field, str(path))
+    with npz:
+        for name in ("position", "normal", "mask"):
+            if name not in npz.files:
+                _fail(f"missing array '{name}' (has {sorted(npz.files)})", file=str(path))
+        vis = read(npz, "visibility") if "visibility" in npz.files else None
+        if vis is not None and (vis.ndim != 3 or vis.shape[-1] != num_lights):
+            _fail(f"expected shape (H, W, {num_lights}) (one layer per light), got "
+                  f"{vis.shape}", "visibility", str(path))
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                # position and normal read when each is converted: one host copy at a time
+                gbuffer = GBuffer(lambda: read(npz, "position"), lambda: read(npz, "normal"),
+                                  read(npz, "mask"), vis)
+            for warning in caught:
+                warnings.warn(f"{path}: {warning.message}", stacklevel=4)
+            return gbuffer
+        except InputError as error:
+            _fail(error.message, error.field, str(path))
 
 
 def _entries(data, file, num_lights):
