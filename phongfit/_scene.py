@@ -280,7 +280,8 @@ class Scene(eqx.Module):
         if not self.views:
             return image
         row, height, width = self.views[view]
-        out = np.full((*self.gbuffer.shape, *image.shape[2:]), np.nan)
+        kind = image.dtype if np.issubdtype(image.dtype, np.floating) else np.float64
+        out = np.full((*self.gbuffer.shape, *image.shape[2:]), np.nan, kind)
         out[row:row + height, :width] = image
         return out
 

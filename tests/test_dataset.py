@@ -248,3 +248,37 @@ def test_a_default_cli_fit_lands_in_the_persistent_compilation_cache(dataset_dir
     assert len(list((cache / "phongfit-solves").glob("*.jaxexport"))) == 1
     assert any(p.name.startswith("jit_call-") for p in cache.iterdir()), sorted(
         p.name for p in cache.iterdir())
+
+
+FLOAT32_LOAD = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", False)
+import numpy as np
+import phongfit as pf
+dataset = pf.load_dataset(sys.argv[1])
+pixels = [e.pixels for e in dataset.images]
+assert all(p.dtype == np.float32 for p in pixels), [p.dtype for p in pixels]
+np.save(sys.argv[2], np.stack(pixels))
+as64 = [p.astype(np.float64) for p in pixels]
+lights = [e.lights for e in dataset.images]
+a = pf.fit(dataset.scene, pixels, lights=lights, known=dataset.known, compare=False)
+b = pf.fit(dataset.scene, as64, lights=lights, known=dataset.known, compare=False)
+assert np.array_equal(pf.get_model("phong").to_vector(a.params),
+                      pf.get_model("phong").to_vector(b.params))
+print("ok")
+"""
+
+
+def test_a_float32_session_loads_float32_pixels_and_fits_them_as_float64_ones(dataset_dir,
+                                                                             tmp_path):
+    """With float64 off, the images are held in float32 (half the bytes), the values a
+    float64 load casts to; a fit of them equals, bit for bit, the fit of the same values
+    given as float64."""
+    out = tmp_path / "pixels.npy"
+    run = subprocess.run([sys.executable, "-c", FLOAT32_LOAD, str(dataset_dir), str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]
+    wide = np.stack([e.pixels for e in pf.load_dataset(dataset_dir).images])
+    assert wide.dtype == np.float64
+    np.testing.assert_array_equal(np.load(out), wide.astype(np.float32))

@@ -20,7 +20,9 @@ def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:
         images = [images]
     out = []
     for i, image in enumerate(images):
-        array = np.asarray(image, dtype=np.float64)
+        array = np.asarray(image)
+        if array.dtype not in (np.float32, np.float64):  # float32 kept: no float64 copy
+            array = array.astype(np.float64)
         if array.ndim == 2:
             array = np.repeat(array[..., None], 3, axis=-1)
         if array.ndim != 3 or array.shape[:2] != shape or array.shape[2] not in (1, 3, 4):
@@ -81,7 +83,10 @@ def observations(images, index, valid, usable, saturation, seen=None):
     pixels to use, and (multi-view) those each image's view sees, which no count counts."""
     observed = np.empty((len(images), len(index), 3))  # filled in place: no second copy
     for i, image in enumerate(images):
-        np.take(image.reshape(-1, 3), index, axis=0, out=observed[i])
+        if image.dtype == observed.dtype:
+            np.take(image.reshape(-1, 3), index, axis=0, out=observed[i])
+        else:  # float32 values, held exactly
+            observed[i] = np.take(image.reshape(-1, 3), index, axis=0)
     at = lambda mask: np.asarray(mask).reshape(  # noqa: E731
         len(images) if np.ndim(mask) == 3 else 1, -1)[:, index]
     valid = valid[None, :] & (True if seen is None else at(seen))

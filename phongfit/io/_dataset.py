@@ -9,6 +9,7 @@ import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from .._errors import InputError
@@ -33,7 +34,8 @@ SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "kno
 @dataclasses.dataclass(frozen=True)
 class ImageEntry:
     """One observed image: its file, the lights that were on (None: all), its encoding, its
-    linear `(H, W, 3)` pixels and the linear level at which it saturates (None: nowhere, a
+    linear `(H, W, 3)` pixels (in JAX's default float precision, as the G-buffer: float32
+    unless float64 is enabled) and the linear level at which it saturates (None: nowhere, a
     float HDR image without a scene `saturation`)."""
 
     file: str
@@ -253,7 +255,14 @@ def load_dataset(path) -> Dataset:
     entries = _entries(data, file, len(lights))
     encodings = [_encoding(entry.get("encoding", default_encoding), f"images[{i}].encoding",
                            file) for i, entry in enumerate(entries)]
-    decode = lambda pair: read_image_and_range(root / pair[0]["file"], pair[1])  # noqa: E731
+    # Each image in the fit's precision as soon as it is decoded (in its thread): a float32
+    # fit holds half the bytes, and the values are those it would have cast them to.
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)
+
+    def decode(pair):
+        pixels, full_range = read_image_and_range(root / pair[0]["file"], pair[1])
+        return pixels.astype(dtype, copy=False), full_range
+
     # Decoding releases the GIL (libpng, zlib, OpenEXR): one thread per core. In a fit over
     # several processes, each decodes its share and they exchange the pixels.
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
@@ -269,7 +278,7 @@ def load_dataset(path) -> Dataset:
             of = f"view {view}'s G-buffer" if scene.views else "the G-buffer"
             _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, {of} is "
                   f"{shape[0]}x{shape[1]}", file=str(root / entry["file"]))
-        pixels = scene.lift(pixels, view)
+        pixels = scene.lift(pixels.astype(dtype, copy=False), view)
         lights_on = entry.get("lights")
         # An integer file saturates at its maximum code (1 in linear units); a float file
         # holds HDR values, saturated only above the scene's level, if it gives one.
