@@ -7,7 +7,7 @@ each (a photometric-stereo capture of DiLiGenT's size: 48 lights, about 0.2 M ma
 Each figure is the peak resident memory (`ru_maxrss`) of its own process: `load` runs
 `phongfit.load_dataset` alone, `fit` the whole CLI fit (a warm run: the compilation cache and
 the stored solves filled by a run before it), `fit - load` is what the fit adds. The
-dataset's arrays are its images (float64) and its G-buffer as loaded (in the fit's
+dataset's arrays are its images and its G-buffer as loaded (both in the fit's
 precision).
 
 Run: `python experiments/16_fit_memory.py [MODEL ...]` (default: phong; the 4096² rows are
@@ -49,7 +49,7 @@ LOAD = ("import jax; jax.config.update('jax_enable_x64', {}); import phongfit; "
 
 def arrays_mb(path: Path, x64: bool) -> float:
     """The dataset's arrays as a fit in that precision loads them (the G-buffer follows
-    JAX's precision; the images are float64)."""
+    JAX's precision, the images too)."""
     out = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, "
                           f"{str(Path(__file__).parent)!r}); import jax; "
                           f"jax.config.update('jax_enable_x64', {x64}); "
