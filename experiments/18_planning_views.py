@@ -17,11 +17,14 @@ materials and targets of experiment 14: h and rs; s and m; roughness and metalli
   turntable set-up);
 - random: a new random 6 of the 360 pairs for every draw.
 
-Each design is rendered and fitted under the same noise draws; the table gives the
-realised RMS relative error of the targets over the draws, in brackets the predicted one
-(the Cramer-Rao bound of the design; for random designs the mean over draws), and the
-ratios to the planned design's. The fit of a multi-view design sees each image at its own
-view's pixels (the per-image mask a multi-view dataset's `usable` gives).
+Each design is rendered and fitted under the same noise draws. Per design the table gives
+the realised relative error of the targets, (fitted - true) / true over the draws and target
+entries: its median of absolute values and its RMS; the predicted RMS (the Cramer-Rao bound
+of the design; for random designs the mean over draws); how many draws ended off, with some
+target's error above 5 predicted standard errors (a fit that did not reach the optimum, or a
+design that leaves the target undetermined); and the median's ratio to the planned design's.
+The fit of a multi-view design sees each image at its own view's pixels (the per-image mask
+a multi-view dataset's `usable` gives).
 
 Writes experiments/results/18_planning_views.md.
 Run: `python experiments/18_planning_views.py` (about 10 minutes on 2 cores).
@@ -83,19 +86,23 @@ def target_values(pf, model, params, target, num_lights):
             if n.split(".")[0] in target}
 
 
-def predicted_rms(pf, scene, lights, views, params, model, target):
+def predicted(pf, scene, lights, views, params, model, target):
+    """`(RMS relative standard error over the targets, per target entry the standard
+    error)` of the design's Cramer-Rao bound."""
     sc, truth, known = design(pf, scene, lights, params, model)
     bound = pf.cramer_rao_bound(sc, truth, sigma=NOISE, model=model,
                                 lights=[[k] for k in range(len(lights))], known=known,
                                 mask=view_masks(scene, views))
     names = pf.get_model(model).names(len(lights))
     values = target_values(pf, model, truth, target, len(lights))
-    return float(np.sqrt(np.mean([bound[names.index(n), names.index(n)] / v**2
-                                  for n, v in values.items()])))
+    variance = {n: bound[names.index(n), names.index(n)] for n in values}
+    rms = float(np.sqrt(np.mean([variance[n] / v**2 for n, v in values.items()])))
+    return rms, {n: float(np.sqrt(variance[n])) for n in values}
 
 
-def fit_error(pf, scene, lights, views, params, model, target, rng):
-    """The relative errors of the targets of one noisy fit of the design."""
+def fit_error(pf, scene, lights, views, params, model, target, stderr, rng):
+    """`(relative errors, the largest error in predicted standard errors)` of the targets
+    in one noisy fit of the design (`stderr`: per target entry, the predicted one)."""
     sc, truth, known = design(pf, scene, lights, params, model)
     on = [[k] for k in range(len(lights))]
     images = [np.asarray(pf.render(truth, sc, lights=o, model=model))
@@ -105,7 +112,8 @@ def fit_error(pf, scene, lights, views, params, model, target, rng):
                     compare=False, mask=view_masks(scene, views))
     got = target_values(pf, model, result.params, target, len(lights))
     true = target_values(pf, model, truth, target, len(lights))
-    return [(got[n] - true[n]) / true[n] for n in got]
+    return ([(got[n] - true[n]) / true[n] for n in got],
+            max(abs(got[n] - true[n]) / stderr[n] for n in got))
 
 
 def main():
@@ -124,9 +132,9 @@ def main():
              f"commit {code}; the flat sample seen from 6 views, {SIZE}² points each, 60 "
              f"hemisphere lights (360 view-light pairs), {IMAGES} images per design, noise "
              f"{NOISE}, {DRAWS} draws per material, float64.", "",
-             "| model | targets | planned | one view, planned lights | turntable | random | "
-             "one view / planned | turntable / planned | random / planned | "
-             "views planned | plan (s) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| model | targets | design | realised median | realised RMS | predicted RMS | "
+             "draws off | median / planned's | views |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for model, (params, target) in exp14.materials(pf).items():
         start = time.perf_counter()
         plan = pf.plan(scene, candidates, prior=params, images=IMAGES, target=target,
@@ -135,33 +143,39 @@ def main():
         one = pf.plan(scene, candidates, prior=params, images=IMAGES, target=target,
                       noise=NOISE, model=model, views=[0])
         designs = {"planned": ([candidates[c] for c in plan.chosen], list(plan.views)),
-                   "one view": ([candidates[c] for c in one.chosen], list(one.views)),
+                   "one view, planned lights": ([candidates[c] for c in one.chosen],
+                                                list(one.views)),
                    "turntable": turntable}
-        predicted = {k: predicted_rms(pf, scene, *d, params, model, target)
-                     for k, d in designs.items()}
-        predicted["random"] = []
+        bounds = {k: predicted(pf, scene, *d, params, model, target)
+                  for k, d in designs.items()}
+        expected = {k: b[0] for k, b in bounds.items()}
+        expected["random"] = []
         errors = {k: [] for k in (*designs, "random")}
+        off = dict.fromkeys(errors, 0)
         rng = np.random.default_rng(1)
         for _ in range(DRAWS):
             pairs = rng.choice(6 * len(candidates), IMAGES, replace=False)
             pick = ([candidates[p % len(candidates)] for p in pairs],
                     [int(p // len(candidates)) for p in pairs])
-            predicted["random"].append(predicted_rms(pf, scene, *pick, params, model,
-                                                     target))
+            bounds["random"] = predicted(pf, scene, *pick, params, model, target)
+            expected["random"].append(bounds["random"][0])
             for name, d in (*designs.items(), ("random", pick)):
-                errors[name] += fit_error(pf, scene, *d, params, model, target, rng)
-        predicted["random"] = float(np.mean(predicted["random"]))
-        rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-        cell = {k: f"{rms[k]:.3g} ({predicted[k]:.3g})" for k in rms}
-        lines.append(f"| {model} | {', '.join(target)} | {cell['planned']} | "
-                     f"{cell['one view']} | {cell['turntable']} | {cell['random']} | "
-                     f"{rms['one view'] / rms['planned']:.2f} | "
-                     f"{rms['turntable'] / rms['planned']:.2f} | "
-                     f"{rms['random'] / rms['planned']:.2f} | "
-                     f"{','.join(map(str, plan.views))} | {planning:.2f} |")
-    lines += ["", "Realised RMS over draws and target entries of (fitted - true) / true; in "
-                  "brackets the predicted one (Cramer-Rao bound of the design). `plan (s)`: "
-                  "the planning over 360 pairs, compilation included."]
+                relative, worst = fit_error(pf, scene, *d, params, model, target,
+                                            bounds[name][1], rng)
+                errors[name] += relative
+                off[name] += worst > 5
+        expected["random"] = float(np.mean(expected["random"]))
+        median = {k: float(np.median(np.abs(v))) for k, v in errors.items()}
+        for name in errors:
+            views = ",".join(map(str, designs[name][1])) if name in designs else "random"
+            lines.append(f"| {model} | {', '.join(target)} | {name} | {median[name]:.3g} | "
+                         f"{np.sqrt(np.mean(np.square(errors[name]))):.3g} | "
+                         f"{expected[name]:.3g} | {off[name]} of {DRAWS} | "
+                         f"{median[name] / median['planned']:.3g} | {views} |")
+        lines.append(f"| {model} | | planning time | {planning:.2f} s | | | | | |")
+    lines += ["", "Realised: over draws and target entries of (fitted - true) / true. Draws "
+                  "off: some target more than 5 predicted standard errors from the truth. "
+                  "Planning time: over 360 pairs, compilation included."]
     publish("18_planning_views", lines)
 
 

@@ -39,6 +39,7 @@ from .io._export import read_gltf_material as read_gltf_material
 from .io._imageio import read_image as read_image
 from .io._imageio import read_image_and_range as read_image_and_range
 from .io._imageio import write_image as write_image
+from .io._save import save_capture_plan as save_capture_plan
 from .io._save import save_dataset as save_dataset
 from .models import MODELS as MODELS
 from .models import AbstractReflectanceModel as AbstractReflectanceModel

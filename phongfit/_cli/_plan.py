@@ -70,7 +70,7 @@ def run_plan(args) -> int:
 
     from ..io._imageio import atomic_write_text
     from ..io._plot import plan_figure
-    from ..io._save import write_capture_scene
+    from ..io._save import save_capture_plan
 
     dataset = phongfit.load_dataset(args.dataset)
     scene = dataset.scene
@@ -87,20 +87,9 @@ def run_plan(args) -> int:
                           else f"{n} undetermined" for n in planned.target)
         where = f"view {v}, " if scene.views else ""
         print(f"image {i + 1}: {where}candidate {c}: predicted stderr {shown}")
-    flat = [li for group in planned.lights for li in group]
-    on, at = [], 0
-    for group in planned.lights:
-        on.append(list(range(at, at + len(group))))
-        at += len(group)
-    # The G-buffer(s) without visibility: it belongs to the dataset's own lights.
-    g = scene.gbuffer
-    capture = phongfit.Scene(scene.camera, flat, phongfit.GBuffer(g.position, g.normal, g.mask),
-                             scene.views)
     with Interrupts.writing_outputs():
         out.mkdir(parents=True, exist_ok=True)
-        # Capture each image with its lights on (from its view) and save it under its file
-        # name: then the folder is a dataset.
-        write_capture_scene(out, capture, on, list(planned.views) if scene.views else None)
+        save_capture_plan(out, scene, planned)
         atomic_write_text(out / "plan.json", json.dumps(
             {"phongfit_version": phongfit.__version__, "model": args.model or model,
              "noise": args.noise, "candidates": args.candidates, **planned.to_dict()},

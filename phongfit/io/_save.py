@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import InputError
-from .._scene import EyeCamera, PointLight, Scene
+from .._scene import EyeCamera, GBuffer, PointLight, Scene
 from ._imageio import (
     FORMATS,
     READ_FORMATS,
@@ -129,6 +129,21 @@ def save_dataset(path, scene: Scene, images, *, lights=None, files=None,
     return root
 
 
+
+
+def save_capture_plan(folder, scene: Scene, plan) -> None:
+    """Write the captures `plan` (a `phongfit.plan` result for `scene`) chose as a folder
+    ready for capture: `scene.json` with the chosen lights, one image entry per capture
+    (its lights on, its view) and the G-buffer(s), without the visibility of the scene's own
+    lights. Capture each image under its file name and the folder is a dataset."""
+    flat = [light for group in plan.lights for light in group]
+    on, at = [], 0
+    for group in plan.lights:
+        on.append(list(range(at, at + len(group))))
+        at += len(group)
+    g = scene.gbuffer
+    capture = Scene(scene.camera, flat, GBuffer(g.position, g.normal, g.mask), scene.views)
+    write_capture_scene(folder, capture, on, list(plan.views) if scene.views else None)
 
 
 def write_capture_scene(folder, scene: Scene, lights, views=None) -> None:
