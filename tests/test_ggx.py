@@ -166,3 +166,38 @@ def test_shading_and_its_derivatives_stay_finite_as_roughness_goes_to_0():
     shade = lambda v: GGX.shade(GGX.from_vector(v, 1), terms, on).ravel()  # noqa: E731
     assert np.all(np.isfinite(np.asarray(shade(phi))))
     assert np.all(np.isfinite(np.asarray(jax.jacfwd(shade)(phi))))
+
+
+# A planned design for a metal on a flat sample (experiment 14's): one light near the
+# normal, two near the mirror direction of a view 30 degrees off it, three below the
+# sample's horizon (ambient alone).
+FLAT_LIGHTS = [(-0.0489, -0.0331, 0.9983), (0.3292, -0.9417, -0.0687), (0.1562, 0.1913, 0.969),
+               (-0.4918, -0.8666, -0.0846), (0.0983, -0.2931, 0.951), (0.764, -0.6452, -0.0015)]
+
+
+def test_a_metal_on_a_flat_sample_with_known_lights_is_found_under_every_noise_draw():
+    """Directional lights on a plane give each light's start features a constant N.L, so a
+    start with one column per light split the ambient among the lights arbitrarily: from
+    it, 7 of 8 noisy fits ended (reported converged) with base_color.r at its bound 1 and
+    metallic 0.70-0.80 or 1 for a truth of 0.9. With the intensities known the start sums
+    the lights and searches the colour (`known_lights_fit`)."""
+    size = 16
+    y, x = np.mgrid[1:-1:size * 1j, -1:1:size * 1j]
+    position = np.stack([x, y, np.zeros_like(x)], -1)
+    gbuffer = pf.GBuffer(position, np.broadcast_to([0.0, 0, 1], position.shape),
+                         np.ones((size, size), bool))
+    lights = [pf.DirectionalLight(_unit(d)) for d in FLAT_LIGHTS]
+    sc = pf.Scene(pf.EyeCamera([0, -1.25, 2.5 * np.cos(np.radians(30))]), lights, gbuffer)
+    truth = GGXParams([0.9, 0.7, 0.4], 0.3, 0.9, [0.05] * 3, 0.3, [[1.0] * 3] * 6)
+    on = [[k] for k in range(6)]
+    clean = [np.asarray(pf.render(truth, sc, lights=o)) for o in on]
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        images = [c + rng.normal(0, 0.01, c.shape) for c in clean]
+        result = pf.fit(sc, images, lights=on, model="ggx", saturation=None, compare=False,
+                        known={"Ia": [0.3] * 3, "IL": [[1.0] * 3] * 6})
+        assert result.ok, result.warnings
+        for field in ("base_color", "metallic", "roughness"):
+            fitted, true = (np.asarray(getattr(p, field)) for p in (result.params, truth))
+            stderr = np.asarray(result.stderr[field], float)
+            assert np.all(np.abs(fitted - true) < 5 * stderr), (field, fitted, stderr)

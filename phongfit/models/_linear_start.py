@@ -5,6 +5,14 @@ are: smoothness or roughness, and metalness; GGX needs `IL_k colour^2` too).
 For each value of the second parameter's grid, the first is chosen by the least residual of
 the linear fit (a grid, then golden section in its log), and the linear solution is factored
 into the parameters, using what is known.
+
+Where every intensity is known, the linear fit with one column per light is the wrong
+relaxation: on a flat sample lit by directional lights each light's columns are nearly
+constant over the pixels, so the ambient column is their combination and the solution splits
+it among them arbitrarily (starts with residuals 10^3-10^5 times the optimum's). With the
+intensities known, the features are summed over the lights with their intensities, and the
+per-channel model `y = Ia ra + colour T + colour^2 Q + W` has two unknowns: `Ia ra`, in closed
+form for each colour, and the colour, searched in [0, 1] (`known_lights_fit`).
 """
 
 from __future__ import annotations
@@ -18,6 +26,9 @@ from .._start import linear_fit as _linear_fit
 from ._base import UNIT
 
 GOLDEN_STEPS = 12
+# The colour search of `known_lights_fit`: a grid over [0, 1], then golden section between
+# the neighbours of its best value.
+COLOUR_GRID = 33
 
 
 def linear_fit(data, u):
@@ -37,25 +48,71 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
     shape_name, shape_grid = shape
     second_name, second_grid = second
     grid = jnp.asarray(shape_grid, data.observed.dtype)
+    lights_known = not np.any(free["IL"])
+    if lights_known:
+        fit = lambda u: known_lights_fit(data, u, known["IL"])  # noqa: E731
+    else:
+        fit = lambda u: linear_fit(data, u)  # noqa: E731
 
     def for_second(b):
-        cost = lambda log_a: linear_fit(data, features(data.terms, jnp.exp(log_a), b))[1]  # noqa: E731
+        cost = lambda log_a: fit(features(data.terms, jnp.exp(log_a), b))[1]  # noqa: E731
         if free[shape_name]:
-            ssr = jax.lax.map(lambda a: linear_fit(data, features(data.terms, a, b))[1], grid)
+            ssr = jax.lax.map(lambda a: fit(features(data.terms, a, b))[1], grid)
             best = jnp.argmin(ssr)
             low = jnp.log(grid[jnp.maximum(best - 1, 0)])
             high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
             a = jnp.exp(golden_section(cost, low, high, GOLDEN_STEPS)[0])
         else:
             a = known[shape_name]
-        x, _ = linear_fit(data, features(data.terms, a, b))
-        x = jnp.concatenate([x[:, : 1 + num_lights], x[:, x.shape[1] - num_lights:]], axis=1)
-        values = _factor(x, data, free, known, colour)
+        x, _ = fit(features(data.terms, a, b))
+        if lights_known:
+            values = _factor_ambient(x[0], data, free, known)
+            values[colour], values["IL"] = x[1], known["IL"]
+        else:
+            x = jnp.concatenate([x[:, : 1 + num_lights], x[:, x.shape[1] - num_lights:]],
+                                axis=1)
+            values = _factor(x, data, free, known, colour)
         values[shape_name], values[second_name] = a, b
         return _vector(model, values, free, known)
 
     seconds = second_grid if free[second_name] else (known[second_name],)
     return jax.lax.map(for_second, jnp.asarray(seconds, data.observed.dtype))
+
+
+def known_lights_fit(data, u, lights):
+    """`((ambient, colour), ssr)`: per channel, the least-squares `Ia ra` and colour in [0, 1]
+    of `y = Ia ra + colour T + colour^2 Q + W`, where T, Q and W are the blocks of
+    `u = (u0, tinted, [squared,] white)` summed over each image's lights with their known
+    intensities `lights` `(M, 3)` (no `squared` block: Q = 0)."""
+    slots, on = data.slots, data.slot_weight
+    intensity = on[..., None] * lights[slots]  # images, slots, 3
+    summed = [jnp.einsum("ipl,ilc->ipc", block[:, slots].transpose(1, 0, 2), intensity)
+              for block in u[1:]]
+    tinted, white = summed[0], summed[-1]
+    squared = summed[1] if len(summed) == 3 else jnp.zeros_like(tinted)
+    z = jnp.stack([jnp.ones_like(tinted), tinted, squared, data.observed - white], axis=-1)
+    weight = jnp.broadcast_to(data.weight, data.observed.shape)
+    moments = jnp.einsum("ipc,ipca,ipcb->cab", weight, z, z)  # 3, 4, 4
+
+    def ssr(colour):
+        """Per channel, the residual at `colour` (3,) with `Ia ra` eliminated."""
+        c = jnp.stack([jnp.zeros_like(colour), -colour, -colour**2, jnp.ones_like(colour)], 1)
+        total = jnp.einsum("ca,cab,cb->c", c, moments, c)
+        mean = jnp.einsum("ca,ca->c", moments[:, 0], c)
+        count = moments[:, 0, 0]
+        return total - mean**2 / jnp.where(count > 0, count, 1), mean / jnp.maximum(count, 1e-30)
+
+    grid = jnp.linspace(0.0, 1.0, COLOUR_GRID, dtype=data.observed.dtype)
+    on_grid = jax.vmap(lambda g: ssr(jnp.full(3, g, grid.dtype))[0])(grid)  # grid, 3
+    best = jnp.argmin(on_grid, axis=0)
+    step = grid[1] - grid[0]
+    low = jnp.maximum(grid[best] - step, 0.0)
+    high = jnp.minimum(grid[best] + step, 1.0)
+    colour, residual = golden_section(lambda x: ssr(x)[0], low, high, GOLDEN_STEPS)
+    # golden_section compares the channels' costs elementwise, so each channel is searched
+    # on its own.
+    _, ambient = ssr(colour)
+    return (ambient, colour), jnp.sum(residual)
 
 
 def lights_and_colour(x, data, free_lights, known_lights):
@@ -87,15 +144,22 @@ def lights_and_colour(x, data, free_lights, known_lights):
 
 def _factor(x, data, free, known, colour: str) -> dict:
     """`ra`, `Ia`, the colour and `IL` from the linear solution `x` (3, 1 + 2M)."""
-    floor = 1e-3 * jnp.max(jnp.abs(x))
-    ambient = x[:, 0]
     lights, hue = lights_and_colour(x, data, free["IL"], known["IL"])
+    values = _factor_ambient(x[:, 0], data, free, known, 1e-3 * jnp.max(jnp.abs(x)))
+    values[colour], values["IL"] = hue, lights
+    return values
+
+
+def _factor_ambient(ambient, data, free, known, floor=None) -> dict:
+    """`ra` and `Ia` from `Ia ra` per channel, using what is known."""
+    if floor is None:
+        floor = 1e-3 * jnp.maximum(jnp.max(jnp.abs(ambient)), jnp.max(jnp.abs(data.observed)))
     ia = jnp.where(jnp.asarray(free["Ia"]),
                    jnp.where(jnp.asarray(free["ra"]), 1.0,
                              ambient / jnp.maximum(known["ra"], floor)), known["Ia"])
     ia = jnp.maximum(ia, floor)
     ra = jnp.maximum(ambient / ia, floor)
-    return {colour: hue, "ra": ra, "Ia": ia, "IL": lights}
+    return {"ra": ra, "Ia": ia}
 
 
 def _vector(model, values: dict, free: dict, known: dict):
