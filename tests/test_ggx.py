@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from helpers import scene, single_pixel_scene
 
+import data_synth as ds
 import phongfit as pf
 from phongfit.models import GGXParams, get_model, params_from_dict
 
@@ -201,3 +202,35 @@ def test_a_metal_on_a_flat_sample_with_known_lights_is_found_under_every_noise_d
             fitted, true = (np.asarray(getattr(p, field)) for p in (result.params, truth))
             stderr = np.asarray(result.stderr[field], float)
             assert np.all(np.abs(fitted - true) < 5 * stderr), (field, fitted, stderr)
+
+
+def _random_problem(seed: int):
+    """Experiment 10's random GGX problem `seed` (its recipe, drawn in the same order)."""
+    rng = np.random.default_rng(seed)
+    num_lights = int(rng.integers(1, 5))
+    shape = str(rng.choice(["sphere", "plane-sphere", "cylinder"]))
+    kind = str(rng.choice(["point", "directional"]))
+    eye = ds._geometry._unit(rng.normal(size=3) * [0.3, 0.3, 0.1] + [0, 0.2, 1]) * 4
+    sc = scene(shape, num_lights=num_lights, camera=ds.Pinhole(eye=tuple(eye)),
+               seed=int(rng.integers(2**31)), light_kind=kind)
+    intensities = rng.uniform(0.1, 2, 3), rng.uniform(0.1, 2, (num_lights, 3))
+    metallic = float(rng.choice([0.0, 1.0])) if seed % 2 else float(rng.uniform(0, 1))
+    truth = GGXParams(rng.uniform(0.02, 1, 3), float(rng.uniform(0.05, 1)), metallic,
+                      rng.uniform(0.05, 1, 3), *intensities)
+    return sc, truth
+
+
+@pytest.mark.parametrize("seed", [413, 54])
+def test_some_intensities_known_and_some_free_reach_the_optimum(seed):
+    """Experiment 10's problems 413 (a smooth metal, two directional lights) and 54 (metallic
+    0.77, two point lights): one image, Ia and IL[0] known, IL[1] free, noise-free. From the
+    factored linear start alone they ended at rmse 4e-5 and 4e-2 of the data's (metallic
+    0.906 for 1 and 0.649 for 0.769); the alternated start reaches the optimum."""
+    sc, truth = _random_problem(seed)
+    image = np.asarray(pf.render(truth, sc))
+    known = {"Ia": np.asarray(truth.Ia).tolist(),
+             "IL": [np.asarray(truth.IL[0]).tolist(), None]}
+    result = pf.fit(sc, image, model="ggx", known=known, saturation=None)
+    mask = np.asarray(sc.gbuffer.mask)
+    assert result.rmse < 1e-6 * np.sqrt(np.mean(image[mask] ** 2)), result.params
+    np.testing.assert_allclose(result.params.metallic, truth.metallic, atol=1e-5)

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._start import golden_section
+from .._start import _pinv, golden_section
 from .._start import linear_fit as _linear_fit
 from ._base import UNIT
 
@@ -37,7 +37,8 @@ def linear_fit(data, u):
 
 
 def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tuple):
-    """Starting vectors `(starts, params)`, one per value of `second`'s grid.
+    """Starting vectors `(starts, params)`: per value of `second`'s grid one, or two where
+    some intensities are known and some free (`_alternated`).
 
     `features(terms, shape_value, second_value)` gives `(u0, u1, ..., u2)`: `(pixels, 1)`
     and `(pixels, lights)` blocks, the features of `Ia ra`, `IL_k colour`, any others (such
@@ -49,6 +50,7 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
     second_name, second_grid = second
     grid = jnp.asarray(shape_grid, data.observed.dtype)
     lights_known = not np.any(free["IL"])
+    some_known = not lights_known and not np.all(free["IL"])
     if lights_known:
         fit = lambda u: known_lights_fit(data, u, known["IL"])  # noqa: E731
     else:
@@ -64,19 +66,48 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
             a = jnp.exp(golden_section(cost, low, high, GOLDEN_STEPS)[0])
         else:
             a = known[shape_name]
-        x, _ = fit(features(data.terms, a, b))
+        u = features(data.terms, a, b)
+        x, _ = fit(u)
         if lights_known:
-            values = _factor_ambient(x[0], data, free, known)
-            values[colour], values["IL"] = x[1], known["IL"]
+            candidates = [_with_lights(x, known["IL"], data, free, known, colour)]
         else:
             x = jnp.concatenate([x[:, : 1 + num_lights], x[:, x.shape[1] - num_lights:]],
                                 axis=1)
-            values = _factor(x, data, free, known, colour)
-        values[shape_name], values[second_name] = a, b
-        return _vector(model, values, free, known)
+            candidates = [_factor(x, data, free, known, colour)]
+            if some_known:
+                candidates.append(_alternated(data, u, candidates[0]["IL"], free, known,
+                                              colour))
+        for values in candidates:
+            values[shape_name], values[second_name] = a, b
+        return jnp.stack([_vector(model, values, free, known) for values in candidates])
 
     seconds = second_grid if free[second_name] else (known[second_name],)
-    return jax.lax.map(for_second, jnp.asarray(seconds, data.observed.dtype))
+    starts = jax.lax.map(for_second, jnp.asarray(seconds, data.observed.dtype))
+    return starts.reshape(-1, starts.shape[-1])
+
+
+def _with_lights(solution, lights, data, free, known, colour: str) -> dict:
+    """The values from `known_lights_fit`'s `(ambient, colour)` and the intensities."""
+    ambient, hue = solution
+    values = _factor_ambient(ambient, data, free, known)
+    values[colour], values["IL"] = hue, lights
+    return values
+
+
+# Where some intensities are known and some free, the factored linear solution is one start;
+# the second alternates from its intensities: the colour and Ia ra given them
+# (`known_lights_fit`), then the free intensities given those (least squares per channel),
+# ALTERNATIONS times. Neither start is better on every problem (on experiment 10's random
+# GGX problems each reaches the optimum where the other fails), so both are refined.
+ALTERNATIONS = 3
+
+
+def _alternated(data, u, lights, free, known, colour: str) -> dict:
+    for _ in range(ALTERNATIONS):
+        (ambient, hue), _ = known_lights_fit(data, u, lights)
+        lights = _lights_given_colour(data, u, hue, ambient, free["IL"], known["IL"])
+    return _with_lights(known_lights_fit(data, u, lights)[0], lights, data, free, known,
+                        colour)
 
 
 def known_lights_fit(data, u, lights):
@@ -113,6 +144,32 @@ def known_lights_fit(data, u, lights):
     # on its own.
     _, ambient = ssr(colour)
     return (ambient, colour), jnp.sum(residual)
+
+
+def _lights_given_colour(data, u, colour, ambient, free_lights, known_lights):
+    """Each free light's intensity per channel by least squares, given the colour and
+    `Ia ra`: `y - Ia ra = sum_k IL_k (colour T_k + colour^2 Q_k + W_k)`."""
+    blocks = u[1:]
+    squared = blocks[1] if len(blocks) == 3 else jnp.zeros_like(blocks[0])
+    per_light = (blocks[0][..., None] * colour + squared[..., None] * colour**2
+                 + blocks[-1][..., None])  # pixels, M, 3
+    slots, on = data.slots, data.slot_weight
+    local = jnp.moveaxis(per_light[:, slots], 1, 0) * on[:, None, :, None]  # i, p, L, 3
+    weight = jnp.broadcast_to(data.weight, data.observed.shape)
+    gram = jnp.einsum("ipc,ipac,ipbc->icab", weight, local, local)
+    rhs = jnp.einsum("ipc,ipac->ica", weight * (data.observed - ambient), local)
+    num_lights = data.num_lights
+    total = jnp.zeros((3, num_lights, num_lights), gram.dtype).at[
+        :, slots[:, :, None], slots[:, None, :]].add(jnp.moveaxis(gram, 1, 0))
+    total_rhs = jnp.zeros((3, num_lights), rhs.dtype).at[:, slots].add(jnp.moveaxis(rhs, 1, 0))
+    free_lights = jnp.asarray(free_lights).T  # 3, M
+    fixed = jnp.where(free_lights, 0.0, known_lights.T)
+    both = free_lights[:, :, None] & free_lights[:, None, :]
+    reduced = jnp.where(both, total, 0)
+    target = jnp.where(free_lights, total_rhs - jnp.einsum("cab,cb->ca", total, fixed), 0)
+    solved = jnp.einsum("cab,cb->ca", _pinv(reduced), target)
+    floor = 1e-3 * jnp.max(jnp.abs(data.observed))
+    return jnp.where(free_lights, jnp.maximum(solved, floor), fixed).T
 
 
 def lights_and_colour(x, data, free_lights, known_lights):
