@@ -45,7 +45,7 @@ def linear_fit(data: ModelData, u0, blocks):
         :, columns[:, :, None], columns[:, None, :]].add(jnp.moveaxis(local, 1, 0))
     total_rhs = jnp.zeros((3, size), rhs.dtype).at[:, columns].add(
         jnp.moveaxis(select[:, None, :] * rhs, 1, 0))
-    x = jnp.einsum("cab,cb->ca", _pinv(total), total_rhs)
+    x = jnp.einsum("cab,cb->ca", psd_pinv(total), total_rhs)
     ssr = jnp.sum(weighted * data.observed) - jnp.sum(x * total_rhs)
     return x, ssr
 
@@ -57,7 +57,7 @@ def _linear_solve(data: ModelData, h):
     return linear_fit(data, jnp.ones_like(diffuse[:, :1]), [diffuse, geometry.specular(h)])
 
 
-def _pinv(gram):
+def psd_pinv(gram):
     """Pseudo-inverse of symmetric PSD Gram matrices `(channels, K, K)`, Jacobi-scaled first
     so that a feature seen by few pixels (a small highlight) is not cut off as noise."""
     diag = jnp.diagonal(gram, axis1=-2, axis2=-1)

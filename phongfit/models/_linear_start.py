@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._start import _pinv, golden_section
+from .._start import golden_section, psd_pinv
 from .._start import linear_fit as _linear_fit
 from ._base import UNIT
 
@@ -37,8 +37,8 @@ def linear_fit(data, u):
 
 
 def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tuple):
-    """Starting vectors `(starts, params)`: per value of `second`'s grid one, or two where
-    some intensities are known and some free (`_alternated`).
+    """The starting vectors, an array `(starts, params)`: per value of `second`'s grid one,
+    or two where some intensities are known and some free (`_alternated`).
 
     `features(terms, shape_value, second_value)` gives `(u0, u1, ..., u2)`: `(pixels, 1)`
     and `(pixels, lights)` blocks, the features of `Ia ra`, `IL_k colour`, any others (such
@@ -117,10 +117,8 @@ def known_lights_fit(data, u, lights):
     intensities `lights` `(M, 3)` (no `squared` block: Q = 0)."""
     slots, on = data.slots, data.slot_weight
     intensity = on[..., None] * lights[slots]  # images, slots, 3
-    summed = [jnp.einsum("ipl,ilc->ipc", block[:, slots].transpose(1, 0, 2), intensity)
-              for block in u[1:]]
-    tinted, white = summed[0], summed[-1]
-    squared = summed[1] if len(summed) == 3 else jnp.zeros_like(tinted)
+    tinted, squared, white = (jnp.einsum("ipl,ilc->ipc", jnp.moveaxis(block[:, slots], 1, 0),
+                                         intensity) for block in _blocks(u))
     z = jnp.stack([jnp.ones_like(tinted), tinted, squared, data.observed - white], axis=-1)
     weight = jnp.broadcast_to(data.weight, data.observed.shape)
     moments = jnp.einsum("ipc,ipca,ipcb->cab", weight, z, z)  # 3, 4, 4
@@ -146,13 +144,18 @@ def known_lights_fit(data, u, lights):
     return (ambient, colour), jnp.sum(residual)
 
 
+def _blocks(u):
+    """`(tinted, squared, white)` `(pixels, M)` of `u = (u0, tinted, [squared,] white)`."""
+    squared = u[2] if len(u) == 4 else jnp.zeros_like(u[1])
+    return u[1], squared, u[-1]
+
+
 def _lights_given_colour(data, u, colour, ambient, free_lights, known_lights):
     """Each free light's intensity per channel by least squares, given the colour and
     `Ia ra`: `y - Ia ra = sum_k IL_k (colour T_k + colour^2 Q_k + W_k)`."""
-    blocks = u[1:]
-    squared = blocks[1] if len(blocks) == 3 else jnp.zeros_like(blocks[0])
-    per_light = (blocks[0][..., None] * colour + squared[..., None] * colour**2
-                 + blocks[-1][..., None])  # pixels, M, 3
+    tinted, squared, white = _blocks(u)
+    per_light = (tinted[..., None] * colour + squared[..., None] * colour**2
+                 + white[..., None])  # pixels, M, 3
     slots, on = data.slots, data.slot_weight
     local = jnp.moveaxis(per_light[:, slots], 1, 0) * on[:, None, :, None]  # i, p, L, 3
     weight = jnp.broadcast_to(data.weight, data.observed.shape)
@@ -167,7 +170,7 @@ def _lights_given_colour(data, u, colour, ambient, free_lights, known_lights):
     both = free_lights[:, :, None] & free_lights[:, None, :]
     reduced = jnp.where(both, total, 0)
     target = jnp.where(free_lights, total_rhs - jnp.einsum("cab,cb->ca", total, fixed), 0)
-    solved = jnp.einsum("cab,cb->ca", _pinv(reduced), target)
+    solved = jnp.einsum("cab,cb->ca", psd_pinv(reduced), target)
     floor = 1e-3 * jnp.max(jnp.abs(data.observed))
     return jnp.where(free_lights, jnp.maximum(solved, floor), fixed).T
 
