@@ -234,3 +234,48 @@ def test_some_intensities_known_and_some_free_reach_the_optimum(seed):
     mask = np.asarray(sc.gbuffer.mask)
     assert result.rmse < 1e-6 * np.sqrt(np.mean(image[mask] ** 2)), result.params
     np.testing.assert_allclose(result.params.metallic, truth.metallic, atol=1e-5)
+
+
+def _start_problem(truth, known):
+    """GGX model data of three noise-free images of `truth` (one light each)."""
+    from phongfit.fitting import _observe
+
+    sc = scene()
+    images = [np.asarray(pf.render(truth, sc, lights=[k])) for k in range(3)]
+    values, free = GGX.parse_known(known, 3)
+    return _observe.model_data(GGX, sc, images, np.eye(3), values, free, None, None)[0]
+
+
+def test_the_colour_search_with_every_intensity_known_recovers_the_truth():
+    """At the true roughness and metallic, noise-free: Ia ra in closed form and the colour
+    searched in [0, 1] per channel (a 33-value grid, then 12 golden-section steps, which
+    narrow the bracket of width 1/16 to 2e-4)."""
+    from phongfit.models._ggx import _start_features
+    from phongfit.models._linear_start import known_lights_fit
+
+    truth = _params(metallic=0.6)
+    data = _start_problem(truth, {"Ia": 0.3, "IL": np.asarray(truth.IL).tolist()})
+    u = _start_features(data.terms, truth.roughness, truth.metallic)
+    (ambient, colour), ssr = known_lights_fit(data, u, jnp.asarray(truth.IL))
+    np.testing.assert_allclose(colour, truth.base_color, atol=2e-4)
+    np.testing.assert_allclose(ambient, np.asarray(truth.Ia) * np.asarray(truth.ra),
+                               atol=2e-4)
+    assert float(ssr) < 1e-6 * float(jnp.sum(data.weight * data.observed**2))
+
+
+def test_the_free_intensities_given_the_colour_are_the_least_squares_ones():
+    """Given the true colour and Ia ra, the free intensities (IL[1], IL[2]) come out exact and
+    the known one (IL[0]) stays as given, whatever the free ones held before."""
+    from phongfit.models._ggx import _start_features
+    from phongfit.models._linear_start import _lights_given_colour
+
+    truth = _params(metallic=0.6)
+    data = _start_problem(truth, {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist(), None,
+                                                   None]})
+    free = GGX.split(np.asarray(data.free), 3)
+    known = GGX.split(data.known, 3)
+    u = _start_features(data.terms, truth.roughness, truth.metallic)
+    lights = _lights_given_colour(data, u, jnp.asarray(truth.base_color),
+                                  jnp.asarray(truth.Ia) * jnp.asarray(truth.ra), free["IL"],
+                                  known["IL"])
+    np.testing.assert_allclose(lights, truth.IL, rtol=1e-9)
