@@ -23,6 +23,31 @@ def _seed():
     np.random.seed(0)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled():
+    """After a test module, let go of the compiled programs once the process holds half the
+    memory mappings the kernel allows. XLA on CPU maps memory for each program's code, and a
+    process past the limit (vm.max_map_count, 65530 by default) fails inside LLVM ("Cannot
+    allocate memory", then an abort or a segmentation fault): the whole suite in one process
+    reached it (test_protocol alone makes about 13000). Only past half, so that the modules
+    before reuse each other's programs."""
+    yield
+    if _mappings() > _MAP_LIMIT // 2:
+        from phongfit.fitting import _stored
+
+        _stored._loaded.clear()
+        jax.clear_caches()
+
+
+def _mappings() -> int:
+    maps = Path("/proc/self/maps")
+    return len(maps.read_text().splitlines()) if maps.exists() else 0
+
+
+_LIMIT_FILE = Path("/proc/sys/vm/max_map_count")
+_MAP_LIMIT = int(_LIMIT_FILE.read_text()) if _LIMIT_FILE.exists() else 65530
+
+
 # Every model of the protocol fitted in float32 in a fresh process, with every bind of
 # eigh recorded: a fresh process, so that no cache of traced functions hides a bind from
 # the recorder. Each fit path is compiled once here for the two tests that read it
