@@ -7,7 +7,14 @@ import json
 from pathlib import Path
 
 from ..models import MODELS
-from ._common import EXIT_NOT_DETERMINED, EXIT_OK, Interrupts, parse_known, read_params
+from ._common import (
+    EXIT_NOT_DETERMINED,
+    EXIT_OK,
+    Interrupts,
+    parse_known,
+    read_albedo,
+    read_params,
+)
 
 
 def run_render(args) -> int:
@@ -25,13 +32,14 @@ def run_render(args) -> int:
     doc = doc if isinstance(doc, dict) else {}
     params, _ = light_intensities(dataset, params, model=model, IL_scale=doc.get("IL_scale"),
                                   stderr=doc.get("stderr"))
+    albedo = read_albedo(Path(args.params))  # a textured fit's map, in place of its mean
     out = Path(args.out)
     for entry in dataset.images:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
         image = dataset.scene.crop(phongfit.render(params, dataset.scene, lights=entry.lights,
-                                                   model=model), entry.view)
+                                                   model=model, albedo=albedo), entry.view)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None
@@ -106,7 +114,7 @@ def run_evaluate(args) -> int:
     doc = json.loads(path.read_text())
     doc = doc if isinstance(doc, dict) else {}
     measured = phongfit.evaluate(dataset, params, model=model, IL_scale=doc.get("IL_scale"),
-                                 stderr=doc.get("stderr"))
+                                 stderr=doc.get("stderr"), albedo=read_albedo(path))
     print(f"{'image':<24} {'values':>8} {'rmse':>11} {'rel. rmse':>11} {'psnr':>8}")
     number = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
     for row in [*measured.images, {"file": "overall", **measured.overall}]:

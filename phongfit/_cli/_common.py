@@ -136,6 +136,24 @@ def read_params(path: Path, kind: str, extra: tuple[str, ...] = ()):
     return params, get_model(values.get("model", "phong")).name
 
 
+def read_albedo(path: Path):
+    """A textured result's albedo map (`"texture": {"albedo": FILE}`, beside the result), or
+    None for a result without one."""
+    from .._errors import InputError
+    from ..io._imageio import read_image
+
+    doc = json.loads(path.read_text())
+    texture = doc.get("texture") if isinstance(doc, dict) else None
+    name = texture.get("albedo") if isinstance(texture, dict) else None
+    if name is None:
+        return None
+    where = path.parent / name
+    if not where.is_file():
+        raise InputError(f"the result's albedo map {name} is not beside it", file=str(path),
+                         field="texture.albedo")
+    return read_image(where)
+
+
 def interruptible(run, args) -> int:
     """`run(args)` on a worker thread while the main thread waits in short slices, so that
     SIGINT and SIGTERM are handled within a fraction of a second even while the worker

@@ -103,20 +103,22 @@ def _determined(stderr: dict, k: int) -> bool:
 
 
 def evaluate(dataset, params, *, model: str | None = None, IL_scale=None,
-             stderr=None) -> Evaluation:
+             stderr=None, albedo=None) -> Evaluation:
     """Render every image of `dataset` with fitted parameters and measure the error.
 
     **Arguments:**
 
     - `dataset`: a loaded `Dataset` (often held out from the fit).
-    - `params`: a `FitResult` (then its model, `IL_scale` and `stderr` are used) or a
-      parameter pytree.
+    - `params`: a `FitResult` (then its model, `IL_scale`, `stderr` and, for a textured
+      fit, its albedo map are used) or a parameter pytree.
     - `model`, `IL_scale`, `stderr`: for a parameter pytree, its model (default: the one the
       parameters belong to), the fit's common intensity scale, its standard errors (a light
-      it left undetermined is not taken from it).
+      it left undetermined is not taken from it) and, for a textured fit, its `(H, W, 3)`
+      albedo map (in place of the global colour, as in `render`).
     """
     if hasattr(params, "params") and hasattr(params, "model"):
         model, IL_scale, stderr = params.model, params.IL_scale, params.stderr
+        albedo = getattr(params, "albedo", None)
         params = params.params
     spec = model_of(params) if model is None else get_model(model)
     if spec is None:
@@ -130,7 +132,8 @@ def evaluate(dataset, params, *, model: str | None = None, IL_scale=None,
     for entry, level in zip(dataset.images, levels):
         # Each image at its own view (the whole G-buffer, for a single-view dataset).
         image = scene.crop(np.asarray(render(params, scene, lights=entry.lights,
-                                             model=spec.name), float), entry.view)
+                                             model=spec.name, albedo=albedo), float),
+                           entry.view)
         observed = scene.crop(entry.pixels, entry.view)
         mask = scene.crop(np.asarray(scene.gbuffer.mask), entry.view)
         usable = mask & np.all(np.isfinite(observed) & (observed < level), axis=-1)
