@@ -17,7 +17,7 @@ def _render(model, params, scene: Scene, lights_on, albedo=None) -> ImageHW:
     valid = scene.gbuffer.mask.reshape(-1)
     terms = model.terms(scene, jnp.arange(height * width), valid)
     if albedo is not None:  # the per-pixel colour in place of the global one
-        params = eqx.tree_at(lambda p: getattr(p, model.linear_diffuse), params,
+        params = eqx.tree_at(lambda p: getattr(p, model.texture), params,
                              albedo.reshape(-1, 3))
     colour = model.shade(params, terms, lights_on[None])[0]
     return jnp.where(valid[:, None], colour, 0).reshape(height, width, 3)
@@ -50,9 +50,9 @@ def render(params, scene: Scene, *, model: str | None = None, lights=None,
                          f"{scene.num_lights} lights", field="IL")
     on = lights_on_vector(lights, scene.num_lights)
     if albedo is not None:
-        if spec.linear_diffuse is None:
-            raise InputError(f"the {spec.name} model takes no albedo texture: its diffuse "
-                             "term is not linear in one colour", field="albedo")
+        if spec.texture is None:
+            raise InputError(f"the {spec.name} model takes no albedo texture: none of its "
+                             "colours can be a per-pixel map", field="albedo")
         # jnp, not np: the albedo may be a tracer (the render is differentiable in it too).
         albedo = jnp.asarray(albedo, params.IL.dtype)
         if albedo.shape != (*scene.gbuffer.shape, 3):

@@ -150,7 +150,6 @@ def test_cli_fits_and_renders_ggx(tmp_path):
                  "--quiet"]) == 0
     rendered = pf.read_image(tmp_path / "r" / "image_1.exr")
     np.testing.assert_allclose(rendered, images[1], atol=1e-5)  # EXR stores float32
-    assert main(["fit", str(path), "--model", "ggx", "--texture", "--quiet"]) == 2
 
 
 def test_shading_and_its_derivatives_stay_finite_as_roughness_goes_to_0():

@@ -56,7 +56,7 @@ def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
     rng = np.random.default_rng(1)
     images = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo))
               + rng.normal(0, 0.01, (*sc.gbuffer.shape, 3)) for on in LIGHTS]
-    data, _, _, _ = _texture._problem(sc, images, LIGHTS, KNOWN, None)
+    _, data, _, _, _ = _texture._problem(sc, images, LIGHTS, KNOWN, None)
     textured = _texture._textured_data(data)
     phi = jnp.asarray(to_vector(GLOBAL)) * (1 + 0.05 * jnp.sin(jnp.arange(22.0)))
     jtj, jtr, ssr = _texture.textured_normal_equations(phi, textured)
@@ -149,4 +149,22 @@ def test_blinn_phong_texture_is_recovered_and_strauss_texture_is_refused(tmp_pat
     data = pf.save_dataset(tmp_path / "d", sc, clean, lights=LIGHTS,
                            files=[f"i{k}.npy" for k in range(len(LIGHTS))])
     assert main(["fit", str(data), "--texture", "--model", "strauss", "--quiet"]) == 2
-    assert "--texture needs a model whose diffuse term is linear" in capsys.readouterr().err
+    assert "--texture needs a model with a colour that can be a per-pixel map" in \
+        capsys.readouterr().err
+
+
+def test_a_textured_fit_predicts_held_out_images_with_its_albedo_map(tmp_path):
+    """`fit(texture=True, holdout=K)`: the held-out images are rendered with the fitted
+    albedo map (with its mean rd alone the checkerboard would leave percent errors)."""
+    sc = scene()
+    albedo = checkerboard(sc.gbuffer.shape)
+    lights = [*LIGHTS, [0, 1], [1, 2]]
+    clean = [np.asarray(pf.render(GLOBAL, sc, lights=on, albedo=albedo)) for on in lights]
+    path = pf.save_dataset(tmp_path / "d", sc, clean, lights=lights,
+                           files=[f"i{k}.npy" for k in range(len(lights))],
+                           known={"Ia": [0.3] * 3, "IL": [[0.7] * 3, None, None]})
+    result = pf.fit(pf.load_dataset(path), texture=True, holdout=3)
+    assert result.holdout["images"] == ["i2.npy", "i5.npy"]
+    assert result.holdout["relative_rmse"] < 1e-7
+    mean_only = pf.evaluate(pf.load_dataset(path), result.params)
+    assert mean_only.overall["relative_rmse"] > 1e-2

@@ -122,11 +122,11 @@ def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
     if args.devices is not None:
         options["devices"] = args.devices
     choice = None
-    if args.texture and (args.model == "auto" or get_model(args.model).linear_diffuse is None):
-        textured = [m for m in MODELS if get_model(m).linear_diffuse is not None]
-        raise phongfit.InputError(f"--texture needs a model whose diffuse term is linear in one "
-                                  f"colour ({', '.join(textured)}), not --model {args.model}",
-                                  field="--model")
+    if args.texture and (args.model == "auto" or get_model(args.model).texture is None):
+        textured = [m for m in MODELS if get_model(m).texture is not None]
+        raise phongfit.InputError(f"--texture needs a model with a colour that can be a "
+                                  f"per-pixel map ({', '.join(textured)}), not --model "
+                                  f"{args.model}", field="--model")
     if args.model == "auto":
         choice = phongfit.select_model(dataset, **options)
         result = choice.best
@@ -187,9 +187,9 @@ def register(commands) -> None:
                      help="reflectance model (default: phong, the dataset format's); auto fits "
                           "each and keeps the best by held-out error (or BIC)")
     fit.add_argument("--texture", action="store_true",
-                     help="fit a per-pixel diffuse colour with a Phong-family model (needs "
-                          "2+ images with different lights); writes RESULT_albedo.exr beside "
-                          "the result")
+                     help="fit a per-pixel colour map (rd for the Phong family, base_color "
+                          "for ggx; needs 2+ images with different lights); writes "
+                          "RESULT_albedo.exr beside the result")
     fit.add_argument("--solver", default="lm", choices=["lm", "gauss-newton", "dogleg",
                                                         "bfgs"])
     fit.add_argument("--no-gauge", action="store_true",

@@ -77,9 +77,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     - `compare`: for a model that names a simpler one (Strauss and GGX: Phong), fit that too
       when the residual is not negligible, and warn when this fit's residual is far above
       it (a poor optimum, or a known value or bound that constrains the fit).
-    - `texture`: fit a per-pixel diffuse colour with the global parameters (models whose
-      diffuse term is linear in one colour; two or more images with different lights;
-      `phongfit.fit_textured`, which takes `gauge`, `saturation` and `max_steps` only).
+    - `texture`: fit a per-pixel colour map with the global parameters (the model's
+      `texture` field: rd for the Phong family, base_color for GGX; two or more images
+      with different lights; `phongfit.fit_textured`, which takes `gauge`, `saturation` and
+      `max_steps` only).
 
     - `devices`: how many devices the pixels are split over (default: every visible one,
       `jax.devices()`; the result records how many were used). After
@@ -325,8 +326,8 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
 
 
 @eqx.filter_jit
-def _polish(model, phi0, data: ModelData, solver, max_steps: int) -> Solved:
-    normal_fn = NormalEquations(model)
+def _polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None) -> Solved:
+    normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
                                     normal_fn=normal_fn, bounds=model.bounds(data.num_lights))
     jtj, _, ssr = normal_fn(phi, data)
@@ -336,10 +337,11 @@ def _polish(model, phi0, data: ModelData, solver, max_steps: int) -> Solved:
 ONWARD_STEPS = 64
 
 
-def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
+def _settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
     """Free unit-range parameters heading for a bound of their map (c = 1, metallic = 0) are
     fixed there and the rest solved again; that is kept if it fits as well, and said.
-    `(solved, data, gauge sentences, warnings)`."""
+    `(solved, data, gauge sentences, warnings)`. `normal_fn`: the solve's (default the
+    model's)."""
     phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
     free = np.asarray(data.free)
     if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
@@ -354,13 +356,14 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps):
         return solved, data, (), []
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
-    polished = _polish(model, fixed, bounded, optimiser, max_steps)
+    polished = _polish(model, fixed, bounded, optimiser, max_steps, normal_fn)
     # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
     # from where it stopped, and the bound is kept only if it fits at least as well. It goes
     # on for ONWARD_STEPS at most: near an optimum inside the range it converges in a few,
     # and toward the bound it only crawls (the logistic map's slope falls with the distance
     # to the bound), which cost up to max_steps passes over every pixel for nothing.
-    onward = _polish(model, solved.phi, data, optimiser, min(max_steps, ONWARD_STEPS))
+    onward = _polish(model, solved.phi, data, optimiser, min(max_steps, ONWARD_STEPS),
+                     normal_fn)
     floor = rtol**2 * float(weighted_energy(data)[0])
     best_free = min(float(solved.ssr), float(onward.ssr))
     if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:

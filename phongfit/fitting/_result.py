@@ -79,7 +79,7 @@ class FitResult:
         if name not in self.param_names:
             raise KeyError(f"{name!r} is not one of {self.param_names}")
         i = self.param_names.index(name)
-        if self.albedo is not None and name.split(".")[0] == get_model(self.model).linear_diffuse:
+        if self.albedo is not None and name.split(".")[0] == get_model(self.model).texture:
             return float("nan")
         return float(np.sqrt(self.covariance[i, i]))
 
@@ -92,7 +92,7 @@ class FitResult:
         """The result JSON: `params` in the parameter format (with `"model"`), `stderr`
         alike, and the rest of the report."""
         texture = ({} if self.albedo is None else
-                   {"texture": {get_model(self.model).linear_diffuse:
+                   {"texture": {get_model(self.model).texture:
                                 "per-pixel albedo map; params holds its mean"}})
         return {"params": get_model(self.model).to_dict(self.params), **texture,
                 "stderr": self.stderr, "rmse": self.rmse,

@@ -38,13 +38,17 @@ from .._solve import default_tolerances, make_solver, solve_from
 from .._start import start
 from ..models import get_model
 from ..models._base import relative_intensities
+from . import _texture_model
+from ._fit import _settle_bounds
 from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
-from ._observe import as_images, lights_per_image, phong_data
+from ._observe import as_images, lights_per_image, model_data, phong_data
 from ._report import covariance as covariance_of
 from ._report import left_out_notes, stderr_by_field
 from ._result import FitResult
 
 RD = slice(3, 6)
+# A second colour within this many sigma^2 of a pixel's (3 standard errors) is not ruled out.
+AMBIGUOUS = 9.0
 
 
 class TexturedData(eqx.Module):
@@ -236,79 +240,114 @@ def _spread(albedo_jac, covariance):
 
 
 def _problem(scene, images, lights, known, saturation, model="phong"):
-    """`(data, start_data, counts, values_used)` as `phong_data` gives them (rd free), after
-    checking what a textured fit needs."""
+    """`(spec, data, start_data, counts, values_used)`, the texture field free in the data,
+    after checking what a textured fit needs: for the Phong family `phong_data`'s, for
+    every other model `model_data`'s."""
+    spec = get_model(model)
+    if spec.texture is None:
+        raise InputError(f"a texture is a per-pixel map of one of a model's colours; the "
+                         f"{model} model has none that this fit can map", field="model")
     images = as_images(images, scene.gbuffer.shape)
     if len(images) < 2:
-        raise InputError("a textured fit needs two or more images with different lights on: "
-                         "with one, each pixel's rd absorbs the ambient term", field="images")
+        raise InputError(f"a textured fit needs two or more images with different lights on: "
+                         f"with one, each pixel's {spec.texture} absorbs the ambient term",
+                         field="images")
     known = dict(known or {})
     if relative_intensities(known):
         raise InputError("a textured fit takes absolute light intensities; with "
                          '"IL_scale": "free" the common scale trades against the albedo map',
                          field="known.IL_scale")
-    if known.get("rd") is not None:
-        raise InputError("rd is the texture being fitted; it cannot be known", field="known")
+    if known.get(spec.texture) is not None:
+        raise InputError(f"{spec.texture} is the texture being fitted; it cannot be known",
+                         field="known")
     lights_on = lights_per_image(lights, len(images), scene.num_lights)
-    spec = get_model(model)
-    if spec.linear_diffuse != "rd":
-        raise InputError(f"a texture replaces a diffuse colour the model is linear in; the "
-                         f"{model} model has none that this fit can eliminate", field="model")
     values, free = spec.parse_known(known, scene.num_lights)
-    return phong_data(scene, images, lights_on, values, free, None, saturation, model)
+    if spec.params_type is PhongParams:
+        return (spec, *phong_data(scene, images, lights_on, values, free, None, saturation,
+                                  model))
+    return spec, *model_data(spec, scene, images, lights_on, values, free, None, saturation)
 
 
 def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong",
                  saturation=1.0, gauge: bool = True,
                  max_steps: int = 100):
-    """Fit a per-pixel diffuse colour with the global Phong parameters.
+    """Fit a per-pixel colour map (the model's `texture` field: rd for the Phong family,
+    base_color for GGX) with the global parameters.
 
     Takes the scene, two or more images with different lights on (`lights`, per image), the
-    known values (`rd` may not be among them), the model (one of `phongfit.MODELS`), the
-    saturation level and `gauge` (as in `fit`: with no Ia or IL known, the documented gauges
-    fix the scales). The start is the untextured linear start, refined by the textured fit
-    on a pixel subsample (the one `fit` searches h on); the fit on every pixel then takes a
-    few steps from there.
+    known values (the texture field may not be among them), the model (one of
+    `phongfit.MODELS` that names a texture), the saturation level and `gauge` (as in `fit`:
+    with no Ia or IL known, the documented gauges fix the scales). The start is the
+    untextured start (for models other than the Phong family, the untextured fit), refined
+    by the textured fit on a pixel subsample (the one `fit` searches h on); the fit on every
+    pixel then takes a few steps from there.
     """
-    data, start_data, counts, used = _problem(scene, images, lights, known, saturation,
-                                              model)
+    spec, data, start_data, counts, used = _problem(scene, images, lights, known, saturation,
+                                                    model)
     rtol, atol = default_tolerances(data.observed.dtype)
     solver, loose = make_solver("lm", rtol, atol), make_solver("lm", max(rtol, 1e-6),
                                                                max(atol, 1e-8))
-    phi, converged, steps, textured, at_phi, phi0 = _solve(data, start_data, solver, loose,
-                                                           max_steps)
-    start_params = from_vector(jnp.asarray(phi0, data.observed.dtype))
+    notes = []
+    if spec.params_type is PhongParams:  # the family's closed-form path
+        phi, converged, steps, fixed, at_phi, phi0 = _solve(data, start_data, solver, loose,
+                                                            max_steps)
+        again = lambda phi: _at(phi, fixed)  # noqa: E731
+    else:
+        solved, fixed = _texture_model.solve(spec, data, start_data, solver, loose,
+                                             max_steps)
+        # A unit-range parameter heading for a bound (metallic = 0) is settled there.
+        solved, fixed, sentences, bound = _settle_bounds(
+            spec, solved, fixed, solver, rtol, max_steps,
+            _texture_model.TexturedNormalEquations(spec))
+        notes = list(sentences) + list(bound)
+        phi, phi0, steps = solved.phi, solved.start, solved.steps
+        converged = solved.result == optx.RESULTS.successful
+        again = lambda phi: _texture_model.at(spec, phi, fixed)  # noqa: E731
+        at_phi = again(phi)
+    num_lights = scene.num_lights
+    start_params = spec.from_vector(jnp.asarray(phi0, data.observed.dtype), num_lights)
     lights_used = np.asarray(data.lights_on).any(axis=0)
     tol = null_tolerance(data.observed.dtype)
     phi = np.asarray(phi, dtype=float)
-    spec, free = get_model(model), np.asarray(textured.free)
+    free = np.asarray(fixed.free)
     report, applied = analyse(
-        np.asarray(at_phi[0]), phi, free, names=spec.names(scene.num_lights),
-        candidates=spec.gauge_candidates(free, scene.num_lights, lights_used),
+        np.asarray(at_phi[0]), phi, free, names=spec.names(num_lights),
+        candidates=spec.gauge_candidates(free, num_lights, lights_used),
         lights_used=lights_used, highlight_fields=spec.highlight_fields, tol=tol, gauge=gauge)
-    if applied:  # the same images in the gauge; the albedo follows the rd scale
+    if applied:  # the same images in the gauge; the albedo follows the colour's scale
         phi = apply_gauges(phi, applied)
-        at_phi = _at(jnp.asarray(phi, data.observed.dtype), textured)
+        at_phi = again(jnp.asarray(phi, data.observed.dtype))
     fitted = free.copy()
     fitted[gauge_fixed(applied)] = False
-    params, albedo, albedo_err, covariance, rmse = _estimates(phi, at_phi, fitted, used, tol)
+    params, albedo, albedo_err, covariance, rmse, ambiguous = _estimates(
+        spec, phi, at_phi, fitted, used, tol, num_lights)
+    if ambiguous:
+        lit = int(np.sum(np.isfinite(albedo_err))) + ambiguous
+        notes.append(f"{ambiguous} of {lit} albedo values have a second {spec.texture} that "
+                     f"fits within {AMBIGUOUS:g} sigma^2 of theirs (for a metal the diffuse "
+                     "term peaks inside the range, and where no highlight shows only it tells "
+                     "the colour); their stderr is inf" + (
+                         "; with this many, the global parameters (metallic most) can be "
+                         "biased beyond their stderr: images with highlights on more of the "
+                         "surface tell the colours apart" if ambiguous > 0.1 * lit else ""))
     warnings = left_out_notes(counts) + (["the solver did not converge"] if not converged
-                                          else []) + list(report.messages)
+                                          else []) + notes + list(report.messages)
     err = np.sqrt(np.diag(covariance))
-    err[spec.index("rd", scene.num_lights)] = np.nan  # the albedo map has its own
+    err[spec.index(spec.texture, num_lights)] = np.nan  # the albedo map has its own
     return FitResult(
-        params=params, model=spec.name, stderr=stderr_by_field(spec, err, scene.num_lights),
-        covariance=covariance, param_names=spec.names(scene.num_lights), rmse=rmse,
+        params=params, model=spec.name, stderr=stderr_by_field(spec, err, num_lights),
+        covariance=covariance, param_names=spec.names(num_lights), rmse=rmse,
         steps=int(steps), converged=bool(converged),
         result="successful" if converged else "failed", identifiability=report,
         pixels={**counts, "values_used": used}, warnings=tuple(warnings), start=start_params,
-        albedo=_image(albedo, data, scene), albedo_stderr=_image(albedo_err, data, scene,
-                                                                 np.inf))
+        albedo=_image(albedo, scene), albedo_stderr=_image(albedo_err, scene, np.inf))
 
 
-def _estimates(phi, at_phi, fitted, used: int, tol: float):
-    """`(params, albedo, albedo stderr, global stderr, rmse)` from what `_at` gave at `phi`."""
-    jtj, ssr, albedo, den, albedo_jac = at_phi
+def _estimates(spec, phi, at_phi, fitted, used: int, tol: float, num_lights: int):
+    """`(params, albedo, albedo stderr, global stderr, rmse, ambiguous)` from what `_at` (or
+    `_texture_model.at`) gave at `phi`; `ambiguous` counts the albedo values with a second
+    colour that fits within `AMBIGUOUS` sigma^2 of theirs (their stderr is then inf)."""
+    jtj, ssr, albedo, den, albedo_jac = at_phi[:5]
     den, albedo, ssr = np.asarray(den), np.asarray(albedo), float(ssr)
     # Each albedo value some light reaches is one more fitted unknown.
     cov_fitted, sigma2 = covariance_of(np.asarray(jtj, dtype=float), ssr,
@@ -319,17 +358,24 @@ def _estimates(phi, at_phi, fitted, used: int, tol: float):
     # A pixel that no light reaches in any image says nothing of its albedo.
     spread = np.asarray(_spread(albedo_jac, jnp.asarray(covariance, albedo_jac.dtype)))
     albedo_err = np.where(den > 0, np.sqrt(sigma2 / np.where(den > 0, den, 1) + spread), np.inf)
+    rival = np.asarray(at_phi[5]) if len(at_phi) > 5 else np.full(den.shape, np.inf)
+    ambiguous = (rival < AMBIGUOUS * sigma2) & (den > 0)
+    albedo_err[ambiguous] = np.inf
     # The summary rd is the inverse-variance weighted mean: barely lit pixels, whose albedo
     # is poorly known, would dominate a plain mean.
     mean_albedo = np.sum(den * albedo, axis=0) / np.maximum(np.sum(den, axis=0), 1e-300)
-    params = from_vector(jnp.asarray(phi, albedo_jac.dtype).at[RD].set(mean_albedo))
-    return params, albedo, albedo_err, covariance, float(np.sqrt(ssr / max(used, 1)))
+    where = spec.index(spec.texture, num_lights)
+    params = spec.from_vector(jnp.asarray(phi, albedo_jac.dtype).at[where].set(mean_albedo),
+                              num_lights)
+    return (params, albedo, albedo_err, covariance, float(np.sqrt(ssr / max(used, 1))),
+            int(ambiguous.sum()))
 
 
-def _image(values, data: ModelData, scene, fill: float = 0.0) -> np.ndarray:
-    """Pixel values `(pixels, 3)` as an `(H, W, 3)` image, `fill` outside the mask."""
+def _image(values, scene, fill: float = 0.0) -> np.ndarray:
+    """Pixel values `(pixels, 3)`, the mask's pixels in order (then padding), as an
+    `(H, W, 3)` image, `fill` outside the mask."""
     height, width = scene.gbuffer.shape
     out = np.full((height * width, 3), fill)
-    valid = np.asarray(data.geometry.valid)
-    out[np.asarray(data.geometry.index)[valid]] = np.asarray(values)[valid]
+    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
+    out[index] = np.asarray(values)[: index.size]
     return out.reshape(height, width, 3)

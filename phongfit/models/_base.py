@@ -51,7 +51,10 @@ class AbstractReflectanceModel(eqx.Module):
     highlight leaves undetermined), `channel_separable` (True where each RGB parameter's
     channel-c entry changes only channel c of the colour, as when every product is per
     channel: the default normal equations then need one tangent per RGB parameter, not
-    three).
+    three), `texture` (the RGB field a per-pixel colour map can replace: `shade` must then
+    take that field per pixel, `(pixels, 3)`) with `texture_degree` (1 or 2: per channel the
+    shading is a polynomial of that degree in the field's channel-c entry, so that the
+    textured fit finds each pixel's colour exactly; `phongfit.fitting._texture_model`).
     """
 
     name: ClassVar[str]
@@ -59,7 +62,8 @@ class AbstractReflectanceModel(eqx.Module):
     ranges: ClassVar[dict[str, str]]
     defaults: ClassVar[dict] = {}
     highlight_fields: ClassVar[tuple[str, ...]] = ()
-    linear_diffuse: ClassVar[str | None] = None
+    texture: ClassVar[str | None] = None
+    texture_degree: ClassVar[int] = 1
     simpler: ClassVar[str | None] = None
     channel_separable: ClassVar[bool] = False
     gltf: ClassVar[bool] = False  # its parameters are glTF's metallic-roughness, as they are

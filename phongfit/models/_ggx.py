@@ -105,6 +105,10 @@ class GGX(AbstractReflectanceModel):
                                         "IL": POSITIVE}
     simpler: ClassVar[str | None] = "phong"
     gltf: ClassVar[bool] = True
+    # base_color enters c_diff and F0: the shading is quadratic in it (where metallic is
+    # neither 0 nor 1), and a texture is a base colour map, as glTF's baseColorTexture.
+    texture: ClassVar[str | None] = "base_color"
+    texture_degree: ClassVar[int] = 2
     channel_separable: ClassVar[bool] = True
     light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
                                                "lit")
@@ -126,9 +130,11 @@ class GGX(AbstractReflectanceModel):
 
     def shade(self, params: GGXParams, terms: GGXTerms, lights_on):
         diffuse, specular, schlick = lobes(terms, params.roughness, params.metallic)
-        # f = (1 - F) c_diff / pi + F D Vis with F = F0 + (1 - F0) S, per channel.
-        f0 = DIELECTRIC_F0 * (1 - params.metallic) + params.base_color * params.metallic
-        c_diff = params.base_color * (1 - params.metallic)
+        # f = (1 - F) c_diff / pi + F D Vis with F = F0 + (1 - F0) S, per channel. A base
+        # colour per pixel (a texture, `(pixels, 3)`) gets a light axis.
+        base = params.base_color if params.base_color.ndim < 2 else params.base_color[:, None]
+        f0 = DIELECTRIC_F0 * (1 - params.metallic) + base * params.metallic
+        c_diff = base * (1 - params.metallic)
         fresnel = f0 + (1 - f0) * schlick[..., None]  # pixels, lights, 3
         f = (1 - fresnel) * c_diff * diffuse[..., None] + fresnel * specular[..., None]
         weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3

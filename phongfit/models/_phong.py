@@ -45,7 +45,7 @@ class _PhongFamily(AbstractReflectanceModel):
                                         "h": AT_LEAST_ONE, "Ia": POSITIVE, "IL": POSITIVE}
     light_fields: ClassVar[tuple[str, ...]] = ("diffuse", "spec_weight", "log_base")
     highlight_fields: ClassVar[tuple[str, ...]] = ("rs", "h")
-    linear_diffuse: ClassVar[str | None] = "rd"
+    texture: ClassVar[str | None] = "rd"
 
     def terms(self, scene: Scene, index, valid) -> ShadingGeometry:
         return geometry_at(scene, index, valid, self.name)
