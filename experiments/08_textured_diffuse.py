@@ -115,7 +115,7 @@ def compiled_fits(scene, images):
     from phongfit.fitting._observe import lights_per_image, phong_data
 
     solver = _solve.make_solver("lm", *_solve.default_tolerances(np.float64))
-    data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)
+    _, data, start_data, _, _ = _texture._problem(scene, images, LIGHTS, KNOWN, 1.0)
     textured = _texture._solve.lower(data, start_data, solver, solver, 100).compile()
     values, free = pf.get_model("phong").parse_known(KNOWN, scene.num_lights)
     data, start_data, _, _ = phong_data(scene, images, lights_per_image(LIGHTS, 4, 3), values,
