@@ -8,9 +8,10 @@ temporaries: what a fit holds while it runs), and the process's peak resident me
 stage (rendering, then the untextured fit, then the textured one), which adds compilation.
 
 Then the same for GGX's base colour map (`phongfit.fitting._texture_model`), a dielectric
-(metallic 0.3) and a metal (0.9): time (median of 3), steps, the largest error of the
-determined colours, how many colour values the data leave ambiguous (two colours fit), and
-the error of the global roughness and metallic.
+(metallic 0.3) and a metal (0.9): time (one run after the compiling one: a GGX fit here takes
+seconds to a minute), steps, the largest error of the determined colours, how many colour
+values the data leave ambiguous (two colours fit), and the error of the global roughness and
+metallic.
 
 Writes experiments/results/08_textured_diffuse.md.
 Run: `python experiments/08_textured_diffuse.py` (a few minutes).
@@ -18,6 +19,7 @@ Run: `python experiments/08_textured_diffuse.py` (a few minutes).
 
 import resource
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -80,9 +82,9 @@ def ggx_rows(scene, albedo, renders):
     from phongfit.models import GGXParams
 
     out = ["## GGX: a base colour map", "",
-           "| metallic | `fit_textured` (s) | / 4 Phong renders | untextured `fit` (s) | steps "
-           "| largest error, determined colours | ambiguous colour values | "
-           "roughness, metallic rel. error |", "|---|---|---|---|---|---|---|---|"]
+           "| metallic | `fit_textured` (s) | / 4 Phong renders | steps | largest error, "
+           "determined colours | ambiguous colour values | roughness, metallic rel. error |",
+           "|---|---|---|---|---|---|---|"]
     mask = np.asarray(scene.gbuffer.mask)
     for metallic in (0.3, 0.9):
         truth = GGXParams([0.5] * 3, 0.35, metallic, [0.2, 0.15, 0.1], 0.3,
@@ -91,19 +93,17 @@ def ggx_rows(scene, albedo, renders):
                   for on in LIGHTS]
         run = lambda: pf.fit_textured(scene, images, lights=LIGHTS, known=KNOWN,  # noqa: E731
                                       model="ggx")
-        result = run()  # compile first
-        seconds = median_time(run, 3)
-        plain = lambda: pf.fit(scene, images, lights=LIGHTS, known=KNOWN,  # noqa: E731
-                               model="ggx")
-        plain()
-        untextured = median_time(plain, 3)
+        run()  # compile first
+        start = time.perf_counter()
+        result = run()
+        seconds = time.perf_counter() - start
         seen = np.isfinite(result.albedo_stderr) & mask[..., None]
         error = float(np.abs(result.albedo - albedo)[seen].max())
         ambiguous = int((~seen & mask[..., None]).sum())
         rel = [abs(float(getattr(result.params, k)) / v - 1)
                for k, v in (("roughness", 0.35), ("metallic", metallic))]
         out.append(f"| {metallic} | {seconds:.2f} | {seconds / renders:.0f} | "
-                   f"{untextured:.2f} | {result.steps} | {error:.1e} | {ambiguous} of "
+                   f"{result.steps} | {error:.1e} | {ambiguous} of "
                    f"{int(mask.sum()) * 3} | {rel[0]:.1e}, {rel[1]:.1e} |")
     return out
 

@@ -125,9 +125,10 @@ def best_colour(model, a, t, q, observed, weight):
     rival = jnp.take_along_axis(values, order[1:2], 0)[0] - best
     colour = jnp.take_along_axis(candidates, order[:1], 0)[0]
     colour = jnp.where(jnp.isfinite(best), colour, 0)  # f constant: nothing tells b
-    # A gap within rounding of the values (eps^(3/4) of their energy) is an exact tie: two
-    # colours that both fit, as where one light alone reaches a pixel.
-    floor = jnp.finfo(a.dtype).eps ** 0.75 * jnp.sum(weight * observed**2, axis=0)
+    # A gap within rounding is an exact tie (two colours whose predictions agree to
+    # eps^(3/4) of the values: eps^(3/2) of their energy), as where one light alone reaches
+    # a pixel.
+    floor = jnp.finfo(a.dtype).eps ** 1.5 * jnp.sum(weight * observed**2, axis=0)
     rival = jnp.where(rival <= floor, 0, rival)
     return colour, jnp.where(jnp.isfinite(rival), rival, jnp.inf)
 
