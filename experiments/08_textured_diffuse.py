@@ -10,13 +10,14 @@ stage (rendering, then the untextured fit, then the textured one), which adds co
 Then the same for GGX's base colour map (`phongfit.fitting._texture_model`), a dielectric
 (metallic 0.3) and a metal (0.9): time (one run after the compiling one: a GGX fit here takes
 seconds to a minute), steps, the largest error of the determined colours, how many colour
-values the data leave ambiguous (two colours fit), and the error of the global roughness and
-metallic.
+values are not determined (no light reaches them, or two colours fit: the count the result's
+warning gives), and the error of the global roughness and metallic.
 
 Writes experiments/results/08_textured_diffuse.md.
 Run: `python experiments/08_textured_diffuse.py` (a few minutes).
 """
 
+import re
 import resource
 import sys
 import time
@@ -83,8 +84,8 @@ def ggx_rows(scene, albedo, renders):
 
     out = ["## GGX: a base colour map", "",
            "| metallic | `fit_textured` (s) | / 4 Phong renders | steps | largest error, "
-           "determined colours | ambiguous colour values | roughness, metallic rel. error |",
-           "|---|---|---|---|---|---|---|"]
+           "determined colours | colour values not determined | of them, two colours fit | "
+           "roughness, metallic rel. error |", "|---|---|---|---|---|---|---|---|"]
     mask = np.asarray(scene.gbuffer.mask)
     for metallic in (0.3, 0.9):
         truth = GGXParams([0.5] * 3, 0.35, metallic, [0.2, 0.15, 0.1], 0.3,
@@ -99,12 +100,15 @@ def ggx_rows(scene, albedo, renders):
         seconds = time.perf_counter() - start
         seen = np.isfinite(result.albedo_stderr) & mask[..., None]
         error = float(np.abs(result.albedo - albedo)[seen].max())
-        ambiguous = int((~seen & mask[..., None]).sum())
+        undetermined = int((~seen & mask[..., None]).sum())  # unlit, or two colours fit
+        said = [re.match(r"(\d+) of \d+ albedo values have a second", w)
+                for w in result.warnings]
+        ambiguous = next((int(m.group(1)) for m in said if m), 0)
         rel = [abs(float(getattr(result.params, k)) / v - 1)
                for k, v in (("roughness", 0.35), ("metallic", metallic))]
         out.append(f"| {metallic} | {seconds:.2f} | {seconds / renders:.0f} | "
-                   f"{result.steps} | {error:.1e} | {ambiguous} of "
-                   f"{int(mask.sum()) * 3} | {rel[0]:.1e}, {rel[1]:.1e} |")
+                   f"{result.steps} | {error:.1e} | {undetermined} of "
+                   f"{int(mask.sum()) * 3} | {ambiguous} | {rel[0]:.1e}, {rel[1]:.1e} |")
     return out
 
 
