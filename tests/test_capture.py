@@ -235,6 +235,7 @@ def _gold_pixels(path) -> int:
     return int(np.all(np.abs(image - gold) < 0.02, axis=-1).sum())
 
 
+@pytest.mark.slow  # heavy (about 15 s); the textured plot test below draws through the same path
 def test_the_plot_marks_left_out_pixels_in_gold(tmp_path):
     """A PNG sphere overexposed enough to clip: the figure shows its saturated pixels in
     gold, and a dataset without clipped pixels has none."""
