@@ -262,7 +262,7 @@ def _problem(scene, images, lights, known, saturation, model="phong"):
                          field="known")
     lights_on = lights_per_image(lights, len(images), scene.num_lights)
     values, free = spec.parse_known(known, scene.num_lights)
-    if spec.params_type is PhongParams:
+    if spec.texture_closed_form:
         return (spec, *phong_data(scene, images, lights_on, values, free, None, saturation,
                                   model))
     return spec, *model_data(spec, scene, images, lights_on, values, free, None, saturation)
@@ -288,7 +288,7 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
     solver, loose = make_solver("lm", rtol, atol), make_solver("lm", max(rtol, 1e-6),
                                                                max(atol, 1e-8))
     notes = []
-    if spec.params_type is PhongParams:  # the family's closed-form path
+    if spec.texture_closed_form:  # the Phong family's closed form
         phi, converged, steps, fixed, at_phi, phi0 = _solve(data, start_data, solver, loose,
                                                             max_steps)
         again = lambda phi: _at(phi, fixed)  # noqa: E731

@@ -54,7 +54,9 @@ class AbstractReflectanceModel(eqx.Module):
     three), `texture` (the RGB field a per-pixel colour map can replace: `shade` must then
     take that field per pixel, `(pixels, 3)`) with `texture_degree` (1 or 2: per channel the
     shading is a polynomial of that degree in the field's channel-c entry, so that the
-    textured fit finds each pixel's colour exactly; `phongfit.fitting._texture_model`).
+    textured fit finds each pixel's colour exactly; `phongfit.fitting._texture_model`), and
+    `texture_closed_form` (True where the textured fit's closed form for the Phong family's
+    parameters, `phongfit.fitting._texture`, serves the model).
     """
 
     name: ClassVar[str]
@@ -64,6 +66,7 @@ class AbstractReflectanceModel(eqx.Module):
     highlight_fields: ClassVar[tuple[str, ...]] = ()
     texture: ClassVar[str | None] = None
     texture_degree: ClassVar[int] = 1
+    texture_closed_form: ClassVar[bool] = False
     simpler: ClassVar[str | None] = None
     channel_separable: ClassVar[bool] = False
     gltf: ClassVar[bool] = False  # its parameters are glTF's metallic-roughness, as they are

@@ -46,6 +46,7 @@ class _PhongFamily(AbstractReflectanceModel):
     light_fields: ClassVar[tuple[str, ...]] = ("diffuse", "spec_weight", "log_base")
     highlight_fields: ClassVar[tuple[str, ...]] = ("rs", "h")
     texture: ClassVar[str | None] = "rd"
+    texture_closed_form: ClassVar[bool] = True
 
     def terms(self, scene: Scene, index, valid) -> ShadingGeometry:
         return geometry_at(scene, index, valid, self.name)
