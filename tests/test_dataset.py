@@ -72,6 +72,41 @@ def test_float_formats_round_trip(tmp_path, name):
     np.testing.assert_allclose(pf.read_image(tmp_path / name), image, rtol=1e-6)
 
 
+def test_npy_headers_are_parsed_one_thread_at_a_time(tmp_path, monkeypatch):
+    """numpy parses a .npy header with `ast.literal_eval`, which on CPython 3.11 can fail with
+    "AST constructor recursion depth mismatch" when two threads parse at once; a dataset's
+    images are decoded on a thread pool. Each parse is slowed here so that unguarded threads
+    would overlap."""
+    import ast
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    images = [np.full((4, 5, 3), k / 8) for k in range(8)]
+    for k, image in enumerate(images):
+        np.save(tmp_path / f"i{k}.npy", image)
+    inside, most, lock = [0], [0], threading.Lock()
+    literal_eval = ast.literal_eval
+
+    def slow_literal_eval(text):
+        with lock:
+            inside[0] += 1
+            most[0] = max(most[0], inside[0])
+        time.sleep(0.02)
+        try:
+            return literal_eval(text)
+        finally:
+            with lock:
+                inside[0] -= 1
+
+    monkeypatch.setattr(ast, "literal_eval", slow_literal_eval)
+    with ThreadPoolExecutor(4) as pool:
+        read = list(pool.map(lambda k: pf.read_image(tmp_path / f"i{k}.npy"), range(8)))
+    assert most[0] == 1
+    for got, want in zip(read, images):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_round_trip_synth_fit_render(dataset_dir):
     dataset = pf.load_dataset(dataset_dir)
     result = pf.fit(dataset)

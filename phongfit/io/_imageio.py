@@ -8,6 +8,7 @@ import contextlib
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 
 import imagecodecs
@@ -40,6 +41,21 @@ def _read_camera_raw(path: Path):
                               use_camera_wb=False, use_auto_wb=False, user_wb=[1, 1, 1, 1],
                               output_color=rawpy.ColorSpace.raw, user_flip=0)
     return rgb, 65535
+
+
+# numpy parses a .npy header with `ast.literal_eval`, and CPython 3.11's AST constructor
+# keeps its recursion count per interpreter, not per thread: two threads parsing at once, at
+# different stack depths, can fail with "SystemError: AST constructor recursion depth
+# mismatch" (seen in a test run, and made to happen within seconds by loading .npy files from
+# four threads). Images are decoded on a thread pool, so the headers are parsed one at a
+# time; the pixels are copied out of the mapped file in parallel.
+_NPY_HEADER = threading.Lock()
+
+
+def _read_npy(path: Path):
+    with _NPY_HEADER:
+        mapped = np.load(path, mmap_mode="r", allow_pickle=False)
+    return np.array(mapped)
 
 
 def _read_png(path: Path):
@@ -82,8 +98,7 @@ def read_raw(path) -> tuple[np.ndarray, int | None]:
             return _read_png(path)
         if suffix == "exr":
             return _read_exr(path)
-        array = (np.load(path, allow_pickle=False) if suffix == "npy"
-                 else tifffile.imread(path))
+        array = _read_npy(path) if suffix == "npy" else tifffile.imread(path)
     except InputError:
         raise
     except Exception as error:  # every reader has its own errors for a broken file
