@@ -254,7 +254,7 @@ def main(only: list[str] | None = None) -> None:
     finally:
         shutil.rmtree(clone, ignore_errors=True)
     lines += ["", f"In all: {killed_all} of {total} killed ({killed_all / max(total, 1):.0%}).",
-              "", "## Survivors", ""]
+              _SHOWN_EQUIVALENT, "", "## Survivors", ""]
     if not survivors:
         lines.append("None.")
     else:
@@ -262,8 +262,30 @@ def main(only: list[str] | None = None) -> None:
         for module, line, change in survivors:
             reason = REASONS.get((module, line, change), "not yet reviewed")
             lines.append(f"| {module} | {line} | {change} | {reason} |")
+    lines = _count_equivalent(lines)
     stem = "15_mutation_check" + (f"_{Path(only[0]).stem.lstrip('_')}" if only else "")
     publish(stem, lines)
+
+
+_SHOWN_EQUIVALENT = "Shown equivalent (reviewed: no test can tell): "
+
+
+def _count_equivalent(lines: list[str]) -> list[str]:
+    """`lines` with the line of `_SHOWN_EQUIVALENT` counted from the survivors' reasons: how
+    many survivors are equivalent mutants, and the share killed of the mutants that are not
+    (the score tools such as mutmut report once the equivalent ones are marked)."""
+    total = killed = equivalent = 0
+    for line in lines:
+        if line.startswith("In all: "):
+            words = line.split()
+            killed, total = int(words[2]), int(words[4])
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("phongfit/") and cells[1].isdigit():
+            equivalent += cells[3].startswith(_EQUIVALENT)
+    rest = total - equivalent
+    counted = (f"{_SHOWN_EQUIVALENT}{equivalent} of the survivors; of the other {rest} "
+               f"mutants, {killed} killed ({killed / max(rest, 1):.0%}).")
+    return [counted if line.startswith(_SHOWN_EQUIVALENT) else line for line in lines]
 
 
 def annotate() -> None:
@@ -277,7 +299,10 @@ def annotate() -> None:
                 reason = REASONS.get((cells[0], int(cells[1]), cells[2]), cells[3])
                 line = f"| {cells[0]} | {cells[1]} | {cells[2]} | {reason} |"
             out.append(line)
-        path.write_text("\n".join(out) + "\n")
+        if not any(line.startswith(_SHOWN_EQUIVALENT) for line in out):
+            at = next(i for i, line in enumerate(out) if line.startswith("In all: "))
+            out.insert(at + 1, _SHOWN_EQUIVALENT)
+        path.write_text("\n".join(_count_equivalent(out)) + "\n")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import os
 import random
 import subprocess
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -86,16 +87,45 @@ _FLOAT32_FITS = textwrap.dedent("""
 """)
 
 
+def _start_float32_fits():
+    """`(process, stdout, stderr)`: `_FLOAT32_FITS` running, its output going to files (a
+    pipe nobody reads yet could fill and stall it)."""
+    env = {**os.environ, "JAX_ENABLE_X64": "0", "PYTHONPATH": str(Path(__file__).parent)}
+    out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+    return subprocess.Popen([sys.executable, "-c", _FLOAT32_FITS], stdout=out, stderr=err,
+                            env=env), out, err
+
+
+_BACKGROUND: dict[str, tuple] = {}
+
+
+def pytest_collection_finish(session):
+    """Start `_FLOAT32_FITS` as soon as a selected test needs it: it compiles every fit path
+    on one core (about a minute) while the tests before it run on the other."""
+    if any("float32_fits" in getattr(item, "fixturenames", ()) for item in session.items):
+        _BACKGROUND["float32_fits"] = _start_float32_fits()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    for process, _, _ in _BACKGROUND.values():
+        process.kill()
+
+
 @pytest.fixture(scope="session")
 def float32_fits() -> dict:
     """`{"helper": eigh shapes, "fits": eigh shapes, "rows": [(model, dtype, ok, error)]}`
-    from `_FLOAT32_FITS`."""
-    env = {**os.environ, "JAX_ENABLE_X64": "0", "PYTHONPATH": str(Path(__file__).parent)}
-    run = subprocess.run([sys.executable, "-c", _FLOAT32_FITS], capture_output=True,
-                         text=True, timeout=600, env=env)
-    assert run.returncode == 0, run.stderr[-3000:]
+    from `_FLOAT32_FITS` (started in the background once the tests were collected)."""
+    process, out, err = _BACKGROUND.pop("float32_fits", None) or _start_float32_fits()
+    try:
+        process.wait(timeout=600)
+    finally:
+        process.kill()
+    out.seek(0)
+    err.seek(0)
+    stdout, stderr = out.read(), err.read()
+    assert process.returncode == 0, stderr[-3000:]
     out = {"rows": []}
-    for line in run.stdout.strip().splitlines():
+    for line in stdout.strip().splitlines():
         tag, rest = line.split(" ", 1)
         if tag == "fit":
             out["rows"].append(rest.split())

@@ -42,7 +42,7 @@ def test_every_model_divides_each_light_by_its_squared_distance(case):
                                    out["none"] / np.sum(np.square(position)), rtol=1e-13)
 
 
-@pytest.mark.parametrize("model", ["phong", "ggx"])
+@pytest.mark.parametrize("model", ["phong", pytest.param("ggx", marks=pytest.mark.slow)])
 def test_near_lights_with_falloff_fit_to_the_truth(model):
     """Lights within one radius of a unit sphere's surface: the intensity varies across the
     object by a factor of several, and the fit that knows the falloff recovers the truth."""
@@ -178,6 +178,7 @@ def test_relative_intensities_equal_the_absolute_fit_after_the_scale_gauge():
     assert relative.rmse < 1e-10 and relative.identifiability.determined
 
 
+@pytest.mark.slow  # about 27 s on 2 cores: two Strauss fits, each compiled for itself
 def test_relative_intensities_free_the_bounded_strauss_colour():
     """Strauss with the ratios given at a fifth of the true intensities: as absolute values
     they pin the colour at c = 1; with the scale free the fit finds the scale and the

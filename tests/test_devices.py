@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = """
 import jax
 jax.config.update("jax_enable_x64", True)
@@ -36,6 +38,7 @@ print("shards", count, len(sharded.observed.sharding.device_set))
 """
 
 
+@pytest.mark.slow  # about 40 s on 2 cores: four fits in a fresh process
 def test_four_devices_give_the_one_device_fit():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
            "PYTHONPATH": str(Path(__file__).parent)}
@@ -50,8 +53,6 @@ def test_four_devices_give_the_one_device_fit():
 
 
 def test_more_devices_than_visible_is_refused():
-    import pytest
-
     import phongfit as pf
     from phongfit.fitting._shard import device_count
 

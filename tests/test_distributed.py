@@ -49,6 +49,7 @@ def stereo(tmp_path_factory):
                             capture="stereo", noise=0.003, seed=1)
 
 
+@pytest.mark.slow  # about 20 s on 2 cores: three processes, each compiling the fit
 def test_two_processes_give_the_single_process_fit(stereo, tmp_path):
     assert main(["fit", str(stereo), "--out", str(tmp_path / "single.json"), "--quiet"]) == 0
     codes, outputs = _both(stereo, tmp_path)
