@@ -73,17 +73,12 @@ def block_count(size: int, chunk: int | None = None) -> int:
     return count
 
 
-def sum_blocks(fn, size: int, *operands, chunk: int | None = None):
-    """The sum over the blocks of a list of `size` pixels (at most `chunk`, default `CHUNK`,
-    each: `block_count`) of `fn(*blocks)`, a pytree of arrays, so that a pass over the pixels
-    holds one block's intermediates. Each operand is `(pytree, axis)`, its leaves' pixel
-    axis; each block is cut from them in place (`dynamic_slice`, no copy of the data), and a
-    leaf whose axis is not `size` long is passed whole. The blocks' results are summed as one
-    reduction (`jnp.sum` over the stacked blocks), not one after another, so that rounding
-    does not grow with the number of blocks."""
+def _each_block(fn, size: int, operands, chunk: int | None):
+    """`fn` of each block of `sum_blocks`, stacked on a leading axis of blocks; None where
+    the pixels are one block."""
     count = block_count(size, chunk)
     if count == 1:
-        return fn(*(tree for tree, _ in operands))
+        return None
     width = size // count
 
     def cut(start, tree, axis):
@@ -94,8 +89,31 @@ def sum_blocks(fn, size: int, *operands, chunk: int | None = None):
     def block(i):
         return fn(*(cut(i * width, tree, axis) for tree, axis in operands))
 
-    stacked = jax.lax.map(block, jnp.arange(count))
+    return jax.lax.map(block, jnp.arange(count))
+
+
+def sum_blocks(fn, size: int, *operands, chunk: int | None = None):
+    """The sum over the blocks of a list of `size` pixels (at most `chunk`, default `CHUNK`,
+    each: `block_count`) of `fn(*blocks)`, a pytree of arrays, so that a pass over the pixels
+    holds one block's intermediates. Each operand is `(pytree, axis)`, its leaves' pixel
+    axis; each block is cut from them in place (`dynamic_slice`, no copy of the data), and a
+    leaf whose axis is not `size` long is passed whole. The blocks' results are summed as one
+    reduction (`jnp.sum` over the stacked blocks), not one after another, so that rounding
+    does not grow with the number of blocks."""
+    stacked = _each_block(fn, size, operands, chunk)
+    if stacked is None:
+        return fn(*(tree for tree, _ in operands))
     return jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stacked)
+
+
+def map_blocks(fn, size: int, *operands, chunk: int | None = None):
+    """`fn` over the pixels block by block, as `sum_blocks` cuts them, for an `fn` whose
+    every result has the block's pixels as its leading axis: the blocks' results joined
+    along it, as `fn` of every pixel would give them, holding one block's intermediates."""
+    stacked = _each_block(fn, size, operands, chunk)
+    if stacked is None:
+        return fn(*(tree for tree, _ in operands))
+    return jax.tree_util.tree_map(lambda a: a.reshape(-1, *a.shape[2:]), stacked)
 
 
 def _tied(data: ModelData):

@@ -142,6 +142,39 @@ def test_normal_equations_are_kaufmans_of_the_eliminated_problem():
                                rtol=1e-9, atol=1e-12)
 
 
+def test_the_report_holds_one_block_of_the_shadings_jacobian(monkeypatch):
+    """`_texture_model.at` (the colours, their derivatives and the rival minima, for the
+    report) block by block: the values of every pixel at once, and XLA temporaries that
+    shrink with the block (every pixel's Jacobian of the shading at once made them 3x its
+    size here)."""
+    import equinox as eqx
+
+    from phongfit import _data
+
+    sc = scene(size=32)
+    _, noisy = images(sc, truth(0.3), noise=0.01, seed=2)
+    spec, data, _, _, _ = _texture._problem(sc, noisy, LIGHTS, KNOWN, None, "ggx")
+    fixed = _texture_model.textured(spec, data)
+    phi = GGX().to_vector(truth(0.3))
+    pixels = fixed.observed.shape[1]
+
+    def traced():  # traced anew under the CHUNK of the moment
+        jitted = eqx.filter_jit(lambda p, d: _texture_model.at.__wrapped__(spec, p, d))
+        compiled = jitted.lower(phi, fixed).compile()
+        temp = getattr(compiled, "compiled", compiled).memory_analysis().temp_size_in_bytes
+        return jitted(phi, fixed), temp
+
+    assert _data.block_count(pixels) == 1
+    whole, whole_temp = traced()
+    monkeypatch.setattr(_data, "CHUNK", 128)
+    assert _data.block_count(pixels) >= 4
+    blocked, blocked_temp = traced()
+    assert blocked_temp < whole_temp / 2, (blocked_temp, whole_temp)
+    for a, b in zip(whole, blocked):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-14)
+    assert np.asarray(whole[4]).shape == (pixels, 3, phi.size)
+
+
 @pytest.mark.slow  # a cross-check: the Kaufman test above checks the general path itself
 def test_the_general_path_agrees_with_the_phong_closed_form():
     """The same textured Phong problem by both paths: the same optimum."""

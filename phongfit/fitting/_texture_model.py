@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData, sum_blocks
+from .._data import ModelData, map_blocks, sum_blocks
 from .._solve import Solved, solve_from
 from ..models._base import UNIT
 from ._fit import _solve as untextured
@@ -237,12 +237,19 @@ def solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
 def at(model, phi, data: ModelData):
     """`(J^T J, |r|^2, albedo, den, d albedo / d phi, rival)` at `phi`, the last four pixels
     first: `(pixels, 3)`, `(pixels, 3)`, `(pixels, 3, params)` and `(pixels, 3)` (see
-    `best_colour`)."""
+    `best_colour`), computed block by block (`map_blocks`): what is held at once is one
+    block's Jacobian of the shading, as in the normal equations."""
     jtj, _, ssr = TexturedNormalEquations(model)(phi, data)
     free = np.asarray(data.free)
-    piece = _at_colour(model, phi, free, data.terms, data.observed, data.weight,
-                       data.lights_on)
-    # From the colour's normal equation at an inside optimum: d b / d phi = -cross / den.
-    jac = jnp.zeros((*piece.colour.shape, phi.size), phi.dtype).at[..., np.flatnonzero(free)]
-    jac = jac.set(-jnp.moveaxis(piece.cross * _inverse(piece.den), 0, -1))
-    return jtj, ssr, piece.colour, piece.lit, jac, piece.rival
+    where = np.flatnonzero(free)
+
+    def block(terms, observed, weight):
+        piece = _at_colour(model, phi, free, terms, observed, weight, data.lights_on)
+        # From the colour's normal equation at an inside optimum: d b / d phi = -cross / den.
+        jac = jnp.zeros((*piece.colour.shape, phi.size), phi.dtype).at[..., where].set(
+            -jnp.moveaxis(piece.cross * _inverse(piece.den), 0, -1))
+        return piece.colour, piece.lit, jac, piece.rival
+
+    colour, lit, jac, rival = map_blocks(block, data.observed.shape[1], (data.terms, 0),
+                                         (data.observed, 1), (data.weight, 1))
+    return jtj, ssr, colour, lit, jac, rival
