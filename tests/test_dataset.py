@@ -107,6 +107,16 @@ def test_npy_headers_are_parsed_one_thread_at_a_time(tmp_path, monkeypatch):
         np.testing.assert_array_equal(got, want)
 
 
+def test_a_truncated_npy_image_is_named_with_what_is_missing(tmp_path):
+    np.save(tmp_path / "i.npy", np.ones((4, 5, 3)))
+    whole = (tmp_path / "i.npy").read_bytes()
+    (tmp_path / "i.npy").write_bytes(whole[:-24])
+    with pytest.raises(pf.InputError) as error:
+        pf.read_image(tmp_path / "i.npy")
+    assert error.value.file == str(tmp_path / "i.npy")
+    assert "60 elements" in str(error.value) and "read 57" in str(error.value)
+
+
 def test_round_trip_synth_fit_render(dataset_dir):
     dataset = pf.load_dataset(dataset_dir)
     result = pf.fit(dataset)

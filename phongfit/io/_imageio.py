@@ -54,7 +54,10 @@ _NPY_HEADER = threading.Lock()
 
 def _read_npy(path: Path):
     with _NPY_HEADER:
-        mapped = np.load(path, mmap_mode="r", allow_pickle=False)
+        try:
+            mapped = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError):  # a file system that cannot map files; a broken file
+            return np.load(path, allow_pickle=False)  # (numpy's own error for it)
     return np.array(mapped)
 
 
