@@ -51,7 +51,9 @@ TARGETS = {
     "phongfit/models/_phong.py": ["tests/test_render.py", "tests/test_shading.py",
                                   "tests/test_models.py", "tests/test_fit.py",
                                   *_IDENTIFY_TESTS, *_JACOBIAN_TESTS],
-    "phongfit/_stats.py": ["tests/test_fit.py"],
+    "phongfit/_stats.py": ["tests/test_fit.py", *_JACOBIAN_TESTS,
+                           "tests/test_protocol.py::test_the_phong_statistics_hold_one_block_"
+                           "of_features"],
     "phongfit/fitting/_identify.py": ["tests/test_identify.py", "tests/test_fit.py",
                                       *_IDENTIFY_TESTS],
 }
@@ -127,6 +129,10 @@ REASONS: dict[tuple[str, int, str], str] = {
         "missing test: only the names in the --no-gauge message change (to none); the "
         "parameters are still reported undetermined (checked by hand), and no test reads "
         "that message's names",
+    # Reviewed after the run of phongfit/_stats.py alone at fc5f9da (its lines):
+    ("phongfit/_stats.py", 75, "unary minus dropped"):
+        _EQUIVALENT + "the coefficients are (3, 1 + 3L): rolling along axis +1 or -1 is "
+        "rolling along the same axis",
     ("phongfit/fitting/_identify.py", 149, "And -> Or"):
         "not in this module's tests: test_a_weak_direction_below_float32_resolution_is_said_"
         "to_be_unresolved (tests/test_protocol.py, added after the list was set) kills it, "

@@ -267,6 +267,34 @@ def test_the_cramer_rao_bound_is_sigma_squared_over_the_dense_fisher_information
     assert not np.any(bound[~free])
 
 
+def test_the_phong_statistics_hold_one_block_of_features(monkeypatch):
+    """The Phong family's pass over the pixels (`_stats.normal_equations`) is cut into blocks
+    of `BLOCK_VALUES` pixel-images: the sums of one block to rounding, and XLA temporaries
+    that shrink with the block."""
+    spec = pf.get_model("phong")
+    sc = scene(size=64)
+    params = next(case[1] for case in MODEL_CASES if case[0] == "phong")
+    images = _images("phong", params, sc, lights=[[0], [1], [2]])
+    values, free = spec.parse_known({}, 3)
+    data, _, _, _ = _observe.model_data(spec, sc, images, np.eye(3), values, free, None, None)
+    phi = jnp.asarray(spec.to_vector(params)) * 1.01
+
+    def traced():  # traced anew under the BLOCK_VALUES of the moment
+        jitted = eqx.filter_jit(lambda p, d: _stats.normal_equations(p, d))
+        compiled = jitted.lower(phi, data).compile()
+        temp = getattr(compiled, "compiled", compiled).memory_analysis().temp_size_in_bytes
+        return jitted(phi, data), temp
+
+    assert data.observed.shape[0] * data.observed.shape[1] < _stats.BLOCK_VALUES
+    whole, whole_temp = traced()
+    monkeypatch.setattr(_stats, "BLOCK_VALUES", 512)
+    blocked, blocked_temp = traced()
+    assert blocked_temp < whole_temp / 2, (blocked_temp, whole_temp)
+    for a, b in zip(whole, blocked):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10,
+                                   atol=1e-12 * float(np.max(np.abs(np.asarray(a)))))
+
+
 @pytest.mark.parametrize("name", ["ggx", "strauss"])
 def test_a_solve_holds_no_copy_of_the_terms(name, monkeypatch):
     """Linearizing the compressed residual (what optimistix does at every step) needs XLA
