@@ -18,7 +18,8 @@ from pathlib import Path
 
 HERE = Path(__file__).parent
 RESULTS = HERE / "results"
-NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?:e[-+]?\d+)?(?![\w]|\.\d)")
+# A number, and a ratio written with its "x" (13.5x is 13.5).
+NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?:e[-+]?\d+)?(?=x\b|(?![\w]|\.\d))")
 BULLET = re.compile(r"^- \*\*(?P<title>[^*]*?)\((?P<refs>\d\d(?:, \d\d)*)\)\.\*\*", re.M)
 
 
