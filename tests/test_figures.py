@@ -21,22 +21,23 @@ def test_every_headline_figure_is_in_a_results_file_of_its_experiments():
     assert checker.missing(readme) == []
 
 
-def test_the_check_catches_a_figure_no_results_file_holds():
+def _missing_with_forged_bullet(sentence: str):
+    """`check_figures.missing` of the README with a first headline bullet "Forged" that says
+    `sentence`, naming the first bullet's experiment."""
     checker = _checker()
     readme = (SCRIPT.parent / "README.md").read_text()
-    title, refs, text = next(checker.bullets(readme))
+    _, refs, _ = next(checker.bullets(readme))
     forged = readme.replace("## Headline figures", "## Headline figures\n\n"
-                            f"- **Forged ({refs[0]}).** A fit takes 123456.789 ms.\n", 1)
-    assert ("Forged", "123456.789") in checker.missing(forged)
+                            f"- **Forged ({refs[0]}).** {sentence}\n", 1)
+    return checker.missing(forged)
+
+
+def test_the_check_catches_a_figure_no_results_file_holds():
+    assert ("Forged", "123456.789") in _missing_with_forged_bullet("A fit takes 123456.789 ms.")
 
 
 def test_a_ratio_written_with_its_x_is_checked_too():
     """"13.5x" is the figure 13.5 (the check once skipped every number followed by a letter,
     so no ratio of the README was checked)."""
-    checker = _checker()
-    readme = (SCRIPT.parent / "README.md").read_text()
-    title, refs, text = next(checker.bullets(readme))
-    forged = readme.replace("## Headline figures", "## Headline figures\n\n"
-                            f"- **Forged ({refs[0]}).** A fit takes 987.654x a render.\n", 1)
-    assert ("Forged", "987.654") in checker.missing(forged)
-    assert checker.NUMBER.findall("8.0x and 2x, not 3xl or e2e") == ["8.0", "2"]
+    assert ("Forged", "987.654") in _missing_with_forged_bullet("A fit takes 987.654x a render.")
+    assert _checker().NUMBER.findall("8.0x and 2x, not 3xl or e2e") == ["8.0", "2"]
