@@ -1,8 +1,12 @@
 """What a fit reads (`ModelData`), and the light slots that keep its cost linear in the
 lights that are on: image i sees only the lights `slots[i]` (padded with weight 0), so every
-per-image quantity has `L` = the most lights on in one image, not all `M` lights."""
+per-image quantity has `L` = the most lights on in one image, not all `M` lights. A
+multi-view fit's data is grouped by view (`ModelData.views`), so that its cost is linear in
+each image's own view's pixels, not in every view's."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -31,6 +35,12 @@ class ModelData(eqx.Module):
     - `tie`, `tie_ratio`: entries that follow another (light intensities known only
       relative to one another): entry j with `tie[j] = a >= 0` is `tie_ratio[j] * phi[a]`.
       Empty `tie`: none.
+    - `views`: True where the data is grouped by view (a multi-view fit): then `terms`,
+      `observed`, `weight`, `lights_on`, `slots` and `slot_weight` have a leading axis of
+      views, each view's entry holding its own pixels (padded to the most of any view, at
+      weight 0) and its own images (padded to the most of any view, with no light on), so
+      that a view's images are never read at another view's pixels. Every quantity summed
+      over images and pixels is the sum over the views of each view's (`sum_views`).
     """
 
     terms: object
@@ -43,10 +53,22 @@ class ModelData(eqx.Module):
     free: tuple[bool, ...] = eqx.field(static=True)
     tie_ratio: jax.Array | None = None
     tie: tuple[int, ...] = eqx.field(static=True, default=())
+    views: bool = eqx.field(static=True, default=False)
 
     @property
     def num_lights(self) -> int:
-        return self.lights_on.shape[1]
+        return self.lights_on.shape[-1]
+
+    @property
+    def image_lights(self):
+        """`lights_on` with one row per image (over every view, padding images included,
+        which have no light on)."""
+        return self.lights_on.reshape(-1, self.num_lights)
+
+    @property
+    def pixel_axis(self) -> int:
+        """The pixel axis of the terms' leaves (that of `observed` and `weight` is -2)."""
+        return 1 if self.views else 0
 
     @property
     def geometry(self):
@@ -62,6 +84,35 @@ def weighted_energy(data: ModelData):
         squares = jnp.sum(data.observed**2, axis=-1, keepdims=True)
         return jnp.sum(data.weight * squares), data.observed.shape[-1] * jnp.sum(data.weight)
     return jnp.sum(data.weight * data.observed**2), jnp.sum(data.weight)
+
+
+_PER_VIEW = ("terms", "observed", "weight", "lights_on", "slots", "slot_weight")
+
+
+def per_view(fn, data: ModelData):
+    """`fn(data)`; for data grouped by view (`ModelData.views`), `fn` of each view's data
+    (ungrouped: its pixels and images only), stacked on a leading axis of views, one view
+    at a time (`lax.map`), so that a pass holds one view's intermediates."""
+    if not data.views:
+        return fn(data)
+    arrays, static = eqx.partition(data.terms, eqx.is_array)
+    parts = (arrays, *(getattr(data, name) for name in _PER_VIEW[1:]))
+
+    def one(view):
+        fields = dict(zip(_PER_VIEW, view))
+        fields["terms"] = eqx.combine(fields["terms"], static)
+        return fn(dataclasses.replace(data, **fields, views=False))
+
+    return jax.lax.map(one, parts)
+
+
+def sum_views(fn, data: ModelData):
+    """`fn(data)`, a pytree of arrays that are sums over images and pixels; for data
+    grouped by view, the sum over the views of each view's (`per_view`), as one reduction."""
+    out = per_view(fn, data)
+    if not data.views:
+        return out
+    return jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), out)
 
 
 def block_count(size: int, chunk: int | None = None) -> int:

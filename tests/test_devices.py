@@ -1,6 +1,6 @@
 """Fits across devices: pixels sharded over 4 forced CPU devices give the parameters of the
 one-device fit (the Phong family's sufficient statistics and the default blockwise normal
-equations both)."""
+equations both, and a multi-view fit's data grouped by view)."""
 
 import os
 import subprocess
@@ -30,6 +30,14 @@ for name, params, known in [c for c in MODEL_CASES if c[0] in ("phong", "ggx")]:
     a, b = np.asarray(spec.to_vector(one.params)), np.asarray(spec.to_vector(four.params))
     scale = np.maximum(np.abs(a), 1e-3)
     print(name, one.devices, four.devices, float(np.max(np.abs(a - b) / scale)))
+parts = [scene(size=size) for size in (16, 12)]  # a multi-view fit: its data grouped by view
+views = pf.Scene.from_views([(p.camera, p.gbuffer) for p in parts], parts[0].lights)
+name, params, known = MODEL_CASES[0]
+images = [np.asarray(pf.render(params, views.single_view(v), lights=[v])) for v in (0, 1)]
+kw = dict(known=known, lights=[[0], [1]], views=[0, 1], compare=False, saturation=None)
+one, four = pf.fit(views, images, devices=1, **kw), pf.fit(views, images, devices=4, **kw)
+a, b = (np.asarray(pf.get_model(name).to_vector(r.params)) for r in (one, four))
+print("views", one.devices, four.devices, float(np.max(np.abs(a - b) / np.abs(a))))
 observed = jax.numpy.zeros((2, 64, 3))
 data = pf.models.ModelData(None, observed, observed, observed[:, :1], observed[:, :1, 0],
                            observed[:, :1, 0], observed[0, :3, 0], (True,) * 3)
@@ -46,7 +54,7 @@ def test_four_devices_give_the_one_device_fit():
                          env=env, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     lines = dict(line.split(" ", 1) for line in run.stdout.splitlines())
-    for name in ("phong", "ggx"):
+    for name in ("phong", "ggx", "views"):
         one, four, difference = lines[name].split()
         assert (one, four) == ("1", "4") and float(difference) < 1e-10, lines[name]
     assert lines["shards"] == "4 4"

@@ -55,7 +55,8 @@ def check(dataset, *, model: str = "phong", known=None) -> CheckReport:
                                              lights_on, values, free, None,
                                              dataset.saturation,
                                              spec.ties(known, scene.num_lights),
-                                             dataset.usable())
+                                             views=[e.view for e in dataset.images]
+                                             if scene.views else None)
     phi0, jtj = _at_start(spec, data, start_data)
     lights_used = lights_on.any(axis=0)
     report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free,

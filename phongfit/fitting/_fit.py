@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._data import weighted_energy
+from .._data import per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
 from .._memory import release
@@ -46,7 +46,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
         texture: bool = False, holdout: int | None = None,
-        devices: int | None = None) -> FitResult:
+        devices: int | None = None, views=None) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -61,6 +61,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       None]}` (`IL` a list with None where unknown, or `{k: value}`); the rest is fitted.
     - `mask`: optional `(H, W)` (or per image `(n, H, W)`) usable pixels, on top of the
       G-buffer's mask.
+    - `views`: for a multi-view scene (`Scene.from_views`), per image the view it was taken
+      from; each image is then its view's `(h, w, 3)` (or the stacked frame's, which is
+      cropped to the view), and the fit reads each image at its own view's pixels only,
+      so that its cost is linear in them. A `Dataset`'s images say their view.
     - `solver`: `"lm"` (Levenberg-Marquardt), `"gauss-newton"`, `"dogleg"` or `"bfgs"`.
     - `gauge`: apply the model's gauges (Ia = 1; for the Phong family IL of one light = 1)
       to directions the data cannot tell; if False, such parameters are reported
@@ -97,13 +101,16 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                        saturation=saturation, loss=loss, loss_scale=loss_scale,
                        max_steps=max_steps, rtol=rtol, atol=atol, callback=callback,
                        compare=compare, texture=texture, devices=devices)
-        return _holding_out(scene, images, lights, mask, holdout, options)
-    scene, images, lights, known, saturation, seen = _unpack(scene, images, lights, known,
-                                                             saturation)
-    if scene.views and seen is None and mask is None:
+        return _holding_out(scene, images, lights, mask, holdout, options, views)
+    scene, images, lights, known, saturation, views = _unpack(scene, images, lights, known,
+                                                              saturation, views)
+    if scene.views and views is None and mask is None:
         raise InputError("a multi-view scene's images each belong to one view: fit a "
                          "Dataset (phongfit.load_dataset), whose images say their view, or "
-                         "give mask, per image the pixels its view sees", field="scene")
+                         "give views, per image the view it was taken from", field="scene")
+    if views is not None and not scene.views:
+        raise InputError("views is for a multi-view scene (Scene.from_views); this scene has "
+                         "one view", field="views")
     if texture and scene.views:
         raise InputError("a textured fit takes one view: a multi-view dataset's pixels are "
                          "different surface points in each view", field="texture")
@@ -120,7 +127,13 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                             saturation=saturation, gauge=gauge, max_steps=min(max_steps, 100))
     spec = get_model(model)
     num_lights = scene.num_lights
-    images = as_images([] if images is None else images, scene.gbuffer.shape)
+    images = [] if images is None else images
+    if isinstance(images, np.ndarray | jax.Array) and np.ndim(images) in (2, 3):
+        images = [images]
+    if views is None:
+        images = as_images(images, scene.gbuffer.shape)
+    elif not images:
+        raise InputError("no observed image given", field="images")
     lights_on = lights_per_image(lights, len(images), num_lights)
     values, free = spec.parse_known(known, num_lights)
     if not free.any():
@@ -128,7 +141,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     usable = None if mask is None else np.asarray(mask, bool)
     data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
                                                 usable, saturation,
-                                                spec.ties(known, num_lights), seen)
+                                                spec.ties(known, num_lights), views=views)
     release()  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
@@ -162,8 +175,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         del data, start_data, solved
         release()
         warnings += _against_simpler(spec, out.rmse, scale, dict(
-            scene=scene, images=images, lights=lights, known=known,
-            mask=mask if seen is None else seen if mask is None else np.asarray(mask) & seen,
+            scene=scene, images=images, lights=lights, known=known, mask=mask, views=views,
             saturation=saturation, max_steps=max_steps))
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
@@ -188,10 +200,10 @@ def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
     return tuple(out)
 
 
-def _holding_out(dataset, images, lights, mask, every, options) -> FitResult:
+def _holding_out(dataset, images, lights, mask, every, options, views=None) -> FitResult:
     """The fit of a dataset without every `every`-th image, judged on those."""
     if images is not None or not hasattr(dataset, "images") or lights is not None \
-            or mask is not None:
+            or mask is not None or views is not None:
         raise InputError("holdout splits a Dataset's images: pass the Dataset alone",
                          field="holdout")
     count = len(dataset.images)
@@ -234,18 +246,23 @@ def _against_simpler(spec, rmse: float, scale: float, arguments: dict) -> tuple[
             f"{spec.simpler}",)
 
 
-def _unpack(scene, images, lights, known, saturation="auto"):
-    """`(scene, images, lights, known, saturation, seen)`, from a `Dataset` when one is given
-    (`"auto"` saturation: its images' own levels; else 1). `seen`: per image, the pixels
-    its view sees (`Dataset.usable`), for a multi-view dataset; else None."""
+def _unpack(scene, images, lights, known, saturation="auto", views=None):
+    """`(scene, images, lights, known, saturation, views)`, from a `Dataset` when one is
+    given (`"auto"` saturation: its images' own levels; else 1). `views`: per image, the
+    view it was taken from, for a multi-view dataset; else as given."""
     if images is None and hasattr(scene, "images") and hasattr(scene, "scene"):
         dataset = scene
+        if views is not None:
+            raise InputError("a Dataset's images say their view: leave out views",
+                             field="views")
         return (dataset.scene, [entry.pixels for entry in dataset.images],
                 [entry.lights for entry in dataset.images], merge_known(dataset.known, known),
-                dataset.saturation if saturation == "auto" else saturation, dataset.usable())
+                dataset.saturation if saturation == "auto" else saturation,
+                [entry.view for entry in dataset.images] if dataset.scene.views else None)
     if not isinstance(scene, Scene):
         raise InputError("expected a Scene or a Dataset", field="scene")
-    return scene, images, lights, known, 1.0 if saturation == "auto" else saturation, None
+    return (scene, images, lights, known, 1.0 if saturation == "auto" else saturation,
+            None if views is None else list(views))
 
 
 # Steps for refining each start on the subsample: up to 4x max_steps where the subsample is
@@ -298,7 +315,7 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
 @eqx.filter_jit
 def _residuals(model, phi, data: ModelData):
     params = model.from_vector(phi, data.num_lights)
-    return model.shade(params, data.terms, data.lights_on) - data.observed
+    return per_view(lambda d: model.shade(params, d.terms, d.lights_on) - d.observed, data)
 
 
 ROBUST_ROUNDS = 20

@@ -4,6 +4,8 @@ the pixel subsample the start searches on."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -75,12 +77,13 @@ def phong_data(scene, images, lights_on, known_values, free, usable, saturation,
     return data, _start_data(data, weight.any(axis=0)), counts, int(weight.sum()) * 3
 
 
-def observations(images, index, valid, usable, saturation, seen=None):
+def observations(images, index, valid, usable, saturation, seen=None, *, check=True):
     """`(observed, weight, counts)` at the pixels `index` (`valid` False on padding):
     the values `(images, pixels, 3)` (0 where not finite), which pixels of which image are
     used, and how many were left out and why. A pixel with any channel saturated or
     non-finite is left out whole. `usable`, `seen`: `(H, W)` or per image `(n, H, W)`, the
-    pixels to use, and (multi-view) those each image's view sees, which no count counts."""
+    pixels to use, and (multi-view) those each image's view sees, which no count counts.
+    `check`: raise where no pixel is usable."""
     observed = np.empty((len(images), len(index), 3))  # filled in place: no second copy
     for i, image in enumerate(images):
         if image.dtype == observed.dtype:
@@ -103,10 +106,15 @@ def observations(images, index, valid, usable, saturation, seen=None):
     counts = {"used": int(weight.sum()), "saturated": int((saturated & inside).sum()),
               "nonfinite": int((~finite & inside).sum()),
               "masked_out": int((valid & ~inside).sum())}
-    if not weight.any():
+    if check:
+        some_usable(weight)
+    return observed, weight, counts
+
+
+def some_usable(weight) -> None:
+    if not np.any(weight):
         raise InputError("no usable pixel: every masked pixel is saturated, non-finite or "
                          "masked out", field="images")
-    return observed, weight, counts
 
 
 def saturation_levels(saturation, count: int) -> np.ndarray:
@@ -237,11 +245,16 @@ def _take_rows(data: ModelData, take, valid) -> ModelData:
 
 
 def model_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None,
-               seen=None):
+               seen=None, views=None):
     """`(data, start_data, counts, values_used)` for `model`: its terms and the observations
     at every masked pixel, and the subsample its start searches on (every highlight pixel
     the model names, and an even sample of the rest). `ties`: `model.ties(...)`, for
-    intensities known only relative to one another. `seen`: `observations`'."""
+    intensities known only relative to one another. `seen`: `observations`'. `views`: for
+    a multi-view scene, per image the view it was taken from: the data is then grouped by
+    view (`view_data`)."""
+    if views is not None:
+        return view_data(model, scene, images, views, lights_on, values, free, usable,
+                         saturation, ties)
     index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
     size = pixel_count(index.size)
     take = np.zeros(size, np.int32)
@@ -257,3 +270,111 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     chosen = start_rows(used, None if base is None else np.asarray(base), images)
     start_data = data if chosen is None else _take_rows(data, *map(jnp.asarray, chosen))
     return data, start_data, counts, values_used
+
+
+def view_images(images, scene, views) -> list[np.ndarray]:
+    """Per image of a multi-view scene, its view's block `(h, w, 3)`: an image of its view's
+    shape as it is, one of the stacked frame's cropped (`Scene.crop`)."""
+    views = list(views)
+    if len(views) != len(images) or not all(
+            isinstance(v, int | np.integer) and not isinstance(v, bool)
+            and 0 <= v < scene.num_views for v in views):
+        raise InputError(f"expected one view index from 0 to {scene.num_views - 1} per image "
+                         f"({len(images)}), got {views!r}", field="views")
+    out = []
+    for i, (image, view) in enumerate(zip(images, views)):
+        shape = tuple(scene.view_shape(view))
+        if np.shape(image)[:2] == tuple(scene.gbuffer.shape):
+            image = scene.crop(np.asarray(image), view)
+        if np.shape(image)[:2] != shape:
+            raise InputError(f"image {i} has shape {np.shape(image)}; its view ({view}) is "
+                             f"{shape[0]}x{shape[1]} and the stacked frame "
+                             f"{scene.gbuffer.shape[0]}x{scene.gbuffer.shape[1]}",
+                             field=f"images[{i}]")
+        out.append(as_images([image], shape)[0])
+    return out
+
+
+def view_data(model, scene, images, views, lights_on, values, free, usable, saturation,
+              ties=None):
+    """`model_data` for the images of a multi-view scene, grouped by view
+    (`ModelData.views`): per view its masked pixels and its images only, so that the
+    data, and every pass over it, is linear in each image's own view's pixels. The start's
+    subsample is one pixel list over every view (as `model_data`'s), each image's values
+    at the pixels of other views left out (weight 0); it holds at most `START_VALUES`
+    pixel-images."""
+    images = view_images(images, scene, views)
+    views = np.asarray(views, int)
+    levels = saturation_levels(saturation, len(images))
+    mask, frame = np.asarray(scene.gbuffer.mask), scene.gbuffer.shape[1]
+    groups = [v for v in range(scene.num_views) if np.any(views == v)]
+    members = [np.flatnonzero(views == v) for v in groups]
+    local = [np.flatnonzero(scene.crop(mask, v).reshape(-1)) for v in groups]
+    size = pixel_count(max(index.size for index in local))
+    depth = max(m.size for m in members)
+    take = np.zeros((len(groups), size), np.int32)  # pixels of the stacked frame
+    valid = np.arange(size)[None, :] < np.array([index.size for index in local])[:, None]
+    observed = np.zeros((len(groups), depth, size, 3))
+    weight = np.zeros((len(groups), depth, size), bool)
+    on = np.zeros((len(groups), depth, lights_on.shape[1]))
+    counts = dict.fromkeys(("used", "saturated", "nonfinite", "masked_out"), 0)
+    slot = np.zeros(len(images), int)  # each image's place among its view's
+    for g, (view, chosen, index) in enumerate(zip(groups, members, local)):
+        row, _, width = scene.views[view]
+        take[g, : index.size] = (row + index // width) * frame + index % width
+        rows = np.zeros(size, np.int64)
+        rows[: index.size] = index
+        if usable is None or np.ndim(usable) == 2:
+            mine = None if usable is None else scene.crop(np.asarray(usable, bool), view)
+        else:
+            mine = np.stack([scene.crop(np.asarray(usable[i], bool), view) for i in chosen])
+        got, kept, count = observations([images[i] for i in chosen], rows, valid[g], mine,
+                                        list(levels[chosen]), check=False)
+        observed[g, : chosen.size], weight[g, : chosen.size] = got, kept
+        on[g, : chosen.size] = lights_on[chosen]
+        slot[chosen] = np.arange(chosen.size)
+        counts = {key: counts[key] + count[key] for key in counts}
+    some_usable(weight)
+    values_used = int(weight.sum()) * 3
+    flat = _terms(model, scene, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
+    used = weight.any(axis=1).reshape(-1)
+    base = _highlight_base(model, flat)
+    chosen = start_rows(used, None if base is None else np.asarray(base), len(images))
+    if chosen is None:
+        rows = np.flatnonzero(used)
+        chosen = np.zeros(padded_size(rows.size), np.int32), None
+        chosen[0][: rows.size] = rows
+        chosen = chosen[0], np.arange(chosen[0].size) < rows.size
+    start_data = _view_start(flat, observed, weight, lights_on, values, free, ties,
+                             np.searchsorted(groups, views), slot, *chosen)
+    grouped = jax.tree_util.tree_map(
+        lambda a: a.reshape(len(groups), size, *a.shape[1:]) if isinstance(a, jax.Array)
+        else a, flat)
+    data = _data(grouped, observed, weight[..., None], on.reshape(-1, on.shape[-1]), values,
+                 free, ties)
+    by_view = lambda a: a.reshape(*on.shape[:2], *a.shape[1:])  # noqa: E731
+    data = dataclasses.replace(data, lights_on=by_view(data.lights_on),
+                               slots=by_view(data.slots),
+                               slot_weight=by_view(data.slot_weight), views=True)
+    return data, start_data, counts, values_used
+
+
+def _view_start(flat, observed, weight, lights_on, values, free, ties, group, slot, take,
+                valid) -> ModelData:
+    """The start's data at rows `take` of the views' joined pixel list: image i (of group
+    `group[i]`, the `slot[i]`-th image there) keeps its values at its own view's rows."""
+    size = observed.shape[2]
+    row_group, row = take // size, take % size
+    own = (row_group[None, :] == group[:, None]) & valid[None, :]
+    values_at = observed[group[:, None], slot[:, None], row[None, :]]
+    weight_at = weight[group[:, None], slot[:, None], row[None, :]] & own
+    values_at[~own] = 0
+    terms = _take_terms(flat, jnp.asarray(take), jnp.asarray(valid))
+    return _data(terms, values_at, weight_at, lights_on, values, free, ties)
+
+
+@eqx.filter_jit
+def _take_terms(terms, take, valid):
+    return jax.tree_util.tree_map(
+        lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],
+                            jnp.zeros((), a.dtype)), terms)

@@ -112,7 +112,7 @@ def report(model, solved, data, values_used: int, *, gauge: bool, notes=(),
     """Gauges, covariance and warnings at the solution `solved` (`phongfit._solve.Solved`)."""
     free = np.asarray(data.free)
     num_lights = data.num_lights
-    lights_used = np.asarray(data.lights_on).any(axis=0)
+    lights_used = np.asarray(data.image_lights).any(axis=0)
     tol = null_tolerance(data.observed.dtype)
     warnings = list(notes)
     phi, jtj, ssr = (np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float),

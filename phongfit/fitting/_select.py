@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from .._errors import InputError
 from .._known import merge_known
 from .._render import render
 from ..models import MODELS, get_model
@@ -45,11 +46,17 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     if images is None and hasattr(scene, "images"):
         dataset = scene
         scene, seen = dataset.scene, dataset.usable()
+        if scene.views:
+            options["views"] = [entry.view for entry in dataset.images]
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
         options["known"] = merge_known(dataset.known, options.get("known"))
         if options.get("saturation", "auto") == "auto":
             options["saturation"] = dataset.saturation
+    if "views" in options and seen is None:
+        raise InputError("select_model fits a multi-view capture as a Dataset "
+                         "(phongfit.load_dataset), whose images say their view; leave out "
+                         "views", field="views")
     if not isinstance(images, list | tuple):
         images = [images]
     lights = list(lights) if lights is not None else [None] * len(images)
@@ -59,7 +66,7 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     levels = saturation_levels(1.0 if options.get("saturation", "auto") == "auto"
                                else options["saturation"], len(images))
     scores = []
-    views = {} if seen is None else {"mask": seen}
+    views = {"views": options.pop("views")} if "views" in options else {}
     for model in candidates:
         full = _fit(model, scene, images, lights, {**options, **views,
                                                    "saturation": list(levels)})

@@ -41,7 +41,7 @@ def shard_pixels(data: ModelData, count: int) -> tuple[ModelData, int]:
     that does; over several, every device, the pixels padded to a multiple)."""
     if jax.process_count() > 1:
         data = _pad_pixels(data, count)
-    pixels = data.observed.shape[1]
+    pixels = data.observed.shape[-2]
     while count > 1 and pixels % count:
         count -= 1
     if count == 1:
@@ -56,13 +56,15 @@ def shard_pixels(data: ModelData, count: int) -> tuple[ModelData, int]:
     def replicate(array):
         return put(array, NamedSharding(mesh, PartitionSpec()))
 
-    def term(array):  # the terms' leaves have the pixel axis first
-        return place(array, 0) if isinstance(array, jax.Array) else array
+    def term(array):  # the terms' leaves have the pixel axis first (after the views')
+        return place(array, data.pixel_axis) if isinstance(array, jax.Array) else array
 
-    rest = [None if getattr(data, f) is None else replicate(getattr(data, f))
-            for f in ("lights_on", "slots", "slot_weight", "known", "tie_ratio")]
-    return ModelData(jax.tree_util.tree_map(term, data.terms), place(data.observed, 1),
-                     place(data.weight, 1), *rest[:4], data.free, rest[4], data.tie), count
+    rest = {f: None if getattr(data, f) is None else replicate(getattr(data, f))
+            for f in ("lights_on", "slots", "slot_weight", "known", "tie_ratio")}
+    return dataclasses.replace(
+        data, terms=jax.tree_util.tree_map(term, data.terms),
+        observed=place(data.observed, data.observed.ndim - 2),
+        weight=place(data.weight, data.weight.ndim - 2), **rest), count
 
 
 def put(array, sharding) -> jax.Array:
@@ -94,18 +96,18 @@ def to_host(array) -> np.ndarray:
 def _pad_pixels(data: ModelData, count: int) -> ModelData:
     """The pixel axis padded with zero terms at weight 0 (as `phongfit.fitting._observe` pads) to a
     multiple of `count`."""
-    pixels = data.observed.shape[1]
+    pixels = data.observed.shape[-2]
     extra = -pixels % count
     if not extra:
         return data
 
     def pad(array, axis):
         widths = [(0, 0)] * array.ndim
-        widths[axis] = (0, extra)
+        widths[axis % array.ndim] = (0, extra)
         return jnp.pad(array, widths)
 
-    terms = jax.tree_util.tree_map(lambda a: pad(a, 0) if isinstance(a, jax.Array) else a,
-                                   data.terms)
-    weight = pad(data.weight, 1) if data.weight.shape[1] == pixels else data.weight
-    return dataclasses.replace(data, terms=terms, observed=pad(data.observed, 1),
+    terms = jax.tree_util.tree_map(
+        lambda a: pad(a, data.pixel_axis) if isinstance(a, jax.Array) else a, data.terms)
+    weight = pad(data.weight, -2) if data.weight.shape[-2] == pixels else data.weight
+    return dataclasses.replace(data, terms=terms, observed=pad(data.observed, -2),
                                weight=weight)

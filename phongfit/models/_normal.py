@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData, fold_ties, sum_blocks
+from .._data import ModelData, fold_ties, sum_blocks, sum_views
 
 
 def local_index(model, data: ModelData):
@@ -111,10 +111,11 @@ def blockwise_normal_equations(model, phi, data: ModelData):
 
 class NormalEquations(eqx.Module):
     """`model.normal_equations` as a hashable callable (what the solver path takes), with
-    the data's tied entries folded in (`phongfit._data.fold_ties`)."""
+    the data's tied entries folded in (`phongfit._data.fold_ties`); for data grouped by
+    view, the sum of each view's (`phongfit._data.sum_views`)."""
 
     model: eqx.Module
 
     def __call__(self, phi, data: ModelData):
-        jtj, jtr, ssr = self.model.normal_equations(phi, data)
+        jtj, jtr, ssr = sum_views(lambda view: self.model.normal_equations(phi, view), data)
         return (*fold_ties(jtj, jtr, data), ssr)

@@ -1,0 +1,129 @@
+"""Multi-view fits read each image at its own view's pixels only (the data grouped by view),
+and give what reading every image at every view's pixels, with the other views' left out,
+gives."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import MODEL_CASES, synth_scene
+
+import phongfit as pf
+from phongfit.fitting._observe import model_data, pixel_count
+from phongfit.models import NormalEquations, get_model
+
+SIZES = (16, 20, 12)  # views of different sizes: the pixels of the smaller ones are padded
+VIEWS = [0, 0, 1, 2, 2, 2]  # and different numbers of images per view
+LIGHTS = [[0], [1, 2], [0], [0, 1, 2], [1], [2]]
+
+
+@pytest.fixture(scope="module")
+def views_scene():
+    parts = [synth_scene(size=size, seed=1).phongfit_scene() for size in SIZES]
+    return pf.Scene.from_views([(p.camera, p.gbuffer) for p in parts], parts[0].lights)
+
+
+def _images(scene, name, params, noise=0.0):
+    """Per image its view's `(h, w, 3)`, rendered at the view alone with its lights."""
+    rng = np.random.default_rng(2)
+    out = []
+    for view, lights in zip(VIEWS, LIGHTS):
+        own = scene.single_view(view)
+        image = np.asarray(pf.render(params, own, model=name, lights=lights))
+        out.append(np.where(np.isfinite(image), image, 0) + rng.normal(0, noise, image.shape))
+    return out
+
+
+def _both(scene, spec, images):
+    """The data grouped by view, and the same values as every image at every view's pixels
+    with the other views' masked out (the layout before grouping)."""
+    values, free = spec.parse_known({"Ia": 0.3}, scene.num_lights)
+    lights_on = np.zeros((len(VIEWS), scene.num_lights))
+    for i, lights in enumerate(LIGHTS):
+        lights_on[i, lights] = 1
+    grouped = model_data(spec, scene, images, lights_on, values, free, None, None,
+                         views=VIEWS)
+    stacked = [scene.lift(image, view) for image, view in zip(images, VIEWS)]
+    seen = np.stack([np.isfinite(image[..., 0]) for image in stacked])
+    flat = model_data(spec, scene, stacked, lights_on, values, free, seen, None)
+    return grouped, flat
+
+
+def test_a_view_s_images_are_held_at_that_view_s_pixels_only(views_scene):
+    name, params, _ = MODEL_CASES[0]
+    grouped, flat = _both(views_scene, get_model(name), _images(views_scene, name, params))
+    data = grouped[0]
+    masked = [int(np.asarray(views_scene.crop(views_scene.gbuffer.mask, v)).sum())
+              for v in range(3)]
+    # views x (most images of a view) x (most pixels of a view, padded) values per channel
+    assert data.views and data.observed.shape == (3, 3, pixel_count(max(masked)), 3)
+    assert data.lights_on.shape == (3, 3, views_scene.num_lights)
+    assert flat[0].observed.shape[:2] == (6, pixel_count(sum(masked)))
+    # the same values are used, and counted, in both
+    assert grouped[2] == {**flat[2], "masked_out": 0} and grouped[3] == flat[3]
+    assert float(jnp.sum(data.weight)) == float(jnp.sum(flat[0].weight))
+
+
+@pytest.mark.parametrize("case", [c for c in MODEL_CASES if c[0] in ("phong", "strauss",
+                                                                        "ggx")],
+                         ids=lambda c: c[0])
+def test_the_grouped_normal_equations_are_the_flat_ones(views_scene, case):
+    """The Phong family's sufficient statistics, Strauss's and GGX's default blocks: the
+    sums over views are the sums over every image and pixel."""
+    name, params, _ = case
+    spec = get_model(name)
+    (grouped, start, *_), (flat, *_) = _both(views_scene, spec,
+                                             _images(views_scene, name, params, noise=0.01))
+    phi = spec.to_vector(params) * 1.05  # off the truth: a residual in every image
+    normal_fn = NormalEquations(spec)
+    for a, b in zip(normal_fn(phi, grouped), normal_fn(phi, flat)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), name
+    # the start's subsample: each image keeps values at its own view's pixels only
+    assert start.observed.shape[0] == len(VIEWS) and not start.views
+    assert float(jnp.sum(start.weight)) == float(jnp.sum(flat.weight))
+
+
+def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):
+    name, params, known = MODEL_CASES[0]
+    images = _images(views_scene, name, params, noise=0.003)
+    by_views = pf.fit(views_scene, images, lights=LIGHTS, views=VIEWS, known=known,
+                      saturation=None)
+    stacked = [views_scene.lift(image, view) for image, view in zip(images, VIEWS)]
+    seen = np.stack([np.isfinite(image[..., 0]) for image in stacked])
+    by_masks = pf.fit(views_scene, stacked, lights=LIGHTS, mask=seen, known=known,
+                      saturation=None)
+    spec = get_model(name)
+    a, b = (np.asarray(spec.to_vector(r.params)) for r in (by_views, by_masks))
+    assert by_views.converged and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
+    assert np.allclose(by_views.covariance, by_masks.covariance, rtol=1e-6, atol=0)
+    assert by_views.pixels["values_used"] == by_masks.pixels["values_used"]
+    # the stacked frame's images are cropped to their views: the same fit
+    again = pf.fit(views_scene, stacked, lights=LIGHTS, views=VIEWS, known=known,
+                   saturation=None)
+    assert np.array_equal(spec.to_vector(again.params), spec.to_vector(by_views.params))
+
+
+@pytest.mark.parametrize("views, field, words", [
+    ([0, 0, 1], "views", "one view index from 0 to 2 per image (6)"),
+    ([0, 0, 1, 2, 2, 3], "views", "from 0 to 2"),
+    ([0, 0, 1, 2, 2, True], "views", "from 0 to 2"),
+    ([0, 1, 1, 2, 2, 2], "images[1]", "its view (1) is 20x20"),
+])
+def test_bad_views_are_refused_naming_the_field(views_scene, views, field, words):
+    name, params, known = MODEL_CASES[0]
+    images = _images(views_scene, name, params)
+    with pytest.raises(pf.InputError) as error:
+        pf.fit(views_scene, images, lights=LIGHTS, views=views, known=known)
+    assert error.value.field == field and words in error.value.message
+
+
+def test_views_are_refused_for_one_view_and_for_a_dataset(views_scene, tmp_path):
+    name, params, known = MODEL_CASES[0]
+    one = synth_scene(size=16, seed=1).phongfit_scene()
+    image = np.asarray(pf.render(params, one, lights=[0]))
+    with pytest.raises(pf.InputError) as error:
+        pf.fit(one, [image], lights=[[0]], views=[0], known=known)
+    assert error.value.field == "views" and "one view" in error.value.message
+    with pytest.raises(pf.InputError) as error:
+        pf.fit(views_scene, _images(views_scene, name, params), lights=LIGHTS, known=known)
+    assert error.value.field == "scene" and "give views" in error.value.message
