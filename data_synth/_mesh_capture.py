@@ -79,7 +79,7 @@ def write_mesh_capture(out, shape: str = "sphere", *, size: int = 48, views: int
         capture = mesh_capture(tmp / "mesh.obj", tmp / "cameras.json", tmp / "lights.json")
         scene = capture.scene
         for entry, on, view in zip(entries, capture.lights, capture.views):
-            image = scene.crop(np.asarray(phongfit.render(truth, scene, lights=on)), view)
+            image = np.asarray(phongfit.render(truth, scene.single_view(view), lights=on))
             np.save(tmp / entry["file"], np.where(np.isfinite(image), image, 0.0))
         (tmp / "truth.json").write_text(json.dumps(truth.to_dict(), indent=2) + "\n")
     return root

@@ -23,8 +23,9 @@ entries: its median of absolute values and its RMS; the predicted RMS (the Crame
 of the design; for random designs the mean over draws); how many draws ended off, with some
 target's error above 5 predicted standard errors (a fit that did not reach the optimum, or a
 design that leaves the target undetermined); and the median's ratio to the planned design's.
-The fit of a multi-view design sees each image at its own view's pixels (the per-image mask
-a multi-view dataset's `usable` gives).
+The fit of a multi-view design sees each image at its own view's pixels (`fit(...,
+views=...)`, as a multi-view dataset's fit; the bound takes the per-image masks of the views,
+the same pixels).
 
 Writes experiments/results/18_planning_views.md.
 Run: `python experiments/18_planning_views.py` (about 10 minutes on 2 cores).
@@ -109,7 +110,7 @@ def fit_error(pf, scene, lights, views, params, model, target, stderr, rng):
               + rng.normal(0, NOISE, (*scene.gbuffer.shape, 3)) for o in on]
     images = [np.where(np.isfinite(im), im, 0.0) for im in images]
     result = pf.fit(sc, images, lights=on, model=model, known=known, saturation=None,
-                    compare=False, mask=view_masks(scene, views))
+                    compare=False, views=list(views))
     got = target_values(pf, model, result.params, target, len(lights))
     true = target_values(pf, model, truth, target, len(lights))
     return ([(got[n] - true[n]) / true[n] for n in got],

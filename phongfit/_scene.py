@@ -286,9 +286,9 @@ class Scene(eqx.Module):
         return out
 
     def crop(self, image, view: int):
-        """The block of view `view` of a stacked-frame image (a single-view scene's image
-        as it is)."""
-        if not self.views:
+        """The block of view `view` of a stacked-frame image (a single-view scene's image,
+        and an image already of the view's shape, as it is)."""
+        if not self.views or np.shape(image)[:2] == tuple(self.views[view][1:]):
             return image
         row, height, width = self.views[view]
         return image[row:row + height, :width]

@@ -168,6 +168,20 @@ def test_a_two_view_mesh_capture_round_trip_recovers_the_truth(two_views, tmp_pa
     assert np.abs(again - np.load(two_views / "view1_0.npy")).max() < 1e-6
 
 
+def test_model_choice_on_a_multi_view_dataset_scores_the_held_out_image_at_its_view(
+        two_views, tmp_path):
+    out = tmp_path / "dataset"
+    pf.importers.import_mesh(two_views / "mesh.obj", two_views / "cameras.json",
+                             two_views / "lights.json", out)
+    dataset = pf.load_dataset(out)
+    truth = params_from_dict(json.loads((two_views / "truth.json").read_text()))
+    known = {"Ia": np.asarray(truth.Ia).tolist(), "IL": np.asarray(truth.IL).tolist()}
+    choice = pf.select_model(dataset, known=known, candidates=("blinn-phong", "phong"))
+    assert choice.best.model == "phong" and choice.criterion == "held-out rmse"
+    scores = {row["model"]: row["score"] for row in choice.scores}
+    assert scores["phong"] < 1e-8 < scores["blinn-phong"]
+
+
 def test_a_view_sees_only_its_own_images(two_views, tmp_path):
     """A fit whose images were swapped between views cannot fit them: the view an image
     names is the view it is fitted at."""
@@ -223,7 +237,8 @@ def test_a_multi_view_dataset_saves_and_loads_unchanged(two_views, tmp_path):
                           np.asarray(capture.scene.camera.anchor))
     for entry, image, view in zip(loaded.images, images, capture.views):
         assert entry.view == view
-        assert np.array_equal(loaded.scene.crop(entry.pixels, view), image)
+        # each image held once, at its own view's size (not in the stacked frame)
+        assert entry.pixels.shape == image.shape and np.array_equal(entry.pixels, image)
 
 
 def _broken_dataset(two_views, tmp_path, change):

@@ -38,8 +38,8 @@ def run_render(args) -> int:
         name = Path(entry.file)
         if args.format:
             name = name.with_suffix("." + args.format)
-        image = dataset.scene.crop(phongfit.render(params, dataset.scene, lights=entry.lights,
-                                                   model=model, albedo=albedo), entry.view)
+        image = phongfit.render(params, dataset.scene.single_view(entry.view),
+                                lights=entry.lights, model=model, albedo=albedo)
         encoding = args.encoding or entry.encoding
         integer = name.suffix.lower() == ".png"
         bits = _source_bits(dataset.path / entry.file) if not args.format else None

@@ -130,10 +130,10 @@ def evaluate(dataset, params, *, model: str | None = None, IL_scale=None,
     levels = saturation_levels(dataset.saturation, len(dataset.images))
     rows, predicted, residuals, differences, observations = [], [], [], [], []
     for entry, level in zip(dataset.images, levels):
-        # Each image at its own view (the whole G-buffer, for a single-view dataset).
-        image = scene.crop(np.asarray(render(params, scene, lights=entry.lights,
-                                             model=spec.name, albedo=albedo), float),
-                           entry.view)
+        # Each image rendered at its own view only (the whole G-buffer, for a single-view
+        # dataset).
+        image = np.asarray(render(params, scene.single_view(entry.view), lights=entry.lights,
+                                  model=spec.name, albedo=albedo), float)
         observed = scene.crop(entry.pixels, entry.view)
         mask = scene.crop(np.asarray(scene.gbuffer.mask), entry.view)
         usable = mask & np.all(np.isfinite(observed) & (observed < level), axis=-1)

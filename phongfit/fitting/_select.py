@@ -42,44 +42,46 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
     own parameters (the light intensities mean the same in every model; a Phong `rd` says
     nothing of a GGX `base_color`). Ties keep the earlier candidate (Phong and normalised
     Phong are the same family up to rs's scale, so they tie)."""
-    seen = None
+    views = options.pop("views", None)
     if images is None and hasattr(scene, "images"):
         dataset = scene
-        scene, seen = dataset.scene, dataset.usable()
+        scene = dataset.scene
         if scene.views:
-            options["views"] = [entry.view for entry in dataset.images]
+            views = [entry.view for entry in dataset.images]
         images = [entry.pixels for entry in dataset.images]
         lights = [entry.lights for entry in dataset.images]
         options["known"] = merge_known(dataset.known, options.get("known"))
         if options.get("saturation", "auto") == "auto":
             options["saturation"] = dataset.saturation
-    if "views" in options and seen is None:
-        raise InputError("select_model fits a multi-view capture as a Dataset "
-                         "(phongfit.load_dataset), whose images say their view; leave out "
-                         "views", field="views")
     if not isinstance(images, list | tuple):
         images = [images]
     lights = list(lights) if lights is not None else [None] * len(images)
-    mask = np.asarray(scene.gbuffer.mask)
+    # Each image at its own view (None: the whole frame, a single-view scene's).
+    at = [None] * len(images) if views is None else list(views)
+    if len(at) != len(images):
+        raise InputError(f"expected one view per image ({len(images)}), got {len(at)}",
+                         field="views")
+    frame = [_view(scene, v, np.asarray(im)) for im, v in zip(images, at)]
+    masks = [_view(scene, v, np.asarray(scene.gbuffer.mask)) for v in at]
     # Residuals below 1e-9 of the data's scale are rounding noise: floored, they tie.
-    floor = 1e-9 * float(np.mean([np.nanmean(np.abs(np.asarray(im)[mask])) for im in images]))
+    floor = 1e-9 * float(np.mean([np.nanmean(np.abs(im[mask]))
+                                  for im, mask in zip(frame, masks)]))
     levels = saturation_levels(1.0 if options.get("saturation", "auto") == "auto"
                                else options["saturation"], len(images))
     scores = []
-    views = {"views": options.pop("views")} if "views" in options else {}
+    by_view = {} if views is None else {"views": at}
     for model in candidates:
-        full = _fit(model, scene, images, lights, {**options, **views,
+        full = _fit(model, scene, images, lights, {**options, **by_view,
                                                    "saturation": list(levels)})
         if len(images) > 1:
             train = _fit(model, scene, images[:-1], lights[:-1],
-                         {**options, **{k: v[:-1] for k, v in views.items()},
+                         {**options, **{k: v[:-1] for k, v in by_view.items()},
                           "saturation": list(levels[:-1])})
-            predicted = np.asarray(render(train.params, scene, lights=lights[-1],
-                                          model=model))
-            observed = np.asarray(images[-1])
-            usable = mask & np.all(np.isfinite(observed) & (observed < levels[-1]), axis=-1)
-            if seen is not None:
-                usable &= seen[-1]
+            own = scene if at[-1] is None else scene.single_view(at[-1])
+            predicted = np.asarray(render(train.params, own, lights=lights[-1], model=model))
+            observed = frame[-1]
+            usable = masks[-1] & np.all(np.isfinite(observed) & (observed < levels[-1]),
+                                        axis=-1)
             score = max(float(np.sqrt(np.mean((predicted - observed)[usable] ** 2))), floor)
         else:
             n, free = _counts(full)
@@ -91,6 +93,11 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
                    "converged": scores[i][2].converged} for i in order)
     return ModelChoice(scores[order[0]][2], "held-out rmse" if len(images) > 1 else "bic",
                        table)
+
+
+def _view(scene, view, array):
+    """`array` of the stacked frame (or of the view) at view `view`; None: as it is."""
+    return array if view is None else scene.crop(array, view)
 
 
 def _fit(model, scene, images, lights, options):

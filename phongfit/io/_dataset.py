@@ -35,8 +35,10 @@ SCENE_KEYS = {"camera", "lights", "gbuffer", "images", "image", "encoding", "kno
 class ImageEntry:
     """One observed image: its file, the lights that were on (None: all), its encoding, its
     linear `(H, W, 3)` pixels (in JAX's default float precision, as the G-buffer: float32
-    unless float64 is enabled) and the linear level at which it saturates (None: nowhere, a
-    float HDR image without a scene `saturation`)."""
+    unless float64 is enabled; in a multi-view dataset, its own view's `(h, w, 3)`, as in
+    its file, so that a dataset's images hold each view's pixels once, not the stacked
+    frame's), the linear level at which it saturates (None: nowhere, a float HDR image
+    without a scene `saturation`) and its view."""
 
     file: str
     lights: tuple[int, ...] | None
@@ -278,7 +280,7 @@ def load_dataset(path) -> Dataset:
             of = f"view {view}'s G-buffer" if scene.views else "the G-buffer"
             _fail(f"image is {pixels.shape[0]}x{pixels.shape[1]}, {of} is "
                   f"{shape[0]}x{shape[1]}", file=str(root / entry["file"]))
-        pixels = scene.lift(pixels.astype(dtype, copy=False), view)
+        pixels = pixels.astype(dtype, copy=False)
         lights_on = entry.get("lights")
         # An integer file saturates at its maximum code (1 in linear units); a float file
         # holds HDR values, saturated only above the scene's level, if it gives one.

@@ -26,10 +26,9 @@ def fit_figure(dataset, result, losses, path) -> None:
     for i, entry in enumerate(dataset.images):
         # A textured fit is drawn with its albedo: the global rd is only its mean. Each
         # image is drawn at its own view.
-        fitted = scene.crop(np.asarray(render(result.params, scene, lights=entry.lights,
-                                              model=result.model,
-                                              albedo=getattr(result, "albedo", None))),
-                            entry.view)
+        fitted = np.asarray(render(result.params, scene.single_view(entry.view),
+                                   lights=entry.lights, model=result.model,
+                                   albedo=getattr(result, "albedo", None)))
         pixels = scene.crop(entry.pixels, entry.view)
         mask = scene.crop(np.asarray(scene.gbuffer.mask), entry.view)
         level = np.inf if entry.saturation is None else entry.saturation
