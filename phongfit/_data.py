@@ -115,6 +115,31 @@ def sum_views(fn, data: ModelData):
     return jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), out)
 
 
+def flat_views(data: ModelData) -> ModelData:
+    """Data grouped by view as one pixel list over every view (the views' pixels one after
+    another) with every image of every view (padding images included), each image's values
+    at the other views' pixels left out (weight 0): what code that reads one pixel list
+    (a model's `starts`) takes. Its size is images x all views' pixels: for the start's
+    subsample only. Ungrouped data as it is."""
+    if not data.views:
+        return data
+    views, images, pixels = data.observed.shape[:3]
+    own = jnp.eye(views, dtype=data.observed.dtype)
+
+    def spread(a):  # (V, J, Q, C) -> (V J, V Q, C), zero off each image's own view
+        out = jnp.einsum("vjqc,vw->vjwqc", a, own.astype(a.dtype))
+        return out.reshape(views * images, views * pixels, a.shape[-1])
+
+    arrays, static = eqx.partition(data.terms, eqx.is_array)
+    terms = eqx.combine(jax.tree_util.tree_map(
+        lambda a: a.reshape(views * pixels, *a.shape[2:]), arrays), static)
+    rows = lambda a: a.reshape(views * images, *a.shape[2:])  # noqa: E731
+    return dataclasses.replace(data, terms=terms, observed=spread(data.observed),
+                               weight=spread(data.weight), lights_on=rows(data.lights_on),
+                               slots=rows(data.slots), slot_weight=rows(data.slot_weight),
+                               views=False)
+
+
 def block_count(size: int, chunk: int | None = None) -> int:
     """How many blocks of at most `chunk` (default `CHUNK`) a list of `size` pixels is cut
     into: the fewest that divide it evenly."""

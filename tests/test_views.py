@@ -8,6 +8,7 @@ import pytest
 from helpers import MODEL_CASES, synth_scene
 
 import phongfit as pf
+from phongfit._data import flat_views
 from phongfit.fitting._observe import model_data, pixel_count
 from phongfit.models import NormalEquations, get_model
 
@@ -78,9 +79,14 @@ def test_the_grouped_normal_equations_are_the_flat_ones(views_scene, case):
     for a, b in zip(normal_fn(phi, grouped), normal_fn(phi, flat)):
         a, b = np.asarray(a), np.asarray(b)
         assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), name
-    # the start's subsample: each image keeps values at its own view's pixels only
-    assert start.observed.shape[0] == len(VIEWS) and not start.views
-    assert float(jnp.sum(start.weight)) == float(jnp.sum(flat.weight))
+    # The start's subsample (here every pixel: few) is grouped by view too; as one pixel
+    # list (what a model's start reads) it holds every image at its own view's pixels.
+    assert start.views and float(jnp.sum(start.weight)) == float(jnp.sum(flat.weight))
+    joined = flat_views(start)
+    assert not joined.views and joined.observed.shape[0] == 3 * 3  # views x most images
+    for a, b in zip(normal_fn(phi, joined), normal_fn(phi, start)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), name
 
 
 def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):

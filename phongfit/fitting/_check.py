@@ -8,7 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import moving
+from .._data import flat_views, moving
 from .._known import merge_known
 from ..models import NormalEquations, get_model
 from ._identify import Identifiability, analyse, null_tolerance, tied_gauges
@@ -35,7 +35,7 @@ class CheckReport:
 def _at_start(model, data, start_data):
     """The start of least residual on the subsample, and J^T J there on every pixel."""
     normal_fn = NormalEquations(model)
-    starts = model.starts(start_data)
+    starts = model.starts(flat_views(start_data))
     ssr = jnp.stack([normal_fn(s, start_data)[2] for s in starts])
     phi0 = starts[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
     return phi0, normal_fn(phi0, data)[0]

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._data import per_view, weighted_energy
+from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
 from .._memory import release
@@ -277,8 +277,9 @@ REFINE_WORK = REFINE_STEPS * START_VALUES
 
 
 def refine_steps(start_data: ModelData, max_steps: int) -> int:
-    """The step limit for refining each start on `start_data` (static: from its shape)."""
-    values = start_data.observed.shape[0] * start_data.observed.shape[1]
+    """The step limit for refining each start on `start_data` (static: from its shape; for
+    data grouped by view, the values of each image's own view)."""
+    values = int(np.prod(start_data.observed.shape[:-1]))
     return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values, 1)))
 
 
@@ -293,7 +294,7 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     and the best kept), solved on every pixel; the normal equations there."""
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
-    starts = model.starts(start_data)
+    starts = model.starts(flat_views(start_data))
     if starts.shape[0] == 1:
         phi0 = starts[0]
     else:

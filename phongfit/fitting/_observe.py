@@ -300,9 +300,10 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
     """`model_data` for the images of a multi-view scene, grouped by view
     (`ModelData.views`): per view its masked pixels and its images only, so that the
     data, and every pass over it, is linear in each image's own view's pixels. The start's
-    subsample is one pixel list over every view (as `model_data`'s), each image's values
-    at the pixels of other views left out (weight 0); it holds at most `START_VALUES`
-    pixel-images."""
+    subsample is chosen as `model_data`'s, from the pixels of every view (at most
+    `START_VALUES` pixel-images over all the images), and grouped by view too: a model's
+    `starts` read it as one pixel list (`phongfit._data.flat_views`), and the refinement
+    of each start, many passes, at each image's own view's rows only."""
     images = view_images(images, scene, views)
     views = np.asarray(views, int)
     levels = saturation_levels(saturation, len(images))
@@ -318,7 +319,6 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
     weight = np.zeros((len(groups), depth, size), bool)
     on = np.zeros((len(groups), depth, lights_on.shape[1]))
     counts = dict.fromkeys(("used", "saturated", "nonfinite", "masked_out"), 0)
-    slot = np.zeros(len(images), int)  # each image's place among its view's
     for g, (view, chosen, index) in enumerate(zip(groups, members, local)):
         row, _, width = scene.views[view]
         take[g, : index.size] = (row + index // width) * frame + index % width
@@ -332,7 +332,6 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
                                         list(levels[chosen]), check=False)
         observed[g, : chosen.size], weight[g, : chosen.size] = got, kept
         on[g, : chosen.size] = lights_on[chosen]
-        slot[chosen] = np.arange(chosen.size)
         counts = {key: counts[key] + count[key] for key in counts}
     some_usable(weight)
     values_used = int(weight.sum()) * 3
@@ -345,32 +344,54 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
         chosen = np.zeros(padded_size(rows.size), np.int32), None
         chosen[0][: rows.size] = rows
         chosen = chosen[0], np.arange(chosen[0].size) < rows.size
-    start_data = _view_start(flat, observed, weight, lights_on, values, free, ties,
-                             np.searchsorted(groups, views), slot, *chosen)
-    grouped = jax.tree_util.tree_map(
+    rows, kept = chosen
+    start_data = _grouped(_view_rows(rows[kept], size, len(groups)), flat, observed, weight,
+                          on, values, free, ties)
+    terms = jax.tree_util.tree_map(
         lambda a: a.reshape(len(groups), size, *a.shape[1:]) if isinstance(a, jax.Array)
         else a, flat)
-    data = _data(grouped, observed, weight[..., None], on.reshape(-1, on.shape[-1]), values,
-                 free, ties)
-    by_view = lambda a: a.reshape(*on.shape[:2], *a.shape[1:])  # noqa: E731
-    data = dataclasses.replace(data, lights_on=by_view(data.lights_on),
-                               slots=by_view(data.slots),
-                               slot_weight=by_view(data.slot_weight), views=True)
+    data = _by_view(terms, observed, weight, on, values, free, ties)
     return data, start_data, counts, values_used
 
 
-def _view_start(flat, observed, weight, lights_on, values, free, ties, group, slot, take,
-                valid) -> ModelData:
-    """The start's data at rows `take` of the views' joined pixel list: image i (of group
-    `group[i]`, the `slot[i]`-th image there) keeps its values at its own view's rows."""
-    size = observed.shape[2]
-    row_group, row = take // size, take % size
-    own = (row_group[None, :] == group[:, None]) & valid[None, :]
-    values_at = observed[group[:, None], slot[:, None], row[None, :]]
-    weight_at = weight[group[:, None], slot[:, None], row[None, :]] & own
-    values_at[~own] = 0
-    terms = _take_terms(flat, jnp.asarray(take), jnp.asarray(valid))
-    return _data(terms, values_at, weight_at, lights_on, values, free, ties)
+def _view_rows(rows: np.ndarray, size: int, count: int):
+    """`(take, valid)` `(count, S)`: rows of the views' joined pixel list (view g's rows are
+    g size to (g + 1) size), each view's own, padded to the most of any view (bucketed)."""
+    group = rows // size
+    width = padded_size(max(int(np.sum(group == g)) for g in range(count)))
+    take = np.zeros((count, width), np.int64)
+    valid = np.zeros((count, width), bool)
+    for g in range(count):
+        mine = rows[group == g]
+        take[g, : mine.size], valid[g, : mine.size] = mine, True
+    take[~valid] = (np.arange(count)[:, None] * size + np.zeros_like(take))[~valid]
+    return take, valid
+
+
+def _grouped(chosen, flat, observed, weight, on, values, free, ties) -> ModelData:
+    """The data grouped by view at rows `chosen = (take, valid)` of the views' joined pixel
+    list (`_view_rows`): per view its terms, and its images' values, there."""
+    take, valid = chosen
+    count, size = observed.shape[0], observed.shape[2]
+    local = take - np.arange(count)[:, None] * size
+    values_at = np.take_along_axis(observed, local[:, None, :, None], axis=2)
+    weight_at = np.take_along_axis(weight, local[:, None, :], axis=2) & valid[:, None, :]
+    terms = _take_terms(flat, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
+    terms = jax.tree_util.tree_map(
+        lambda a: a.reshape(*take.shape, *a.shape[1:]) if isinstance(a, jax.Array) else a,
+        terms)
+    return _by_view(terms, values_at, weight_at, on, values, free, ties)
+
+
+def _by_view(terms, observed, weight, on, values, free, ties) -> ModelData:
+    """`ModelData` grouped by view from its arrays: `observed` `(V, J, Q, 3)`, `weight`
+    `(V, J, Q)`, `on` `(V, J, M)` (padding images with no light on)."""
+    data = _data(terms, observed, weight[..., None], on.reshape(-1, on.shape[-1]), values,
+                 free, ties)
+    by_view = lambda a: a.reshape(*on.shape[:2], *a.shape[1:])  # noqa: E731
+    return dataclasses.replace(data, lights_on=by_view(data.lights_on),
+                               slots=by_view(data.slots),
+                               slot_weight=by_view(data.slot_weight), views=True)
 
 
 @eqx.filter_jit
