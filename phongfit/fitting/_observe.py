@@ -234,13 +234,21 @@ def _terms(model, scene, take, valid):
     return jax.tree_util.tree_map(lambda a: a.reshape(size, *a.shape[2:]), blocks)
 
 
+def _rows(terms, take, valid):
+    """The terms' leaves at rows `take` (0 where `valid` is False)."""
+    return jax.tree_util.tree_map(
+        lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],
+                            jnp.zeros((), a.dtype)), terms)
+
+
+_take_terms = eqx.filter_jit(_rows)
+
+
 @eqx.filter_jit
 def _take_rows(data: ModelData, take, valid) -> ModelData:
-    pick = lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],  # noqa: E731
-                               jnp.zeros((), a.dtype))
     keep = valid.astype(data.weight.dtype)[None, :, None]
     return eqx.tree_at(lambda d: (d.terms, d.observed, d.weight), data,
-                       (jax.tree_util.tree_map(pick, data.terms), data.observed[:, take],
+                       (_rows(data.terms, take, valid), data.observed[:, take],
                         data.weight[:, take] * keep))
 
 
@@ -305,6 +313,31 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
     `starts` read it as one pixel list (`phongfit._data.flat_views`), and the refinement
     of each start, many passes, at each image's own view's rows only."""
     images = view_images(images, scene, views)
+    take, valid, observed, weight, on, counts = _view_observations(scene, images, views,
+                                                                   lights_on, usable,
+                                                                   saturation)
+    groups, size = take.shape
+    some_usable(weight)
+    values_used = int(weight.sum()) * 3
+    flat = _terms(model, scene, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
+    used = weight.any(axis=1).reshape(-1)
+    base = _highlight_base(model, flat)
+    chosen = start_rows(used, None if base is None else np.asarray(base), len(images))
+    rows = np.flatnonzero(used) if chosen is None else chosen[0][chosen[1]]
+    start_data = _grouped(_view_rows(rows, size, groups), flat, observed, weight, on, values,
+                          free, ties)
+    terms = jax.tree_util.tree_map(
+        lambda a: a.reshape(groups, size, *a.shape[1:]) if isinstance(a, jax.Array) else a,
+        flat)
+    data = _by_view(terms, observed, weight, on, values, free, ties)
+    return data, start_data, counts, values_used
+
+
+def _view_observations(scene, images, views, lights_on, usable, saturation):
+    """`(take, valid, observed, weight, on, counts)`, per view that has images (`(V, ...)`):
+    its masked pixels (`take`, flat indices of the stacked frame, padded to the most of any
+    view, `valid` False there) and its images' values, weights and lights on there (padded
+    to the most images of any view); `counts` as `observations`'."""
     views = np.asarray(views, int)
     levels = saturation_levels(saturation, len(images))
     mask, frame = np.asarray(scene.gbuffer.mask), scene.gbuffer.shape[1]
@@ -313,7 +346,7 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
     local = [np.flatnonzero(scene.crop(mask, v).reshape(-1)) for v in groups]
     size = pixel_count(max(index.size for index in local))
     depth = max(m.size for m in members)
-    take = np.zeros((len(groups), size), np.int32)  # pixels of the stacked frame
+    take = np.zeros((len(groups), size), np.int32)
     valid = np.arange(size)[None, :] < np.array([index.size for index in local])[:, None]
     observed = np.zeros((len(groups), depth, size, 3))
     weight = np.zeros((len(groups), depth, size), bool)
@@ -333,25 +366,7 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
         observed[g, : chosen.size], weight[g, : chosen.size] = got, kept
         on[g, : chosen.size] = lights_on[chosen]
         counts = {key: counts[key] + count[key] for key in counts}
-    some_usable(weight)
-    values_used = int(weight.sum()) * 3
-    flat = _terms(model, scene, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
-    used = weight.any(axis=1).reshape(-1)
-    base = _highlight_base(model, flat)
-    chosen = start_rows(used, None if base is None else np.asarray(base), len(images))
-    if chosen is None:
-        rows = np.flatnonzero(used)
-        chosen = np.zeros(padded_size(rows.size), np.int32), None
-        chosen[0][: rows.size] = rows
-        chosen = chosen[0], np.arange(chosen[0].size) < rows.size
-    rows, kept = chosen
-    start_data = _grouped(_view_rows(rows[kept], size, len(groups)), flat, observed, weight,
-                          on, values, free, ties)
-    terms = jax.tree_util.tree_map(
-        lambda a: a.reshape(len(groups), size, *a.shape[1:]) if isinstance(a, jax.Array)
-        else a, flat)
-    data = _by_view(terms, observed, weight, on, values, free, ties)
-    return data, start_data, counts, values_used
+    return take, valid, observed, weight, on, counts
 
 
 def _view_rows(rows: np.ndarray, size: int, count: int):
@@ -359,12 +374,11 @@ def _view_rows(rows: np.ndarray, size: int, count: int):
     g size to (g + 1) size), each view's own, padded to the most of any view (bucketed)."""
     group = rows // size
     width = padded_size(max(int(np.sum(group == g)) for g in range(count)))
-    take = np.zeros((count, width), np.int64)
+    take = np.repeat(np.arange(count)[:, None] * size, width, axis=1)  # padding: a row of g
     valid = np.zeros((count, width), bool)
     for g in range(count):
         mine = rows[group == g]
         take[g, : mine.size], valid[g, : mine.size] = mine, True
-    take[~valid] = (np.arange(count)[:, None] * size + np.zeros_like(take))[~valid]
     return take, valid
 
 
@@ -393,9 +407,3 @@ def _by_view(terms, observed, weight, on, values, free, ties) -> ModelData:
                                slots=by_view(data.slots),
                                slot_weight=by_view(data.slot_weight), views=True)
 
-
-@eqx.filter_jit
-def _take_terms(terms, take, valid):
-    return jax.tree_util.tree_map(
-        lambda a: jnp.where(valid.reshape(-1, *[1] * (a.ndim - 1)), a[take],
-                            jnp.zeros((), a.dtype)), terms)
