@@ -10,6 +10,7 @@ from helpers import MODEL_CASES, synth_scene
 import phongfit as pf
 from phongfit._data import flat_views
 from phongfit.fitting._observe import model_data, pixel_count
+from phongfit.fitting._views import view_data
 from phongfit.models import NormalEquations, get_model
 
 SIZES = (16, 20, 12)  # views of different sizes: the pixels of the smaller ones are padded
@@ -41,8 +42,7 @@ def _both(scene, spec, images):
     lights_on = np.zeros((len(VIEWS), scene.num_lights))
     for i, lights in enumerate(LIGHTS):
         lights_on[i, lights] = 1
-    grouped = model_data(spec, scene, images, lights_on, values, free, None, None,
-                         views=VIEWS)
+    grouped = view_data(spec, scene, images, VIEWS, lights_on, values, free, None, None)
     stacked = [scene.lift(image, view) for image, view in zip(images, VIEWS)]
     seen = np.stack([np.isfinite(image[..., 0]) for image in stacked])
     flat = model_data(spec, scene, stacked, lights_on, values, free, seen, None)

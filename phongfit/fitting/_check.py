@@ -12,7 +12,8 @@ from .._data import flat_views, moving
 from .._known import merge_known
 from ..models import NormalEquations, get_model
 from ._identify import Identifiability, analyse, null_tolerance, tied_gauges
-from ._observe import lights_per_image, model_data
+from ._observe import lights_per_image
+from ._views import fit_data
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,12 +52,10 @@ def check(dataset, *, model: str = "phong", known=None) -> CheckReport:
     values, free = spec.parse_known(known, scene.num_lights)
     lights_on = lights_per_image([e.lights for e in dataset.images], len(dataset.images),
                                  scene.num_lights)
-    data, start_data, counts, _ = model_data(spec, scene, [e.pixels for e in dataset.images],
-                                             lights_on, values, free, None,
-                                             dataset.saturation,
-                                             spec.ties(known, scene.num_lights),
-                                             views=[e.view for e in dataset.images]
-                                             if scene.views else None)
+    views = [e.view for e in dataset.images] if scene.views else None
+    data, start_data, counts, _ = fit_data(spec, scene, [e.pixels for e in dataset.images],
+                                           lights_on, values, free, None, dataset.saturation,
+                                           spec.ties(known, scene.num_lights), views)
     phi0, jtj = _at_start(spec, data, start_data)
     lights_used = lights_on.any(axis=0)
     report, _ = analyse(np.asarray(jtj), np.asarray(phi0), free,

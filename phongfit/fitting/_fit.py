@@ -25,7 +25,7 @@ from . import _stored
 from ._distributed import processes
 from ._evaluate import evaluate
 from ._identify import null_tolerance
-from ._observe import START_VALUES, as_images, lights_per_image, model_data
+from ._observe import START_VALUES, as_images, lights_per_image
 from ._report import (
     at_bound,
     bound_notes,
@@ -38,6 +38,7 @@ from ._report import (
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
+from ._views import fit_data
 
 
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
@@ -139,9 +140,9 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     if not free.any():
         raise InputError("every parameter is known: there is nothing to fit", field="known")
     usable = None if mask is None else np.asarray(mask, bool)
-    data, start_data, counts, used = model_data(spec, scene, images, lights_on, values, free,
-                                                usable, saturation,
-                                                spec.ties(known, num_lights), views=views)
+    data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
+                                              usable, saturation, spec.ties(known, num_lights),
+                                              views)
     release()  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
