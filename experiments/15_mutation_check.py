@@ -65,6 +65,10 @@ _PADDING = _EQUIVALENT + "padding rows carry weight 0 in every sum of the fit"
 _UNIT_GAUGE = (_EQUIVALENT + "every gauge the models make has direction +1 or -1 at "
                "the entry it fixes, so dividing by it and multiplying by it agree")
 REASONS: dict[tuple[str, int, str], str] = {
+    ("phongfit/models/_phong.py", 75, "And -> Or"):
+        _EQUIVALENT + "the extra candidates (an IL gauge where some IL, or both rd and rs, "
+        "are known) are not null directions there, and `analyse` keeps only the candidates "
+        "that are",
     ("phongfit/_srgb.py", 9, "LtE -> Lt"):
         _EQUIVALENT + "the two branches meet at 0.04045 (both give 0.0031308), and no 8- or "
         "16-bit code is exactly 0.04045",
