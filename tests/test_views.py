@@ -109,6 +109,21 @@ def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):
     assert np.array_equal(spec.to_vector(again.params), spec.to_vector(by_views.params))
 
 
+def test_the_bound_by_views_is_the_bound_by_masks(views_scene):
+    name, params, known = MODEL_CASES[0]
+    stacked = [views_scene.lift(image, view)
+               for image, view in zip(_images(views_scene, name, params), VIEWS)]
+    seen = np.stack([np.isfinite(image[..., 0]) for image in stacked])
+    by_views = pf.cramer_rao_bound(views_scene, params, sigma=0.01, lights=LIGHTS,
+                                   known=known, views=VIEWS)
+    by_masks = pf.cramer_rao_bound(views_scene, params, sigma=0.01, lights=LIGHTS,
+                                   known=known, mask=seen)
+    assert np.max(np.abs(by_views - by_masks)) <= 1e-9 * np.max(np.abs(by_masks))
+    with pytest.raises(pf.InputError) as error:
+        pf.cramer_rao_bound(views_scene, params, sigma=0.01, lights=LIGHTS, views=[0, 5])
+    assert error.value.field == "views"
+
+
 @pytest.mark.parametrize("views, field, words", [
     ([0, 0, 1], "views", "one view index from 0 to 2 per image (6)"),
     ([0, 0, 1, 2, 2, 3], "views", "from 0 to 2"),

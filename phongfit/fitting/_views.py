@@ -39,15 +39,21 @@ def fit_data(model, scene, images, lights_on, values, free, usable, saturation, 
                      saturation, ties)
 
 
-def view_images(images, scene, views) -> list[np.ndarray]:
-    """Per image of a multi-view scene, its view's block `(h, w, 3)`: an image of its view's
-    shape as it is, one of the stacked frame's cropped (`Scene.crop`)."""
+def checked_views(views, count: int, scene) -> list[int]:
+    """`views` as a list, after checking it holds one view index of `scene` per image."""
     views = list(views)
-    if len(views) != len(images) or not all(
+    if len(views) != count or not all(
             isinstance(v, int | np.integer) and not isinstance(v, bool)
             and 0 <= v < scene.num_views for v in views):
         raise InputError(f"expected one view index from 0 to {scene.num_views - 1} per image "
-                         f"({len(images)}), got {views!r}", field="views")
+                         f"({count}), got {views!r}", field="views")
+    return [int(v) for v in views]
+
+
+def view_images(images, scene, views) -> list[np.ndarray]:
+    """Per image of a multi-view scene, its view's block `(h, w, 3)`: an image of its view's
+    shape as it is, one of the stacked frame's cropped (`Scene.crop`)."""
+    views = checked_views(views, len(images), scene)
     out = []
     for i, (image, view) in enumerate(zip(images, views)):
         shape = tuple(scene.view_shape(view))
