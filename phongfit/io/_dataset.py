@@ -64,17 +64,6 @@ class Dataset:
         """Per image, the linear level at which it saturates (None: nowhere)."""
         return [entry.saturation for entry in self.images]
 
-    def usable(self) -> np.ndarray | None:
-        """Per image, the pixels of the stacked G-buffer its view sees `(images, H, W)`, for
-        a multi-view dataset; None for one view (every image sees every pixel)."""
-        if not self.scene.views:
-            return None
-        out = np.zeros((len(self.images), *self.scene.gbuffer.shape), bool)
-        for i, entry in enumerate(self.images):
-            row, height, width = self.scene.views[entry.view]
-            out[i, row:row + height, :width] = True
-        return out
-
 
 def _fail(message, field=None, file="scene.json"):
     raise InputError(message, file=file, field=field)
