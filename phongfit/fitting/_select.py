@@ -6,13 +6,13 @@ import dataclasses
 
 import numpy as np
 
-from .._errors import InputError
 from .._known import merge_known
 from .._render import render
 from ..models import MODELS, get_model
 from ._fit import fit
 from ._observe import saturation_levels
 from ._result import FitResult
+from ._views import checked_views
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +57,7 @@ def select_model(scene, images=None, *, lights=None, candidates=MODELS, **option
         images = [images]
     lights = list(lights) if lights is not None else [None] * len(images)
     # Each image at its own view (None: the whole frame, a single-view scene's).
-    at = [None] * len(images) if views is None else list(views)
-    if len(at) != len(images):
-        raise InputError(f"expected one view per image ({len(images)}), got {len(at)}",
-                         field="views")
+    at = [None] * len(images) if views is None else checked_views(views, len(images), scene)
     frame = [_view(scene, v, np.asarray(im)) for im, v in zip(images, at)]
     masks = [_view(scene, v, np.asarray(scene.gbuffer.mask)) for v in at]
     # Residuals below 1e-9 of the data's scale are rounding noise: floored, they tie.
