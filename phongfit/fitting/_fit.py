@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .. import _race as race
 from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
@@ -299,15 +300,14 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     if starts.shape[0] == 1:
         phi0 = starts[0]
     else:
-        def refine(start):
-            phi, _, _ = solve_from(start, start_data, loose_solver,
-                                   max_steps=refine_steps(start_data, max_steps),
-                                   normal_fn=normal_fn, bounds=bounds)
-            return phi, normal_fn(phi, start_data)[2]
+        def refine(start, best):
+            return solve_from(start, start_data, loose_solver,
+                              max_steps=refine_steps(start_data, max_steps),
+                              normal_fn=normal_fn, bounds=bounds, best=best)[0]
 
-        # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
-        phis, ssr = jax.lax.map(refine, starts)
-        phi0 = phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
+        # One after another, not vmapped: a vmapped solve runs every start for the slowest
+        # one's steps.
+        phi0, _ = race.refine(starts, lambda phi: normal_fn(phi, start_data)[2], refine)
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)
