@@ -28,7 +28,6 @@ from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import eigh
 from ._params import H_INDEX
-from ._race import Racing
 from ._start import start
 from ._stats import normal_equations
 
@@ -186,6 +185,12 @@ def _scaling(theta0, data: ModelData, normal_fn, bounds) -> Scaling:
     return Scaling(jnp.sqrt(diag) / 100, residual)
 
 
+def _with_loss(xi, args):
+    """The scaled residual and its sum of squares (the loss the solver sees)."""
+    out = _scaled_residual(xi, args)
+    return out, jnp.sum(out**2)
+
+
 def _scaled_residual(xi, args):
     data, scaling, callback, normal_fn, bounds = args
     out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn, bounds)
@@ -194,28 +199,15 @@ def _scaled_residual(xi, args):
     return out
 
 
-def _with_loss(xi, args):
-    out = _scaled_residual(xi, args)
-    return out, jnp.sum(out**2)
-
-
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
-               normal_fn=normal_equations, bounds: Bounds | None = None, best=None):
+               normal_fn=normal_equations, bounds: Bounds | None = None):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
-    `bounds` default to the Phong family's. With `best` (a residual sum of squares) and a
-    Gauss-Newton-type solver, the solve also stops where it cannot come within `best` by
-    `max_steps` at its recent pace (`phongfit._race.Racing`)."""
+    `bounds` default to the Phong family's."""
     theta0 = to_unconstrained(phi0, data, bounds)
     scaling = _scaling(theta0, data, normal_fn, bounds)
-    args = (data, scaling, callback, normal_fn, bounds)
-    if best is not None and isinstance(solver, optx.AbstractGaussNewton):
-        solution = optx.least_squares(_with_loss, Racing(solver, max_steps),
-                                      theta0 * scaling.column, args=args,
-                                      options={"best": best * scaling.residual**2},
-                                      has_aux=True, max_steps=max_steps, throw=False)
-    else:
-        solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
-                                      args=args, max_steps=max_steps, throw=False)
+    solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
+                                  args=(data, scaling, callback, normal_fn, bounds),
+                                  max_steps=max_steps, throw=False)
     phi = to_physical(solution.value / scaling.column, data, bounds)
     return phi, solution.result, solution.stats["num_steps"]
 

@@ -292,22 +292,19 @@ SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
-    """From the model's start (several: each refined on the subsample, one after another,
-    and the best kept), solved on every pixel; the normal equations there."""
+    """From the model's start (several: each refined on the subsample, racing, and the best
+    kept: `phongfit._race`), solved on every pixel; the normal equations there."""
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
     starts = model.starts(flat_views(start_data))
     if starts.shape[0] == 1:
         phi0 = starts[0]
     else:
-        def refine(start, best):
-            return solve_from(start, start_data, loose_solver,
-                              max_steps=refine_steps(start_data, max_steps),
-                              normal_fn=normal_fn, bounds=bounds, best=best)[0]
-
-        # One after another, not vmapped: a vmapped solve runs every start for the slowest
-        # one's steps.
-        phi0, _ = race.refine(starts, lambda phi: normal_fn(phi, start_data)[2], refine)
+        phis = race.refine_starts(starts, start_data, loose_solver,
+                                  max_steps=refine_steps(start_data, max_steps),
+                                  normal_fn=normal_fn, bounds=bounds)
+        ssr = jax.lax.map(lambda phi: normal_fn(phi, start_data)[2], phis)
+        phi0 = phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)
