@@ -5,9 +5,10 @@ least residual. Most of that time went to starts in a poor basin: on 8 GGX image
 starts reached the optimum in 8-97 steps while the others crawled 257-540 steps to two poor
 local optima. So the starts take turns of `WINDOW` steps each, every one keeping its own
 solver state from turn to turn (its iterates are those of one uninterrupted solve). After
-each turn, a start whose loss, falling at its pace of that turn, could not come under the
-least loss another start has reached by its step limit even at `MARGIN` times that pace is
-stopped. A start is never stopped after its first turn, nor while it is the best.
+each turn, a start is stopped whose loss is more than `RATIO` times the least loss another
+start has reached and, falling at its pace of that turn, could not come under it by its step
+limit even at `MARGIN` times that pace. A start is never stopped after its first turn, nor
+while it is the best.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ from ._solve import _scaling, _with_loss, solve_from, to_physical, to_unconstrai
 
 WINDOW = 16
 MARGIN = 4.0
+# A start's loss can sit still for hundreds of steps and then fall to the optimum: on one of
+# experiment 10's GGX problems (seed 330) the winning start sat at 0.664 for 176 steps while
+# another had converged at 0.117, so no pace foretells it. Only a start more than RATIO times
+# above another's loss is stopped, as one in a poor basin, not on a plateau near the best.
+RATIO = 10.0
 
 
 def refine_starts(starts, data: ModelData, solver, *, max_steps: int, normal_fn, bounds):
@@ -74,7 +80,8 @@ def race(fn, solver: optx.AbstractGaussNewton, y0s, per_start, *, limit: int):
         turn = jnp.maximum(taken - steps[s], 1).astype(now.dtype)
         pace = jnp.maximum(loss[s] - now, 0) / turn
         others = jnp.min(jnp.where(index == s, jnp.inf, loss))
-        hopeless = now - MARGIN * pace * (limit - taken).astype(now.dtype) > others
+        hopeless = ((now > RATIO * others)
+                    & (now - MARGIN * pace * (limit - taken).astype(now.dtype) > others))
         active = active.at[s].set(~(done | hopeless | (taken >= limit)))
         return (ys.at[s].set(y), _put(states, s, state), steps.at[s].set(taken),
                 loss.at[s].set(now), active, s)

@@ -55,10 +55,18 @@ def test_a_start_that_cannot_reach_the_best_is_stopped_and_the_best_is_not():
 
 def test_the_least_loss_is_never_stopped():
     # Both creep; the one of the lower floor holds the least loss and runs to its limit,
-    # wherever it sits among the starts.
-    for floors in ([1.0, 2.0], [2.0, 1.0]):
+    # wherever it sits among the starts; the other, 16 times above it, is stopped.
+    value, alone = _alone(1.0, 1.0)
+    for floors in ([1.0, 4.0], [4.0, 1.0]):
         ys, steps = _race([1.0, 1.0], floors)
         best = int(np.argmin(floors))
-        value, alone = _alone(1.0, 1.0)
         assert steps[best] == alone and steps[1 - best] < alone
         np.testing.assert_array_equal(ys[best], value)
+
+
+def test_a_start_near_the_best_is_not_stopped():
+    # A loss within RATIO of the best may be a plateau the start leaves for the optimum (as
+    # on experiment 10's GGX seed 330): 4 times the best, it runs on.
+    _, alone = _alone(1.0, 2.0)
+    _, steps = _race([1.0, 1.0], [1.0, 2.0])
+    assert race.RATIO > 4 and steps[1] == alone
