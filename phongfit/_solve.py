@@ -185,12 +185,6 @@ def _scaling(theta0, data: ModelData, normal_fn, bounds) -> Scaling:
     return Scaling(jnp.sqrt(diag) / 100, residual)
 
 
-def _with_loss(xi, args):
-    """The scaled residual and its sum of squares (the loss the solver sees)."""
-    out = _scaled_residual(xi, args)
-    return out, jnp.sum(out**2)
-
-
 def _scaled_residual(xi, args):
     data, scaling, callback, normal_fn, bounds = args
     out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn, bounds)

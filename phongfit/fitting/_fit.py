@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .. import _race as race
 from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
@@ -269,10 +268,11 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None):
 
 # Steps for refining each start on the subsample: up to 4x max_steps where the subsample is
 # small (a smooth or rough metal can take hundreds along the ridge of metallic against base
-# colour, and a start in a poor basin as many: the best start is only known at the end), but
-# no more than REFINE_WORK pixel-image-steps, so that a start in a poor basin (a metal start
-# on a dielectric crawled 1167 steps on 96 images) cannot cost more than a few fits; never
-# fewer than REFINE_STEPS. Only the best start goes on, in the final solve on every pixel.
+# colour, and a start in a poor basin as many: the best start is only known at the end; on
+# experiment 10's Strauss seed 72 the winner sat 52x above another start's loss for 150 steps
+# before falling to the optimum, so no start is stopped early), but no more than REFINE_WORK
+# pixel-image-steps, so that a start in a poor basin (a metal start on a dielectric crawled
+# 1167 steps on 96 images) cannot cost more than a few fits; never fewer than REFINE_STEPS.
 REFINE_MULTIPLE = 4
 REFINE_STEPS = 512
 REFINE_WORK = REFINE_STEPS * START_VALUES
@@ -292,18 +292,22 @@ SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
-    """From the model's start (several: each refined on the subsample, racing, and the best
-    kept: `phongfit._race`), solved on every pixel; the normal equations there."""
+    """From the model's start (several: each refined on the subsample, one after another,
+    and the best kept), solved on every pixel; the normal equations there."""
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
     starts = model.starts(flat_views(start_data))
     if starts.shape[0] == 1:
         phi0 = starts[0]
     else:
-        phis = race.refine_starts(starts, start_data, loose_solver,
-                                  max_steps=refine_steps(start_data, max_steps),
-                                  normal_fn=normal_fn, bounds=bounds)
-        ssr = jax.lax.map(lambda phi: normal_fn(phi, start_data)[2], phis)
+        def refine(start):
+            phi, _, _ = solve_from(start, start_data, loose_solver,
+                                   max_steps=refine_steps(start_data, max_steps),
+                                   normal_fn=normal_fn, bounds=bounds)
+            return phi, normal_fn(phi, start_data)[2]
+
+        # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
+        phis, ssr = jax.lax.map(refine, starts)
         phi0 = phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
