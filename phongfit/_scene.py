@@ -168,7 +168,7 @@ class GBuffer(eqx.Module):
         self.position = _default_float(_masked_finite(position, "position", mask))
         self.normal = _default_float(_unit_normals(_masked_finite(normal, "normal", mask),
                                                    mask))
-        self.mask = jnp.asarray(mask)
+        self.mask = jax.device_put(mask)  # (jnp.asarray would compile a staging program)
         self.visibility = None if visibility is None else _default_float(
             _visibility(visibility, mask.shape)
         )

@@ -1,5 +1,7 @@
 """Parameter recovery, error bars, identifiability and compile-once behaviour of `fit`."""
 
+import logging
+
 import jax
 import numpy as np
 import pytest
@@ -66,6 +68,39 @@ def test_second_fit_of_the_same_shapes_does_not_compile_again():
         jax.monitoring.unregister_event_duration_listener(listener)
     assert relative_error(result.params, other).max() < 1e-6
     assert not [e for e in compiles if "compile" in e and "backend" in e], compiles
+
+
+class _Traced(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+    def emit(self, record):
+        words = record.getMessage().split()
+        if words[:2] == ["Finished", "tracing"]:
+            self.names.append(words[2])
+
+
+def test_a_fit_compiles_no_programs_to_move_or_cut_host_arrays():
+    # jnp.asarray of a host array, and slicing a device array outside jit, each compile a
+    # program per new shape (some 15 ms apiece at the start of every CLI run, where the solve
+    # itself is stored); building the scene and the fit's data, and reading the result, use
+    # device_put and host slices. The first fit compiles what any fit compiles once; the
+    # second's G-buffer shapes are new.
+    params = truth()
+    pf.fit(scene(size=19), pf.render(params, scene(size=19)), known=known_for(params))
+    image = pf.render(params, scene(size=20))
+    traced, logger = _Traced(), logging.getLogger("jax")
+    logger.addHandler(traced)
+    try:
+        with jax.log_compiles(True):
+            result = pf.fit(scene(size=20), image, known=known_for(params))
+    finally:
+        logger.removeHandler(traced)
+    assert relative_error(result.params, params).max() < 1e-6
+    assert "_terms" in traced.names, traced.names  # the log was read
+    assert not {"stage", "dynamic_slice", "reshape", "convert_element_type"} & set(
+        traced.names), traced.names
 
 
 DRAWS = 60

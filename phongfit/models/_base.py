@@ -157,6 +157,8 @@ class AbstractReflectanceModel(eqx.Module):
         return jnp.concatenate([jnp.ravel(getattr(params, f)) for f in self.fields()])
 
     def from_vector(self, vector, num_lights: int):
+        if isinstance(vector, jax.Array) and not isinstance(vector, jax.core.Tracer):
+            vector = np.asarray(vector)  # cut on the host: each slice of one would compile
         parts = self.split(vector, num_lights)
         treedef = jax.tree_util.tree_structure(self.example(num_lights))
         return jax.tree_util.tree_unflatten(treedef, [parts[f] for f in self.fields()])
@@ -284,7 +286,7 @@ class AbstractReflectanceModel(eqx.Module):
         if free.any():
             raise InputError(f"every value of the {self.name} parameters must be given",
                              file=source)
-        return self.from_vector(jnp.asarray(values, jnp.result_type(float)), len(data["IL"]))
+        return self.from_vector(np.asarray(values, jnp.result_type(float)), len(data["IL"]))
 
 
 @dataclasses.dataclass(frozen=True)
