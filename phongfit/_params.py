@@ -12,6 +12,16 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 
+
+def to_device(value, dtype=None) -> jax.Array:
+    """`value` as a JAX array of `dtype` (JAX's precision of its type if None): a host value
+    by device_put, as jnp.asarray of one compiles a program for each new shape and dtype
+    (some 15 ms each at the start of every process); a JAX array or tracer by jnp.asarray."""
+    if isinstance(value, jax.Array):
+        return jnp.asarray(value, dtype)
+    array = np.asarray(value, dtype)
+    return jax.device_put(array.astype(jax.dtypes.canonicalize_dtype(array.dtype), copy=False))
+
 CHANNELS = ("r", "g", "b")
 COEFFICIENTS = ("ra", "rd", "rs")
 
@@ -80,10 +90,10 @@ class PhongParams(eqx.Module):
         for name, array in (*values.items(), ("IL", lights)):
             _check_range(array, name, 0.0)
         dtype = jnp.result_type(float)
-        self.ra, self.rd, self.rs, self.Ia = (jnp.asarray(values[n], dtype) for n in
+        self.ra, self.rd, self.rs, self.Ia = (to_device(values[n], dtype) for n in
                                               ("ra", "rd", "rs", "Ia"))
-        self.h = jnp.asarray(h_array, dtype)
-        self.IL = jnp.asarray(lights, dtype)
+        self.h = to_device(h_array, dtype)
+        self.IL = to_device(lights, dtype)
 
     @property
     def num_lights(self) -> int:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
-from ._params import _check_range, _rgb
+from ._params import _check_range, _rgb, to_device
 from ._scene import Scene, light_attenuation, light_directions
 
 KF, KS, KJ = 1.12, 1.01, 0.1
@@ -68,8 +68,8 @@ class StraussParams(eqx.Module):
         ambient = _rgb(Ia, "Ia")
         for name, array in (("Ia", ambient), ("IL", lights)):
             _check_range(array, name, 0.0)
-        self.c, self.Ia, self.IL = (jnp.asarray(a, dtype) for a in (colour, ambient, lights))
-        self.s, self.m, self.t = (jnp.asarray(float(v), dtype) for v in (s, m, t))
+        self.c, self.Ia, self.IL = (to_device(a, dtype) for a in (colour, ambient, lights))
+        self.s, self.m, self.t = (to_device(float(v), dtype) for v in (s, m, t))
 
     def to_dict(self) -> dict:
         """The parameter JSON, `"model": "strauss"` included."""

@@ -181,7 +181,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
     return FitResult(
-        params=spec.from_vector(jnp.asarray(out.phi, dtype), num_lights), model=spec.name,
+        params=spec.from_vector(np.asarray(out.phi, dtype), num_lights), model=spec.name,
         stderr=stderr_by_field(spec, err, num_lights), covariance=out.covariance,
         param_names=spec.names(num_lights), rmse=out.rmse, converged=out.converged,
         identifiability=out.identifiability, pixels={**counts, "values_used": used},

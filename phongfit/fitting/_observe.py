@@ -12,6 +12,7 @@ import numpy as np
 from .._data import CHUNK, ModelData, block_count, light_slots
 from .._errors import InputError
 from .._geometry import padded_size, shading_geometry, take_pixels
+from .._params import to_device
 from .._render import lights_on_vector
 
 
@@ -192,15 +193,7 @@ def _put(array):
     (jnp.asarray held two copies at its peak); a device array is kept as it is."""
     if isinstance(array, jax.Array):
         return array
-    return _host(array, jnp.result_type(float))
-
-
-def _host(array, dtype=None):
-    """A host array on the device, in JAX's precision of its type. device_put, as
-    jnp.asarray of a host array compiles a staging program for each new shape: some 15 ms
-    each at the start of every process."""
-    array = np.asarray(array, dtype)
-    return jax.device_put(array.astype(jax.dtypes.canonicalize_dtype(array.dtype), copy=False))
+    return to_device(array, jnp.result_type(float))
 
 
 def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelData:
@@ -210,9 +203,9 @@ def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelD
     tie, ratio = ties if ties is not None and np.any(ties[0] >= 0) else ((), None)
     weight = weight[..., None] if weight.ndim == 2 else weight
     return ModelData(terms, _put(observed), _put(weight),
-                     _host(lights_on, dtype), _host(slots), _host(slot_weight, dtype),
-                     _host(np.nan_to_num(values), dtype), tuple(bool(f) for f in free),
-                     None if ratio is None else _host(ratio, dtype),
+                     to_device(lights_on, dtype), to_device(slots), to_device(slot_weight, dtype),
+                     to_device(np.nan_to_num(values), dtype), tuple(bool(f) for f in free),
+                     None if ratio is None else to_device(ratio, dtype),
                      tuple(int(t) for t in tie))
 
 
@@ -273,9 +266,9 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     used, images, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
     # On the device before the terms are made, so that the host copies are let go first.
     observed, weight = _put(observed), _put(weight[..., None])
-    terms = _terms(model, scene, _host(take), _host(valid))
+    terms = _terms(model, scene, to_device(take), to_device(valid))
     data = _data(terms, observed, weight, lights_on, values, free, ties)
     base = _highlight_base(model, terms)
     chosen = start_rows(used, None if base is None else np.asarray(base), images)
-    start_data = data if chosen is None else _take_rows(data, *map(_host, chosen))
+    start_data = data if chosen is None else _take_rows(data, *map(to_device, chosen))
     return data, start_data, counts, values_used

@@ -27,7 +27,7 @@ import numpy as np
 
 from .._custom_types import RGB, LightsRGB, PixelLights, PixelMask, Scalar
 from .._errors import InputError
-from .._params import _rgb
+from .._params import _rgb, to_device
 from .._scene import Scene
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
 from ._directions import directions
@@ -54,13 +54,13 @@ class GGXParams(eqx.Module):
                      for v in (base_color, roughness, metallic, ra, Ia, IL))
         dtype = None if traced else jnp.result_type(float)
         rgb = (lambda v, name: v) if traced else _rgb  # noqa: E731
-        self.base_color = jnp.asarray(rgb(base_color, "base_color"), dtype)
-        self.roughness = jnp.asarray(roughness, dtype)
-        self.metallic = jnp.asarray(metallic, dtype)
-        self.ra, self.Ia = (jnp.asarray(rgb(v, n), dtype) for v, n in ((ra, "ra"), (Ia, "Ia")))
+        self.base_color = to_device(rgb(base_color, "base_color"), dtype)
+        self.roughness = to_device(roughness, dtype)
+        self.metallic = to_device(metallic, dtype)
+        self.ra, self.Ia = (to_device(rgb(v, n), dtype) for v, n in ((ra, "ra"), (Ia, "Ia")))
         self.IL = (jnp.asarray(IL) if traced else
-                   jnp.asarray(np.stack([_rgb(v, f"IL[{k}]") for k, v in enumerate(IL)])
-                               .reshape(-1, 3), dtype))
+                   to_device(np.stack([_rgb(v, f"IL[{k}]") for k, v in enumerate(IL)])
+                             .reshape(-1, 3), dtype))
         if not any(isinstance(getattr(self, f), jax.core.Tracer) for f in
                    ("base_color", "roughness", "metallic", "ra", "Ia", "IL")):
             _check(self)
