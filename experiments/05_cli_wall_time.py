@@ -4,10 +4,12 @@ Shows the first run (empty caches), warm runs (JAX's persistent compilation cach
 stored solves that `phongfit` keeps under ~/.cache/phongfit/jax, or $PHONGFIT_CACHE), with
 progress on and with `--quiet`, in float64 and float32, and a warm run whose stored solves were
 removed (XLA's compiled programs still cached: what tracing and lowering cost), beside the time
-of `python -c "import jax, optimistix, phongfit"` on the same machine. Warm figures are
-medians of 5 runs (min and max beside). Writes experiments/results/cli_wall_time.md.
+of `python -c "import jax, optimistix, phongfit"` on the same machine. Warm figures and the
+import are medians of 7 rounds (min and max beside), each round running the import and every
+warm fit once, so that the machine's drift falls on all alike. Writes
+experiments/results/cli_wall_time.md.
 
-Run: `python experiments/05_cli_wall_time.py` (about a minute and a half).
+Run: `python experiments/05_cli_wall_time.py` (about two minutes).
 """
 
 import os
@@ -23,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import publish  # noqa: E402
 
-REPEATS = 5
+REPEATS = 7
 
 
 def timed(command, env) -> float:
@@ -32,13 +34,11 @@ def timed(command, env) -> float:
     return time.perf_counter() - start
 
 
-def spread(command, env) -> str:
-    times = [timed(command, env) for _ in range(REPEATS)]
+def spread(times) -> str:
     return f"{statistics.median(times):.2f} | {min(times):.2f} | {max(times):.2f}"
 
 
 def main() -> None:
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "cache"
         env = {**os.environ, "PHONGFIT_CACHE": str(cache)}
@@ -46,25 +46,44 @@ def main() -> None:
         subprocess.run([sys.executable, "-m", "phongfit", "synth", "sphere", "--lights", "3",
                         "--size", "256", "--seed", "0", "--out", str(dataset)], check=True,
                        env=env, capture_output=True)
-        rows.append(("`python -c \"import jax, optimistix, phongfit\"`",
-                     spread([sys.executable, "-c", "import jax, optimistix, phongfit"], env)))
-        for precision in ([], ["--float32"]):
-            name = "float32" if precision else "float64"
-            fit = [sys.executable, "-m", "phongfit", *precision, "fit", str(dataset), "--out",
-                   str(Path(tmp) / "result.json")]
+        imports = [sys.executable, "-c", "import jax, optimistix, phongfit"]
+        fits = {name: [sys.executable, "-m", "phongfit", *precision, "fit", str(dataset),
+                       "--out", str(Path(tmp) / "result.json")]
+                for name, precision in (("float64", []), ("float32", ["--float32"]))}
+        first = {}
+        for name, fit in fits.items():
             shutil.rmtree(cache, ignore_errors=True)
-            rows.append((f"{name}: first run (empty caches), progress on",
-                         f"{timed(fit, env):.2f} | - | -"))
-            rows.append((f"{name}: warm, progress on", spread(fit, env)))
-            rows.append((f"{name}: warm, `--quiet`", spread([*fit, "--quiet"], env)))
+            first[name] = timed(fit, env)
+        timed(fits["float64"], env)  # both precisions' caches filled
+        # The warm runs and the imports take turns, round after round, so that the machine's
+        # drift over the minutes of the run (this VM's timings wander by up to 2x) falls on
+        # each alike.
+        runs = {"import": imports}
+        for name, fit in fits.items():
+            runs[f"{name} progress"], runs[f"{name} quiet"] = fit, [*fit, "--quiet"]
+        times = {key: [] for key in runs}
+        for _ in range(REPEATS):
+            for key, command in runs.items():
+                times[key].append(timed(command, env))
+        rows = [("`python -c \"import jax, optimistix, phongfit\"`", spread(times["import"]))]
+        for name, fit in fits.items():
             shutil.rmtree(cache / "phongfit-solves")
-            rows.append((f"{name}: XLA cache warm, stored solves removed, progress on",
-                         f"{timed(fit, env):.2f} | - | -"))
+            rows += [(f"{name}: first run (empty caches), progress on",
+                      f"{first[name]:.2f} | - | -"),
+                     (f"{name}: warm, progress on", spread(times[f"{name} progress"])),
+                     (f"{name}: warm, `--quiet`", spread(times[f"{name} quiet"])),
+                     (f"{name}: XLA cache warm, stored solves removed, progress on",
+                      f"{timed(fit, env):.2f} | - | -")]
+        over = {name: statistics.median(times[f"{name} progress"])
+                - statistics.median(times["import"]) for name in fits}
     machine = f"{platform.machine()}, {platform.system()}, {os.cpu_count()} cores, CPU only"
     publish("cli_wall_time", [
         f"# `phongfit fit` wall time, 256x256, 3 lights ({machine})", "",
         "| run | median s | min s | max s |", "|---|---|---|---|",
-        *[f"| {name} | {times} |" for name, times in rows]])
+        *[f"| {name} | {times} |" for name, times in rows], "",
+        "Warm, progress on, over the import's median: "
+        + ", ".join(f"{name} {seconds:+.2f} s" for name, seconds in over.items())
+        + f" (medians of {REPEATS} rounds, each running the import and every warm fit once)."])
 
 
 if __name__ == "__main__":
