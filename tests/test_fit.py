@@ -86,15 +86,15 @@ def test_a_fit_compiles_no_programs_to_move_or_cut_host_arrays():
     # program per new shape (some 15 ms apiece at the start of every CLI run, where the solve
     # itself is stored); building the scene and the fit's data, and reading the result, use
     # device_put and host slices. The first fit compiles what any fit compiles once; the
-    # second's G-buffer shapes are new.
+    # second's G-buffer shapes (23², a size no other test uses) are new to the process.
     params = truth()
     pf.fit(scene(size=19), pf.render(params, scene(size=19)), known=known_for(params))
-    image = pf.render(params, scene(size=20))
+    image = pf.render(params, scene(size=23))
     traced, logger = _Traced(), logging.getLogger("jax")
     logger.addHandler(traced)
     try:
         with jax.log_compiles(True):
-            result = pf.fit(scene(size=20), image, known=known_for(params))
+            result = pf.fit(scene(size=23), image, known=known_for(params))
     finally:
         logger.removeHandler(traced)
     assert relative_error(result.params, params).max() < 1e-6
