@@ -9,13 +9,13 @@ from __future__ import annotations
 import warnings
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Vector3
 from ._errors import InputError
+from ._params import to_device
 
 # Normals further than this from unit length are refused; closer ones are renormalised.
 NORMAL_TOLERANCE = 0.1
@@ -50,9 +50,9 @@ def _point(value, name: str) -> np.ndarray:
 
 
 def _default_float(array: np.ndarray) -> Array:
-    # device_put of a NumPy array of the right dtype copies it once; jnp.asarray of a large
-    # one held two copies at its peak.
-    return jax.device_put(np.asarray(array, dtype=jnp.result_type(float)))
+    # to_device (device_put) copies a NumPy array once; jnp.asarray of a large one held two
+    # copies at its peak, and compiles a staging program per shape.
+    return to_device(array, jnp.result_type(float))
 
 
 def _toward(vector):
@@ -168,7 +168,7 @@ class GBuffer(eqx.Module):
         self.position = _default_float(_masked_finite(position, "position", mask))
         self.normal = _default_float(_unit_normals(_masked_finite(normal, "normal", mask),
                                                    mask))
-        self.mask = jax.device_put(mask)  # (jnp.asarray would compile a staging program)
+        self.mask = to_device(mask)
         self.visibility = None if visibility is None else _default_float(
             _visibility(visibility, mask.shape)
         )
@@ -271,7 +271,7 @@ class Scene(eqx.Module):
         gbuffer = GBuffer(stacked([np.asarray(g.position) for g in grids], 0.0),
                           stacked([np.asarray(g.normal) for g in grids], 0.0),
                           stacked([np.asarray(g.mask) for g in grids], False), visibility)
-        camera = ViewsCamera(_default_float(anchor), jnp.asarray(distant))
+        camera = ViewsCamera(_default_float(anchor), to_device(distant))
         return cls(camera, lights, gbuffer, tuple(layout))
 
     def lift(self, image: np.ndarray, view: int) -> np.ndarray:
