@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from typing import ClassVar
 
 import equinox as eqx
@@ -20,7 +21,18 @@ def to_device(value, dtype=None) -> jax.Array:
     if isinstance(value, jax.Array):
         return jnp.asarray(value, dtype)
     array = np.asarray(value, dtype)
-    return jax.device_put(array.astype(jax.dtypes.canonicalize_dtype(array.dtype), copy=False))
+    out = jax.device_put(array.astype(jax.dtypes.canonicalize_dtype(array.dtype), copy=False))
+    if array.nbytes >= _LARGE:
+        # The transfer keeps the host array alive through a reference cycle of its own,
+        # freed only by the next garbage collection: a large array (a G-buffer, the
+        # observations) would be held twice until then. Once the copy is done, collecting
+        # the youngest generation (well under a millisecond) lets it go with its last owner.
+        out.block_until_ready()
+        gc.collect(0)
+    return out
+
+
+_LARGE = 1 << 24  # bytes: 16 MiB
 
 CHANNELS = ("r", "g", "b")
 COEFFICIENTS = ("ra", "rd", "rs")

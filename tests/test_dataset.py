@@ -107,6 +107,17 @@ def test_npy_headers_are_parsed_one_thread_at_a_time(tmp_path, monkeypatch):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("layout", ["fortran", "big-endian", "float32", "uint16"])
+def test_npy_images_are_read_in_every_layout_numpy_writes(tmp_path, layout):
+    image = np.random.default_rng(0).random((5, 7, 3))
+    stored = {"fortran": np.asfortranarray(image), "big-endian": image.astype(">f8"),
+              "float32": image.astype(np.float32),
+              "uint16": (image * 65535).round().astype(np.uint16)}[layout]
+    np.save(tmp_path / "i.npy", stored)
+    want = stored / 65535 if layout == "uint16" else stored
+    np.testing.assert_allclose(pf.read_image(tmp_path / "i.npy", "linear"), want, rtol=1e-15)
+
+
 def test_a_truncated_npy_image_is_named_with_what_is_missing(tmp_path):
     np.save(tmp_path / "i.npy", np.ones((4, 5, 3)))
     whole = (tmp_path / "i.npy").read_bytes()

@@ -48,17 +48,30 @@ def _read_camera_raw(path: Path):
 # different stack depths, can fail with "SystemError: AST constructor recursion depth
 # mismatch" (seen in a test run, and made to happen within seconds by loading .npy files from
 # four threads). Images are decoded on a thread pool, so the headers are parsed one at a
-# time; the pixels are copied out of the mapped file in parallel.
+# time; the pixels are read in parallel, straight into the array (a memory-mapped copy
+# also held the file's pages, as much again as the image, until it was let go).
 _NPY_HEADER = threading.Lock()
 
 
 def _read_npy(path: Path):
-    with _NPY_HEADER:
-        try:
-            mapped = np.load(path, mmap_mode="r", allow_pickle=False)
-        except (OSError, ValueError):  # a file system that cannot map files; a broken file
-            return np.load(path, allow_pickle=False)  # (numpy's own error for it)
-    return np.array(mapped)
+    with open(path, "rb") as file:
+        with _NPY_HEADER:
+            try:
+                version = np.lib.format.read_magic(file)
+                read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                               (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+                shape, fortran, dtype = read_header(file) if read_header else (None,) * 3
+            except ValueError:  # a broken header
+                read_header = None
+            if read_header is None or dtype.hasobject:  # numpy's own reading, or its error
+                file.seek(0)
+                return np.load(file, allow_pickle=False)
+        array = np.empty(shape[::-1] if fortran else shape, dtype)
+        got = file.readinto(memoryview(array.reshape(-1)).cast("B"))
+    if got != array.nbytes:
+        raise ValueError(f"expected {shape} = {array.size} elements, could only read "
+                         f"{got // dtype.itemsize} (the file is cut short)")
+    return array.T if fortran else array
 
 
 def _read_png(path: Path):
@@ -114,7 +127,7 @@ def read_raw(path) -> tuple[np.ndarray, int | None]:
         return array, int(np.iinfo(array.dtype).max)
     if array.dtype.kind != "f":
         raise InputError(f"unsupported pixel type {array.dtype}", file=str(path))
-    return array.astype(np.float64), None
+    return array.astype(np.float64, copy=False), None
 
 
 def read_image(path, encoding: str | None = None) -> np.ndarray:
