@@ -12,7 +12,7 @@ import numpy as np
 
 from ._custom_types import PixelIndex, PixelLights, PixelMask, Points
 from ._models import check_model, lobe_cosine, log_normalization
-from ._scene import Scene, light_attenuation, light_directions
+from ._scene import Scene, falling_lights, light_attenuation, light_directions
 
 
 class ShadingGeometry(eqx.Module):
@@ -21,7 +21,8 @@ class ShadingGeometry(eqx.Module):
     For pixel p and light k, with vis the visibility:
 
     - `diffuse[p, k]` = vis * max(L.N, 0);
-    - `spec_weight[p, k]` = vis where L.N > 0 and R.V > 0, else 0;
+    - `spec_weight[p, k]` = vis where L.N > 0 and R.V > 0, else 0 (bool where vis is 1
+      everywhere, as with no visibility map and no falloff: an eighth of the bytes);
     - `log_base[p, k]` = log(c) where `spec_weight` > 0, else 0, with c the lobe's cosine
       (R.V for Phong, N.H for Blinn-Phong: see `phongfit._models`),
 
@@ -40,7 +41,12 @@ class ShadingGeometry(eqx.Module):
 
     def specular(self, h) -> PixelLights:
         log_norm, _ = log_normalization(self.model, h)
-        return self.spec_weight * jnp.exp(h * self.log_base + log_norm)
+        return self.weights * jnp.exp(h * self.log_base + log_norm)
+
+    @property
+    def weights(self) -> PixelLights:
+        """`spec_weight` in the terms' float type (a bool `spec_weight` as 0 and 1)."""
+        return self.spec_weight.astype(self.log_base.dtype)
 
     def specular_dh(self, h) -> PixelLights:
         """d specular / dh."""
@@ -60,7 +66,9 @@ def pixel_terms(scene: Scene, index, position: Points, normal: Points, visibilit
     highlight = lit & (r_dot_v > 0)
     vis = light_attenuation(scene, position, visibility)
     diffuse = vis * jnp.where(lit, n_dot_l, 0)
-    spec_weight = jnp.where(highlight, vis, 0)
+    # vis is 1 everywhere without a visibility map or falloff: then the weight is bool
+    unit = visibility is None and not falling_lights(scene)
+    spec_weight = highlight if unit else jnp.where(highlight, vis, 0)
     log_base = jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0)
     return diffuse, spec_weight, log_base
 
@@ -84,8 +92,8 @@ def geometry_at(scene: Scene, index, valid, model: str = "phong") -> ShadingGeom
     )
     keep = valid[:, None]
     return ShadingGeometry(
-        jnp.where(keep, diffuse, 0), jnp.where(keep, spec_weight, 0),
-        jnp.where(keep, log_base, 0), index, valid, model,
+        jnp.where(keep, diffuse, 0), keep & spec_weight if spec_weight.dtype == bool
+        else jnp.where(keep, spec_weight, 0), jnp.where(keep, log_base, 0), index, valid, model,
     )
 
 
@@ -107,6 +115,6 @@ _geometry_jit = eqx.filter_jit(geometry_at)
 
 def take_pixels(geometry: ShadingGeometry, take, valid) -> ShadingGeometry:
     """The geometry at rows `take` of its pixel list (`valid` False marks padding)."""
-    pick = lambda a: jnp.where(valid[:, None], a[take], 0)  # noqa: E731
+    pick = lambda a: jnp.where(valid[:, None], a[take], jnp.zeros((), a.dtype))  # noqa: E731
     return ShadingGeometry(pick(geometry.diffuse), pick(geometry.spec_weight),
                            pick(geometry.log_base), geometry.index[take], valid, geometry.model)

@@ -364,14 +364,19 @@ def lights_on_vector(lights, num_lights: int) -> np.ndarray:
     return on
 
 
+def falling_lights(scene) -> list[int]:
+    """The point lights with inverse-square falloff."""
+    return [k for k, light in enumerate(scene.lights)
+            if isinstance(light, PointLight) and light.falloff == "inverse-square"]
+
+
 def light_attenuation(scene, position, visibility=None):
     """What multiplies each light's intensity at the points `position` `(pixels, 3)`:
     `(pixels, lights)`, the visibility (1 where there is none) times 1/d^2 for point lights
     with inverse-square falloff."""
     ones = jnp.ones((position.shape[0], scene.num_lights), position.dtype)
     factor = ones if visibility is None else visibility
-    falling = [k for k, light in enumerate(scene.lights)
-               if isinstance(light, PointLight) and light.falloff == "inverse-square"]
+    falling = falling_lights(scene)
     if not falling:
         return factor
     anchor = jnp.stack([scene.lights[k].position for k in falling])  # falling, 3

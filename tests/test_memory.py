@@ -3,6 +3,7 @@ as it is not needed (at 4096² in float64 each pixel-sized array is 70-400 MB, s
 copy of any of them is what decides whether a fit fits the machine). NumPy reports its
 allocations to `tracemalloc`, which measures the peak of each step here."""
 
+import dataclasses
 import gc
 import tracemalloc
 import weakref
@@ -11,6 +12,8 @@ import numpy as np
 
 import phongfit as pf
 from phongfit._params import to_device
+from phongfit.fitting._observe import observations, start_rows
+from tests.helpers import scene, truth
 
 
 def _peak(fn, *args):
@@ -24,6 +27,65 @@ def _peak(fn, *args):
         return out, tracemalloc.get_traced_memory()[1] - before
     finally:
         tracemalloc.stop()
+
+
+def test_observations_hold_one_copy_of_the_observed_values():
+    """`np.take(..., out=)` with numpy's default mode="raise" fills a buffer as large as `out`
+    and copies it over: the peak was twice the observed values."""
+    rng = np.random.default_rng(0)
+    image = rng.uniform(0, 0.9, (300, 400, 3))
+    index = np.flatnonzero(rng.random(300 * 400) < 0.8)
+    (observed, weight, _), peak = _peak(observations, [image], index,
+                                        np.ones(index.size, bool), None, 1.0)
+    np.testing.assert_array_equal(observed[0], image.reshape(-1, 3)[index])
+    assert weight.all()
+    # The observed values, and bool masks of the pixels (a byte per value at most, each).
+    assert peak < 1.5 * observed.nbytes, peak / observed.nbytes
+
+
+def test_the_start_subsample_makes_each_pixel_sized_array_once():
+    """Against the rows of every used pixel, their negated scores, the partition and the
+    list of the rest, all at once (some 5 arrays of 8 bytes a pixel): now the scores and
+    their partition, then the used pixels' indices."""
+    rng = np.random.default_rng(1)
+    used = rng.random(400_000) < 0.9
+    base = np.where(rng.random(used.size) < 0.3, rng.uniform(-2, 0, used.size), -np.inf)
+    count = int(used.sum())
+    (take, valid), peak = _peak(start_rows, used, base, 1)
+    assert peak < 2.5 * 8 * count, peak / (8 * count)
+    # What it keeps: the most highlighted pixels among the used ones, and an even sample.
+    kept = take[valid]
+    assert np.all(used[kept]) and np.all(np.diff(kept) > 0)
+    top = np.flatnonzero(used)[np.argsort(-base[used], kind="stable")[:1000]]
+    assert set(top.tolist()) <= set(kept.tolist())
+
+
+def test_start_rows_chooses_as_the_set_difference_did():
+    """The rest of the pixels, every stride-th, found without listing them: the same rows as
+    listing them by `np.setdiff1d` (the code before), ties among the scores included."""
+    from phongfit._geometry import padded_size
+    from phongfit.fitting._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
+
+    def listed(used, base, images):
+        rows = np.flatnonzero(used)
+        share = min(1.0, START_VALUES / (START_PIXELS * images))
+        pixels, highlight = int(START_PIXELS * share), int(START_HIGHLIGHT_PIXELS * share)
+        base = np.full(used.size, -np.inf) if base is None else base
+        top = np.argpartition(-base[rows], highlight)[:highlight]
+        rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
+        chosen = np.sort(rows[np.concatenate([top, rest[:: -(-rest.size // (pixels -
+                                                                            highlight))]])])
+        take = np.zeros(padded_size(chosen.size), np.int32)
+        take[: chosen.size] = chosen
+        return take, np.arange(take.size) < chosen.size
+
+    rng = np.random.default_rng(2)
+    for size, images in ((12_000, 1), (50_000, 3), (200_000, 8), (200_000, 96)):
+        used = rng.random(size) < 0.8
+        for base in (None, rng.random(size), np.round(rng.random(size), 2),
+                     np.where(rng.random(size) < 0.99, -np.inf, rng.random(size))):
+            for got, want in zip(start_rows(used, base, images), listed(used, base, images)):
+                np.testing.assert_array_equal(got, want)
 
 
 def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
@@ -41,6 +103,24 @@ def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
         if was:
             gc.enable()
     assert moved.shape == (1 << 21,)
+
+
+def test_unattenuated_phong_terms_hold_the_highlight_as_bool():
+    """With no visibility map and no falloff the specular weight is 0 or 1: held as bool (an
+    eighth of float64's bytes), it shades exactly as the same weights in float do."""
+    model = pf.get_model("phong")
+    sc = scene(size=24)
+    index = np.flatnonzero(np.asarray(sc.gbuffer.mask))
+    valid = np.ones(index.size, bool)
+    terms = model.terms(sc, index, valid)
+    assert terms.spec_weight.dtype == bool and terms.diffuse.dtype == np.float64
+    as_float = dataclasses.replace(terms, spec_weight=terms.spec_weight.astype(np.float64))
+    lights_on = np.eye(3)
+    np.testing.assert_array_equal(np.asarray(model.shade(truth(), terms, lights_on)),
+                                  np.asarray(model.shade(truth(), as_float, lights_on)))
+    falling = pf.Scene(sc.camera, [pf.PointLight(np.asarray(light.position), "inverse-square")
+                                   for light in sc.lights], sc.gbuffer)
+    assert model.terms(falling, index, valid).spec_weight.dtype == np.float64
 
 
 def test_a_float64_npy_image_is_read_into_one_array(tmp_path):

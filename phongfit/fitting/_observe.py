@@ -12,6 +12,7 @@ import numpy as np
 from .._data import CHUNK, ModelData, block_count, light_slots
 from .._errors import InputError
 from .._geometry import padded_size, shading_geometry, take_pixels
+from .._memory import release
 from .._params import to_device
 from .._render import lights_on_vector
 
@@ -85,8 +86,9 @@ def observations(images, index, valid, usable, saturation, seen=None, *, check=T
     `check`: raise where no pixel is usable."""
     observed = np.empty((len(images), len(index), 3))  # filled in place: no second copy
     for i, image in enumerate(images):
-        if image.dtype == observed.dtype:
-            np.take(image.reshape(-1, 3), index, axis=0, out=observed[i])
+        if image.dtype == observed.dtype:  # mode="clip" (the indices are in range): with
+            # the default "raise", numpy fills a buffer as large as `out` and copies it over
+            np.take(image.reshape(-1, 3), index, axis=0, out=observed[i], mode="clip")
         else:  # float32 values, held exactly
             observed[i] = np.take(image.reshape(-1, 3), index, axis=0)
     at = lambda mask: np.asarray(mask).reshape(  # noqa: E731
@@ -135,7 +137,7 @@ def _start_data(data: ModelData, used: np.ndarray) -> ModelData:
     """The pixels the start searches h on: every pixel when there are few, else the
     brightest-highlight pixels (largest R.V) and an even sample of the rest."""
     geometry = data.geometry
-    base = highlight_score(geometry.spec_weight, geometry.log_base)
+    base = highlight_score(geometry.weights, geometry.log_base)
     chosen = start_rows(used, np.asarray(base), data.observed.shape[0])
     if chosen is None:
         return data
@@ -150,10 +152,9 @@ def highlight_score(weight, score):
     return jnp.max(jnp.where(weight > 0, score, -jnp.inf), axis=1)
 
 
-@eqx.filter_jit
 def _highlight_base(model, terms):
-    """`highlight_score` of the model's `highlight`, inside one compiled function; None
-    where the model names no highlight."""
+    """`highlight_score` of the model's `highlight` (traced: inside the caller's compiled
+    function); None where the model names no highlight."""
     highlight = model.highlight(terms)
     return None if highlight is None else highlight_score(*highlight)
 
@@ -164,16 +165,29 @@ def start_rows(used: np.ndarray, base: np.ndarray | None, images: int = 1):
     (per pixel, `highlight_score`; None: an even sample) and an even sample of the rest;
     both cut in proportion where `images` would make it more than `START_VALUES`
     pixel-images."""
-    rows = np.flatnonzero(used)
+    count = int(np.count_nonzero(used))
     share = min(1.0, START_VALUES / (START_PIXELS * max(images, 1)))
     pixels, highlight = int(START_PIXELS * share), int(START_HIGHLIGHT_PIXELS * share)
-    if rows.size <= pixels:
+    if count <= pixels:
         return None
-    base = np.full(used.size, -np.inf) if base is None else base
-    top = np.argpartition(-base[rows], highlight)[:highlight]
-    rest = np.setdiff1d(np.arange(rows.size), top, assume_unique=True)
-    stride = -(-rest.size // (pixels - highlight))
-    chosen = np.sort(rows[np.concatenate([top, rest[::stride]])])
+    # Positions in the list of used pixels; each array the size of the pixels (at 4096², 70 MB
+    # apiece) is made once and let go before the next: the scores, negated in place, and
+    # their partition; then the used pixels' indices.
+    if base is None:
+        score = np.full(count, np.inf)
+    else:
+        score = base[used]
+        np.negative(score, out=score)
+    top = np.argpartition(score, highlight)[:highlight].copy()
+    del score
+    # The rest (the positions not in `top`, ascending) at every stride-th place, without
+    # listing them: the j-th of them is j plus the number of `top` below it, which is the
+    # number of sorted top[i] with top[i] - i <= j.
+    stride = -(-(count - highlight) // (pixels - highlight))
+    ranked = np.sort(top)
+    places = np.arange(0, count - highlight, stride)
+    rest = places + np.searchsorted(ranked - np.arange(highlight), places, side="right")
+    chosen = np.sort(np.flatnonzero(used)[np.concatenate([top, rest])])
     size = padded_size(chosen.size)
     take = np.zeros(size, dtype=np.int32)
     take[: chosen.size] = chosen
@@ -221,13 +235,19 @@ def pixel_count(count: int) -> int:
 
 @eqx.filter_jit
 def _terms(model, scene, take, valid):
-    """The model's terms at pixels `take`, a block of `CHUNK` pixels at a time (`lax.map`), so
-    that the intermediates (light vectors, reflections, per light) are one block's."""
+    """`(terms, base)`: the model's terms at pixels `take` and their highlight score
+    (`_highlight_base`, per pixel; None where the model names no highlight), a block of
+    `CHUNK` pixels at a time (`lax.map`), so that the intermediates (light vectors,
+    reflections, per light; the score's per-light maximum) are one block's."""
+    def block(take, valid):
+        terms = model.terms(scene, take, valid)
+        return terms, _highlight_base(model, terms)
+
     size = take.shape[0]
     count = block_count(size)
     if count == 1:
-        return model.terms(scene, take, valid)
-    blocks = jax.lax.map(lambda pair: model.terms(scene, *pair),
+        return block(take, valid)
+    blocks = jax.lax.map(lambda pair: block(*pair),
                          (take.reshape(count, -1), valid.reshape(count, -1)))
     return jax.tree_util.tree_map(lambda a: a.reshape(size, *a.shape[2:]), blocks)
 
@@ -266,9 +286,11 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     used, images, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
     # On the device before the terms are made, so that the host copies are let go first.
     observed, weight = _put(observed), _put(weight[..., None])
-    terms = _terms(model, scene, to_device(take), to_device(valid))
+    terms, base = _terms(model, scene, to_device(take), to_device(valid))
     data = _data(terms, observed, weight, lights_on, values, free, ties)
-    base = _highlight_base(model, terms)
+    # What the terms' blocks and the host copies freed, handed back before the subsample's
+    # arrays are made (at 4096², some 180 MB).
+    release()
     chosen = start_rows(used, None if base is None else np.asarray(base), images)
     start_data = data if chosen is None else _take_rows(data, *map(to_device, chosen))
     return data, start_data, counts, values_used

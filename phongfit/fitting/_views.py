@@ -7,15 +7,14 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._data import ModelData
 from .._errors import InputError
 from .._geometry import padded_size
+from .._params import to_device
 from ._observe import (
     _data,
-    _highlight_base,
     _take_terms,
     _terms,
     as_images,
@@ -84,9 +83,9 @@ def view_data(model, scene, images, views, lights_on, values, free, usable, satu
     groups, size = take.shape
     some_usable(weight)
     values_used = int(weight.sum()) * 3
-    flat = _terms(model, scene, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
+    flat, base = _terms(model, scene, to_device(take.reshape(-1)),
+                        to_device(valid.reshape(-1)))
     used = weight.any(axis=1).reshape(-1)
-    base = _highlight_base(model, flat)
     chosen = start_rows(used, None if base is None else np.asarray(base), len(images))
     rows = np.flatnonzero(used) if chosen is None else chosen[0][chosen[1]]
     start_data = _grouped(_view_rows(rows, size, groups), flat, observed, weight, on, values,
@@ -155,7 +154,7 @@ def _grouped(chosen, flat, observed, weight, on, values, free, ties) -> ModelDat
     local = take - np.arange(count)[:, None] * size
     values_at = np.take_along_axis(observed, local[:, None, :, None], axis=2)
     weight_at = np.take_along_axis(weight, local[:, None, :], axis=2) & valid[:, None, :]
-    terms = _take_terms(flat, jnp.asarray(take.reshape(-1)), jnp.asarray(valid.reshape(-1)))
+    terms = _take_terms(flat, to_device(take.reshape(-1)), to_device(valid.reshape(-1)))
     terms = jax.tree_util.tree_map(
         lambda a: a.reshape(*take.shape, *a.shape[1:]) if isinstance(a, jax.Array) else a,
         terms)

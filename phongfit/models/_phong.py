@@ -61,7 +61,7 @@ class _PhongFamily(AbstractReflectanceModel):
         return normal_equations(phi, data)
 
     def highlight(self, terms: ShadingGeometry):
-        return terms.spec_weight, terms.log_base
+        return terms.weights, terms.log_base
 
     def gauge_candidates(self, free, num_lights: int, lights_used) -> list:
         """Ia * ra per channel, and, with no light intensity known, IL against (rd, rs)
