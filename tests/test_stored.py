@@ -58,67 +58,16 @@ def test_new_static_options_are_a_new_key(problem, tmp_path):
     assert len(list(tmp_path.glob("*.jaxexport"))) == 2
 
 
-@pytest.mark.parametrize("damaged", [".jaxexport", _stored.EXECUTABLE])
-def test_a_damaged_file_is_built_again(problem, tmp_path, monkeypatch, damaged):
+def test_a_damaged_file_is_built_again(problem, tmp_path):
     with _stored.stored_solves(tmp_path):
         expected = _vector(_fit_it(problem))
-    (path,) = tmp_path.glob(f"*{damaged}")
-    path.write_bytes(b"not a stored solve")
-    if damaged == ".jaxexport":  # else the executable serves the solve, the export unread
-        next(tmp_path.glob(f"*{_stored.EXECUTABLE}")).unlink()
+    (path,) = tmp_path.glob("*.jaxexport")
+    path.write_bytes(b"not an export")
     _stored._loaded.clear()
     with _stored.stored_solves(tmp_path):
         again = _vector(_fit_it(problem))
     np.testing.assert_array_equal(expected, again)
-    if damaged == ".jaxexport":
-        jax.export.deserialize(bytearray(path.read_bytes()))  # a good file took its place
-    else:  # a good executable took its place: a later process runs it, the export unread
-        _stored._loaded.clear()
-        monkeypatch.setattr(_stored, "_load", _refused)
-        monkeypatch.setattr(_stored, "_store", _refused)
-        with _stored.stored_solves(tmp_path):
-            np.testing.assert_array_equal(expected, _vector(_fit_it(problem)))
-
-
-def _refused(*args):
-    raise AssertionError("the export was read")
-
-
-def test_a_second_process_runs_the_stored_executable_without_the_export(problem, tmp_path,
-                                                                        monkeypatch):
-    """On the CPU the compiled solve is kept too: a later process loads and calls it, and
-    neither reads the export (whose call would trace and lower a wrapper) nor compiles."""
-    with _stored.stored_solves(tmp_path):
-        first = _fit_it(problem)
-    (executable,) = tmp_path.glob(f"*{_stored.EXECUTABLE}")
-    assert executable.stat().st_mode & 0o077 == 0  # this user's alone
-    _stored._loaded.clear()
-    monkeypatch.setattr(_stored, "_load", _refused)
-    monkeypatch.setattr(_stored, "_store", _refused)
-    with _stored.stored_solves(tmp_path):
-        second = _fit_it(problem)
-    np.testing.assert_array_equal(_vector(first), _vector(second))
-    assert second.steps == first.steps
-
-
-def test_an_executable_others_can_write_is_not_loaded(problem, tmp_path, monkeypatch):
-    """It is a pickle, so it is read only from a file no one else can write: one that others
-    can is built again, from the export, and replaced by this user's own."""
-    from jax.experimental import serialize_executable
-
-    with _stored.stored_solves(tmp_path):
-        expected = _vector(_fit_it(problem))
-    (executable,) = tmp_path.glob(f"*{_stored.EXECUTABLE}")
-    executable.chmod(0o666)
-    loads = []
-    load = serialize_executable.deserialize_and_load
-    monkeypatch.setattr(serialize_executable, "deserialize_and_load",
-                        lambda *a, **k: loads.append(1) or load(*a, **k))
-    _stored._loaded.clear()
-    with _stored.stored_solves(tmp_path):
-        again = _vector(_fit_it(problem))
-    np.testing.assert_array_equal(expected, again)
-    assert not loads and executable.stat().st_mode & 0o077 == 0
+    jax.export.deserialize(bytearray(path.read_bytes()))  # a good file took its place
 
 
 def test_a_progress_callback_takes_the_ordinary_path(problem, tmp_path):

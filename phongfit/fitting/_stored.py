@@ -64,13 +64,10 @@ def call(fn, args: tuple, template):
     if key is None:
         return fn(*args)
     out_tree = jax.tree_util.tree_structure(template)
-    run = _executable(folder, key, leaves, out_tree.num_leaves)
-    if run is None:
-        stored = _load(folder, key) or _store(folder, key, fn, treedef, static, leaves)
-        if stored is None:
-            return fn(*args)
-        run = _compiled(folder, key, stored, leaves)
-    return jax.tree_util.tree_unflatten(out_tree, run(*leaves))
+    stored = _load(folder, key) or _store(folder, key, fn, treedef, static, leaves)
+    if stored is None:
+        return fn(*args)
+    return jax.tree_util.tree_unflatten(out_tree, stored(*leaves))
 
 
 def _key(fn, treedef, static, leaves) -> str | None:
@@ -157,98 +154,15 @@ def _load(folder: Path, key: str):
     return _remember(path, exported)
 
 
+# Keeping the compiled executable as well (jax.experimental.serialize_executable, JAX 0.10.2)
+# would skip the call wrapper's tracing and lowering (some 0.2 s a process). It was tried:
+# loaded and called in the process that wrote it, it gave the same fit; in a new process the
+# fit died with SIGSEGV, which no fallback can catch. So only the export is kept.
 def _remember(path: Path, exported):
     stored = jax.jit(exported.call)
     with _lock:
         _loaded[path] = stored
     return stored
-
-
-# A CPU solve is also kept compiled (`jax.experimental.serialize_executable`): calling the
-# export would trace and lower its wrapper and look the compile up in XLA's cache in every
-# process (some 0.2 s), where the executable is loaded and called. It is machine code, so its
-# name has the CPU's features in it; it is a pickle, so it is read only from a file of this
-# user's that no one else can write (as Python reads its own compiled modules).
-EXECUTABLE = ".cpuexec"
-
-
-def _executable_path(folder: Path, key: str, leaves) -> Path | None:
-    """Where this solve's executable is kept; None off the CPU, or where the arrays are not
-    all on the first device (what an executable is loaded for)."""
-    first = jax.devices()[0]
-    if first.platform != "cpu" or any(getattr(x, "sharding", None) is not None
-                                      and x.sharding.device_set != {first} for x in leaves):
-        return None
-    return folder / f"{key}-{_machine()}{EXECUTABLE}"
-
-
-@functools.cache
-def _machine() -> str:
-    import platform
-
-    flags = ""
-    with contextlib.suppress(OSError):
-        flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines()
-                      if line.startswith(("flags", "Features"))), "")
-    text = repr((platform.machine(), platform.processor(), flags))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _trees(inputs: int, outputs: int):
-    """The argument and result trees of the exported call: its leaves, and a list of them."""
-    return (jax.tree_util.tree_structure((tuple(range(inputs)), {})),
-            jax.tree_util.tree_structure(list(range(outputs))))
-
-
-def _executable(folder: Path, key: str, leaves, outputs: int):
-    """The stored executable of this solve, loaded, or None (none, not this user's alone, or
-    unreadable: then it is built again)."""
-    from jax.experimental import serialize_executable
-
-    path = _executable_path(folder, key, leaves)
-    if path is None:
-        return None
-    with _lock:
-        if path in _loaded:
-            return _loaded[path]
-    try:
-        info = path.stat()
-        if info.st_uid != os.getuid() or info.st_mode & 0o022:
-            return None
-        run = serialize_executable.deserialize_and_load(
-            path.read_bytes(), *_trees(len(leaves), outputs),
-            execution_devices=jax.devices()[:1])
-    except Exception:  # absent, damaged, or from another version
-        return None
-    with _lock:
-        _loaded[path] = run
-    return run
-
-
-def _compiled(folder: Path, key: str, stored, leaves):
-    """`stored` (the exported call) compiled for `leaves`, and written to the store as an
-    executable where it can be (else the call as it is)."""
-    from jax.experimental import serialize_executable
-
-    path = _executable_path(folder, key, leaves)
-    if path is None:
-        return stored
-    try:
-        run = stored.lower(*leaves).compile()
-    except Exception:  # the call compiles it as it always did
-        return stored
-    with _lock:
-        _loaded[path] = run
-    try:
-        blob, inputs, outputs = serialize_executable.serialize(run)
-        if (inputs, outputs) == _trees(len(leaves), outputs.num_leaves):
-            with tempfile.NamedTemporaryFile(dir=folder, suffix=".tmp",
-                                             delete=False) as handle:
-                handle.write(blob)  # mode 0600: this user's alone
-            os.replace(handle.name, path)
-    except Exception:  # not serialisable, unwritable or full: this process uses it the same
-        pass
-    return run
 
 
 def _store(folder: Path, key: str, fn, treedef, static, leaves):
