@@ -294,16 +294,25 @@ def test_a_default_cli_fit_lands_in_the_persistent_compilation_cache(dataset_dir
     """Without --plot the CLI records no loss history, so no host callback keeps the
     compiled fit out of JAX's persistent cache; progress comes from a heartbeat thread. The
     traced solve is stored beside it (`phongfit.fitting._stored`), and XLA's program of it,
-    `jit_call` of the stored export, is cached."""
+    `jit_call` of the stored export, is cached. A second process reads both and gives the
+    same result (a stored solve must work in a new process, not only in the one that wrote
+    it: a serialised executable, tried once, gave the same fit there and died with SIGSEGV in
+    the next)."""
     cache = tmp_path / "cache"
     env = {**os.environ, "PHONGFIT_CACHE": str(cache)}
-    proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
-                           "--out", str(tmp_path / "r.json")], capture_output=True, text=True,
-                          timeout=300, env=env)
-    assert proc.returncode == 0, proc.stderr
-    assert len(list((cache / "phongfit-solves").glob("*.jaxexport"))) == 1
+    results = []
+    for run in ("first", "second"):
+        out = tmp_path / f"{run}.json"
+        proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
+                               "--out", str(out)], capture_output=True, text=True,
+                              timeout=300, env=env)
+        assert proc.returncode == 0, (run, proc.returncode, proc.stderr)
+        results.append(json.loads(out.read_text()))
+        assert len(list((cache / "phongfit-solves").glob("*.jaxexport"))) == 1
     assert any(p.name.startswith("jit_call-") for p in cache.iterdir()), sorted(
         p.name for p in cache.iterdir())
+    assert results[0]["params"] == results[1]["params"]
+    assert results[0]["steps"] == results[1]["steps"]
 
 
 FLOAT32_LOAD = """
