@@ -90,11 +90,8 @@ def geometry_at(scene: Scene, index, valid, model: str = "phong") -> ShadingGeom
     diffuse, spec_weight, log_base = pixel_terms(
         scene, index, flat(gbuffer.position), flat(gbuffer.normal), vis, model
     )
-    keep = valid[:, None]
-    return ShadingGeometry(
-        jnp.where(keep, diffuse, 0), keep & spec_weight if spec_weight.dtype == bool
-        else jnp.where(keep, spec_weight, 0), jnp.where(keep, log_base, 0), index, valid, model,
-    )
+    keep = lambda a: jnp.where(valid[:, None], a, jnp.zeros((), a.dtype))  # noqa: E731
+    return ShadingGeometry(keep(diffuse), keep(spec_weight), keep(log_base), index, valid, model)
 
 
 def shading_geometry(scene: Scene, pixels: np.ndarray | None = None, *,

@@ -13,6 +13,8 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 
+_LARGE = 1 << 24  # bytes (16 MiB): a transfer this large is waited for (`to_device`)
+
 
 def to_device(value, dtype=None) -> jax.Array:
     """`value` as a JAX array of `dtype` (JAX's precision of its type if None): a host value
@@ -31,8 +33,6 @@ def to_device(value, dtype=None) -> jax.Array:
         gc.collect(0)
     return out
 
-
-_LARGE = 1 << 24  # bytes: 16 MiB
 
 CHANNELS = ("r", "g", "b")
 COEFFICIENTS = ("ra", "rd", "rs")
