@@ -138,11 +138,10 @@ def reflectivity(geometry: StraussGeometry, s, m, t):
     return rd, d, fresnel, lobe
 
 
-def strauss_shade(params: StraussParams, geometry: StraussGeometry, lights_on):
-    """Colours `(images, pixels, 3)` of the geometry's pixels."""
+def strauss_response(params: StraussParams, geometry: StraussGeometry):
+    """`(rd c, per_light)`: what Ia multiplies, and per pixel and light `(pixels, lights,
+    3)` what IL_k does, N.L d rd c + (R.V)^h rj Cs."""
     rd, d, fresnel, lobe = reflectivity(geometry, params.s, params.m, params.t)
     spec_colour = 1 + params.m * (1 - fresnel)[..., None] * (params.c - 1)  # pixels, lights, 3
-    weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3
-    diffuse = jnp.einsum("pk,ikc->ipc", geometry.n_dot_l, weights) * d * rd * params.c
-    specular = jnp.einsum("pk,pkc,ikc->ipc", lobe, spec_colour, weights)
-    return params.Ia * rd * params.c + diffuse + specular
+    diffuse = d * rd * params.c
+    return rd * params.c, geometry.n_dot_l[..., None] * diffuse + lobe[..., None] * spec_colour

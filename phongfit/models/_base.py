@@ -56,7 +56,12 @@ class AbstractReflectanceModel(eqx.Module):
     shading is a polynomial of that degree in the field's channel-c entry, so that the
     textured fit finds each pixel's colour exactly; `phongfit.fitting._texture_model`), and
     `texture_closed_form` (True where the textured fit's closed form for the Phong family's
-    parameters, `phongfit.fitting._texture`, serves the model).
+    parameters, `phongfit.fitting._texture`, serves the model), and `lights_linear` with
+    `light_response(params, terms)` (True where the colour is `Ia * ambient + sum_k
+    lights_on_k IL_k * per_light_k`, `light_response` giving `ambient` `(3,)` or `(pixels,
+    3)` and `per_light` `(pixels, lights, 3)`, neither depending on Ia or IL: the default
+    normal equations then carry only the other parameters' tangents through the shading;
+    `shade` may be `phongfit.models._normal.respond`).
     """
 
     name: ClassVar[str]
@@ -70,6 +75,7 @@ class AbstractReflectanceModel(eqx.Module):
     simpler: ClassVar[str | None] = None
     channel_separable: ClassVar[bool] = False
     gltf: ClassVar[bool] = False  # its parameters are glTF's metallic-roughness, as they are
+    lights_linear: ClassVar[bool] = False
     light_fields: ClassVar[tuple[str, ...]]
 
     @abc.abstractmethod

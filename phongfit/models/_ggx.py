@@ -32,6 +32,7 @@ from .._scene import Scene
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
 from ._directions import directions
 from ._linear_start import grid_starts
+from ._normal import respond
 
 DIELECTRIC_F0 = 0.04
 ALPHA2_FLOOR = 1e-12
@@ -110,6 +111,7 @@ class GGX(AbstractReflectanceModel):
     texture: ClassVar[str | None] = "base_color"
     texture_degree: ClassVar[int] = 2
     channel_separable: ClassVar[bool] = True
+    lights_linear: ClassVar[bool] = True
     light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
                                                "lit")
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
@@ -129,6 +131,10 @@ class GGX(AbstractReflectanceModel):
                         clamp(v_dot_h), jnp.where(lit, visibility, 0), lit)
 
     def shade(self, params: GGXParams, terms: GGXTerms, lights_on):
+        return respond(self, params, terms, lights_on)
+
+    def light_response(self, params: GGXParams, terms: GGXTerms):
+        """`(ra, f)`: what Ia and each light's IL multiply."""
         diffuse, specular, schlick = lobes(terms, params.roughness, params.metallic)
         # f = (1 - F) c_diff / pi + F D Vis with F = F0 + (1 - F0) S, per channel. A base
         # colour per pixel (a texture, `(pixels, 3)`) gets a light axis.
@@ -137,8 +143,7 @@ class GGX(AbstractReflectanceModel):
         c_diff = base * (1 - params.metallic)
         fresnel = f0 + (1 - f0) * schlick[..., None]  # pixels, lights, 3
         f = (1 - fresnel) * c_diff * diffuse[..., None] + fresnel * specular[..., None]
-        weights = lights_on[:, :, None] * params.IL[None]  # images, lights, 3
-        return params.Ia * params.ra + jnp.einsum("pkc,ikc->ipc", f, weights)
+        return params.ra, f
 
     def starts(self, data):
         return grid_starts(self, data, _start_features, colour="base_color",

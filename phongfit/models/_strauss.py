@@ -22,11 +22,11 @@ from .._strauss import (
     StraussParams,
     reflectivity,
     strauss_geometry,
-    strauss_shade,
+    strauss_response,
 )
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
 from ._linear_start import lights_and_colour
-from ._normal import ModelData
+from ._normal import ModelData, respond
 
 GRID_S = (0.2, 0.45, 0.65, 0.78, 0.86, 0.91, 0.95)  # exponents 3.75 to 60
 GRID_M = (0.0, 0.3, 0.6, 0.9)
@@ -41,6 +41,7 @@ class Strauss(AbstractReflectanceModel):
     name: ClassVar[str] = "strauss"
     params_type: ClassVar[type] = StraussParams
     channel_separable: ClassVar[bool] = True
+    lights_linear: ClassVar[bool] = True
     ranges: ClassVar[dict[str, str]] = {"c": UNIT, "s": UNIT, "m": UNIT, "t": UNIT,
                                         "Ia": POSITIVE, "IL": POSITIVE}
     defaults: ClassVar[dict] = {"t": 0.0}
@@ -52,7 +53,10 @@ class Strauss(AbstractReflectanceModel):
         return strauss_geometry(scene, index, valid)
 
     def shade(self, params: StraussParams, terms: StraussGeometry, lights_on):
-        return strauss_shade(params, terms, lights_on)
+        return respond(self, params, terms, lights_on)
+
+    def light_response(self, params: StraussParams, terms: StraussGeometry):
+        return strauss_response(params, terms)
 
     def highlight(self, terms: StraussGeometry):
         return terms.spec_weight, terms.log_rv
