@@ -12,10 +12,11 @@ reach it: for GGX 6 tangents and three 6 x 6 products per pixel instead of 14 an
 
 For a model linear in its lights (`lights_linear`: the colour is `Ia * ambient + sum_k
 IL_k * per_light_k`, neither factor depending on Ia or IL, as GGX's and Strauss's), only the
-tangents of the material's parameters go through the shading; those of Ia and of each IL_k
-are `ambient` and `per_light_k` themselves. For GGX with 3 lights on that is 4 tangents
-carried instead of 8 (one J^T J pass on 8192 pixels: 2.9 ms against 5.4 ms here), and the
-Jacobian is the same one."""
+tangents of the material's parameters go through the shading, each by a JVP of its own
+field, which costs only what that field reaches; those of Ia and of each IL_k are `ambient`
+and `per_light_k` themselves. The Jacobian is the same one; for GGX with 3 lights on, one
+J^T J pass on 8192 pixels took 1.2-1.8 ms against 5.4 ms for the 8 tangents of `shade`
+(this machine, 2 cores)."""
 
 from __future__ import annotations
 
@@ -80,7 +81,7 @@ def blockwise_normal_equations(model, phi, data: ModelData):
     for g, entries in enumerate(groups):
         seeds[g, entries] = 1
     seeds = jnp.asarray(seeds, phi.dtype)
-    parts = _local_parts(model, groups, width, data.num_lights) if model.lights_linear else None
+    parts = _local_parts(model, groups, width, data) if model.lights_linear else None
     groups = jnp.asarray(groups)
     free = jnp.asarray(np.asarray(data.free))
 
@@ -130,38 +131,58 @@ def respond(model, params, terms, lights_on):
     return params.Ia * ambient + jnp.einsum("pkc,ikc->ipc", per_light, weights)
 
 
-def _local_parts(model, groups: np.ndarray, width: int, num_lights: int):
-    """For the lights-linear path: `(material, ia, il)`, the tangent groups that move a
-    material entry (one that is neither Ia nor IL), and the local entries of Ia `(3,)` and
-    IL `(width, 3)`, in `local_index`'s order."""
-    sizes = [width * 3 if f == "IL" else model.index(f, num_lights).size
+def _local_parts(model, groups: np.ndarray, width: int, data: ModelData):
+    """For the lights-linear path: `(material, ia, il)`. `material` lists, per tangent
+    group that moves a material entry (one that is neither Ia nor IL) and a free one, `(group,
+    field, seed)`: the field it moves and the tangent of that field, 1 at its free entries
+    (static: a material entry is the same parameter in every image). `ia` `(3,)` and `il`
+    `(width, 3)` are the local entries of Ia and IL, in `local_index`'s order."""
+    free = np.asarray(data.free)
+    sizes = [width * 3 if f == "IL" else model.index(f, data.num_lights).size
              for f in model.fields()]
     starts = np.cumsum([0, *sizes])
-    at = dict(zip(model.fields(), zip(starts[:-1], starts[1:])))
-    ia, il = np.arange(*at["Ia"]), np.arange(*at["IL"]).reshape(width, 3)
-    mechanical = np.concatenate([ia, il.ravel()])
-    material = np.flatnonzero(~np.isin(groups[:, 0], mechanical))
+    at = dict(zip(model.fields(), starts[:-1]))
+    material = []
+    for g, entries in enumerate(groups):
+        field = next(f for f in reversed(model.fields()) if at[f] <= entries[0])
+        if field in ("Ia", "IL"):
+            continue
+        where = model.index(field, data.num_lights)
+        seed = np.zeros(where.shape)
+        seed.reshape(-1)[np.unique(entries) - at[field]] = 1
+        seed *= free[where]
+        if seed.any():
+            material.append((g, field, seed))
+    ia = at["Ia"] + np.arange(3)
+    il = at["IL"] + np.arange(width * 3).reshape(width, 3)
     return material, ia, il
 
 
 def _linear_in_lights(model, parts, v, tangents, terms, on, width: int):
     """`(value (pixels, 3), jac (groups, pixels, 3))` of one image, for a model whose colour
     is `Ia * ambient + sum_k on_k IL_k * per_light_k` with `ambient` and `per_light` free of
-    Ia and IL: only the material tangents are carried through `light_response` (forward
-    mode); along Ia the colour moves by `ambient`, along IL_k by `on_k per_light_k`."""
+    Ia and IL. Along Ia the colour moves by `ambient`, along IL_k by `on_k per_light_k`;
+    each material tangent is carried through `light_response` (forward mode) by a JVP of its
+    own field alone, so that it costs only the operations that field reaches (the base
+    colour's reach no lobe, GGX's ra reaches only the ambient term)."""
     material, ia, il = parts
     params = model.from_vector(v, width)
-    (ambient, per_light), linear = jax.linearize(
-        lambda u: model.light_response(model.from_vector(u, width), terms), v)
-    d_ambient, d_light = jax.vmap(linear)(tangents[material])
-    d_ambient = d_ambient.reshape(material.size, -1, 3)  # a pixel axis, of 1 where uniform
+    response = lambda p: model.light_response(p, terms)  # noqa: E731
+    ambient, per_light = response(params)
     weights = on[:, None] * params.IL  # lights, 3
     ambient = jnp.broadcast_to(ambient, per_light[:, 0].shape)
     value = params.Ia * ambient + jnp.einsum("pkc,kc->pc", per_light, weights)
     jac = (tangents[:, ia][:, None, :] * ambient[None]
            + jnp.einsum("gkc,pkc->gpc", tangents[:, il] * on[None, :, None], per_light))
-    moved = params.Ia * d_ambient + jnp.einsum("gpkc,kc->gpc", d_light, weights)
-    return value, jac.at[material].add(moved)
+    for g, field, seed in material:
+        def moved(x, field=field):
+            return response(eqx.tree_at(lambda p: getattr(p, field), params, x))
+
+        _, (d_ambient, d_light) = jax.jvp(moved, (getattr(params, field),),
+                                          (jnp.asarray(seed, v.dtype),))
+        jac = jac.at[g].add(params.Ia * d_ambient
+                            + jnp.einsum("pkc,kc->pc", d_light, weights))
+    return value, jac
 
 
 class NormalEquations(eqx.Module):
