@@ -69,7 +69,18 @@ def test_gradients_match_finite_differences(case):
                                                                         numeric)
 
 
-@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+# Known material parameters, for the lights-linear path's tangents of free entries only
+# (GGX's roughness and ra known; Strauss's s known and t, which is known by default, freed).
+KNOWN_MATERIAL = (
+    ("ggx", MODEL_CASES[4][1], {**MODEL_CASES[4][2], "roughness": 0.35,
+                                "ra": [0.2, 0.15, 0.1]}),
+    ("strauss", pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.1, 0.2, [1.0, 0.6, 0.5]),
+     {**MODEL_CASES[3][2], "s": 0.8, "t": None}),
+)
+
+
+@pytest.mark.parametrize("case", MODEL_CASES + KNOWN_MATERIAL,
+                         ids=IDS + [f"{c[0]}-known-material" for c in KNOWN_MATERIAL])
 def test_normal_equations_match_the_dense_jacobian(case, monkeypatch):
     """The model's own path (the Phong family's sufficient statistics) and the default
     forward-mode blocks (both forced small here, so that several are summed) against

@@ -14,9 +14,8 @@ For a model linear in its lights (`lights_linear`: the colour is `Ia * ambient +
 IL_k * per_light_k`, neither factor depending on Ia or IL, as GGX's and Strauss's), only the
 tangents of the material's parameters go through the shading, each by a JVP of its own
 field, which costs only what that field reaches; those of Ia and of each IL_k are `ambient`
-and `per_light_k` themselves. The Jacobian is the same one; for GGX with 3 lights on, one
-J^T J pass on 8192 pixels took 1.2-1.8 ms against 5.4 ms for the 8 tangents of `shade`
-(this machine, 2 cores)."""
+and `per_light_k` themselves. The Jacobian is the same one, at a fraction of the cost of
+carrying every tangent through `shade` (experiments 11 and 12 time the fits)."""
 
 from __future__ import annotations
 
