@@ -69,6 +69,28 @@ def test_gradients_match_finite_differences(case):
                                                                         numeric)
 
 
+@pytest.mark.parametrize("case", [c for c in MODEL_CASES if pf.get_model(c[0]).lights_linear],
+                         ids=[c[0] for c in MODEL_CASES if pf.get_model(c[0]).lights_linear])
+def test_a_lights_linear_model_shades_as_its_factors_say(case):
+    """`light_response` does not depend on Ia or IL, and `shade` is Ia times its ambient
+    factor plus each light's IL times its own: what the lights-linear normal equations
+    assume."""
+    name, params, _ = case
+    spec = pf.get_model(name)
+    sc = scene(size=12)
+    terms = spec.terms(sc, jnp.arange(144), jnp.asarray(np.asarray(sc.gbuffer.mask)).ravel())
+    other = eqx.tree_at(lambda p: (p.Ia, p.IL), params, (params.Ia * 1.7, params.IL[::-1]))
+    ambient, per_light = map(np.asarray, spec.light_response(params, terms))
+    for a, b in zip((ambient, per_light), spec.light_response(other, terms)):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    on = np.array([[1.0, 0, 0], [0, 1, 1]])
+    expected = (np.asarray(params.Ia) * ambient
+                + np.einsum("pkc,ik,kc->ipc", per_light, on, np.asarray(params.IL)))
+    np.testing.assert_allclose(np.asarray(spec.shade(params, terms, jnp.asarray(on))),
+                               expected, rtol=1e-12, atol=1e-15)
+    assert np.any(per_light > 0)
+
+
 # Known material parameters, for the lights-linear path's tangents of free entries only
 # (GGX's roughness and ra known; Strauss's s known and t, which is known by default, freed).
 KNOWN_MATERIAL = (

@@ -123,6 +123,12 @@ class AbstractReflectanceModel(eqx.Module):
         None: an even sample."""
         return None
 
+    def light_response(self, params, terms):
+        """`(ambient, per_light)` of a `lights_linear` model (see the class docstring): what
+        Ia multiplies, `(3,)` or `(pixels, 3)`, and what each light's IL does, `(pixels,
+        lights, 3)`."""
+        raise NotImplementedError(f"the {self.name} model is not lights_linear")
+
     def normal_equations(self, phi, data):
         """`(J^T J, J^T r, |r|^2)` of the weighted residual at the physical vector `phi`; by
         default by forward-mode differentiation of `shade`, a block of pixels at a time."""

@@ -162,8 +162,8 @@ def _linear_in_lights(model, parts, v, tangents, terms, on, width: int):
     is `Ia * ambient + sum_k on_k IL_k * per_light_k` with `ambient` and `per_light` free of
     Ia and IL. Along Ia the colour moves by `ambient`, along IL_k by `on_k per_light_k`;
     each material tangent is carried through `light_response` (forward mode) by a JVP of its
-    own field alone, so that it costs only the operations that field reaches (the base
-    colour's reach no lobe, GGX's ra reaches only the ambient term)."""
+    own field alone, so that it costs only the operations that field reaches (GGX's base
+    colour reaches no lobe, its ra only the ambient term)."""
     material, ia, il = parts
     params = model.from_vector(v, width)
     response = lambda p: model.light_response(p, terms)  # noqa: E731
