@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _data
 from .._data import ModelData, fold_ties, sum_blocks, sum_views
 
 
@@ -59,6 +60,14 @@ def tangent_groups(model, num_lights: int, width: int) -> np.ndarray:
             rows.extend(np.stack([entries] * 3, axis=1))
         at += size
     return np.asarray(rows, np.int32).reshape(-1, 3)
+
+
+# The lights-linear path cuts the pixels into blocks of a quarter of `CHUNK`. Its pass holds
+# about three times the memory per block of the path through `shade` (a warm Strauss fit of
+# 48 images of 256², one light each, rose 206 MB over its start with blocks of 16384 pixels,
+# 148 MB with 4096, and 168 MB on the path through `shade` with 16384; timed by hand), and
+# blocks of 2048-16384 pixels took the same time per pass.
+LINEAR_SHARE = 4
 
 
 def blockwise_normal_equations(model, phi, data: ModelData):
@@ -119,7 +128,8 @@ def blockwise_normal_equations(model, phi, data: ModelData):
         return jax.lax.scan(image, init, per_image)[0]
 
     size = data.observed.shape[1]
-    return sum_blocks(block, size, (data.terms, 0), (data.observed, 1), (data.weight, 1))
+    return sum_blocks(block, size, (data.terms, 0), (data.observed, 1), (data.weight, 1),
+                      chunk=_data.CHUNK // LINEAR_SHARE if model.lights_linear else None)
 
 
 def respond(model, params, terms, lights_on):
