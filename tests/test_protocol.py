@@ -337,10 +337,12 @@ def test_a_solve_holds_no_copy_of_the_terms(name, monkeypatch):
     were at least the terms' size (here 1.8x and 1.6x; 0.6x and less now)."""
     from phongfit._solve import compressed_residual, to_unconstrained
     from phongfit.models import NormalEquations
+    from phongfit.models._normal import LINEAR_SHARE
 
-    monkeypatch.setattr(_data, "CHUNK", 128)
-    monkeypatch.setattr(_observe, "CHUNK", 128)
     spec = pf.get_model(name)
+    # blocks of 128 pixels in the normal equations (the lights-linear path's are a share)
+    monkeypatch.setattr(_data, "CHUNK", 128 * (LINEAR_SHARE if spec.lights_linear else 1))
+    monkeypatch.setattr(_observe, "CHUNK", 128)
     sc = scene(size=64)
     params = next(case[1] for case in MODEL_CASES if case[0] == name)
     images = _images(name, params, sc, lights=[[0], [1], [2]])
