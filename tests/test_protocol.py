@@ -93,11 +93,11 @@ def test_a_lights_linear_model_shades_as_its_factors_say(case):
 
 # Known material parameters, for the lights-linear path's tangents of free entries only
 # (GGX's roughness and ra known; Strauss's s known and t, which is known by default, freed).
+_GGX, _STRAUSS = (next(c for c in MODEL_CASES if c[0] == n) for n in ("ggx", "strauss"))
 KNOWN_MATERIAL = (
-    ("ggx", MODEL_CASES[4][1], {**MODEL_CASES[4][2], "roughness": 0.35,
-                                "ra": [0.2, 0.15, 0.1]}),
+    ("ggx", _GGX[1], {**_GGX[2], "roughness": 0.35, "ra": [0.2, 0.15, 0.1]}),
     ("strauss", pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.1, 0.2, [1.0, 0.6, 0.5]),
-     {**MODEL_CASES[3][2], "s": 0.8, "t": None}),
+     {**_STRAUSS[2], "s": 0.8, "t": None}),
 )
 
 
