@@ -180,7 +180,7 @@ def _linear_in_lights(model, parts, v, tangents, terms, on, width: int):
     ambient, per_light = response(params)
     weights = on[:, None] * params.IL  # lights, 3
     ambient = jnp.broadcast_to(ambient, per_light[:, 0].shape)
-    value = params.Ia * ambient + jnp.einsum("pkc,kc->pc", per_light, weights)
+    value = _colour(params.Ia, ambient, per_light, weights)
     jac = (tangents[:, ia][:, None, :] * ambient[None]
            + jnp.einsum("gkc,pkc->gpc", tangents[:, il] * on[None, :, None], per_light))
     for g, field, seed in material:
@@ -189,9 +189,14 @@ def _linear_in_lights(model, parts, v, tangents, terms, on, width: int):
 
         _, (d_ambient, d_light) = jax.jvp(moved, (getattr(params, field),),
                                           (jnp.asarray(seed, v.dtype),))
-        jac = jac.at[g].add(params.Ia * d_ambient
-                            + jnp.einsum("pkc,kc->pc", d_light, weights))
+        jac = jac.at[g].add(_colour(params.Ia, d_ambient, d_light, weights))
     return value, jac
+
+
+def _colour(ia, ambient, per_light, weights):
+    """One image's `Ia * ambient + sum_k weights_k * per_light_k` `(pixels, 3)` (linear in
+    the factors, so also their derivative from the factors' derivatives)."""
+    return ia * ambient + jnp.einsum("pkc,kc->pc", per_light, weights)
 
 
 class NormalEquations(eqx.Module):
