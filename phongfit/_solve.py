@@ -132,11 +132,24 @@ def _compressed_jvp(normal_fn, bounds, primals, tangents):
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
 
 
+# The trust region of `lm` grows (its damping shrinks) after a step whose actual reduction
+# of the loss is at least GROW times the reduction its model predicted: 3/4, Moré's and
+# Nocedal & Wright's value, not optimistix's default of 0.99. Toward a bound of the logistic
+# or softplus map the loss falls as e^(-theta), and a step of length x in theta achieves
+# (1 - e^(-x)) / x of its prediction: 0.99 held the steps at x ~ 0.02-0.07, so a start whose
+# best point is at a bound (a dielectric's metallic = 0) crawled there for hundreds of steps;
+# 3/4 lets them grow to x ~ 0.6. (optimistix's dogleg does not crawl there: it steps to the
+# trust region's edge.)
+GROW = 0.75
+
+
 def make_solver(name: str, rtol: float, atol: float):
     """An optimistix solver by name: `lm` (Levenberg-Marquardt), `gauss-newton`, `dogleg`
-    or `bfgs`."""
+    or `bfgs`; the trust region of `lm` grows as GROW says."""
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+        return eqx.tree_at(lambda s: s.search, solver,
+                           optx.ClassicalTrustRegion(high_cutoff=GROW))
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
     if name == "dogleg":
