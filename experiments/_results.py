@@ -19,13 +19,25 @@ def pyplot():
     return plt
 
 
+def _processor() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux), or what `platform` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def provenance() -> str:
     """One line: the commit the experiment started on (`STARTED`), the machine, JAX's
     version and the date."""
     import jax
 
     devices = {d.platform for d in jax.devices()}
-    machine = (f"{platform.machine()} {platform.system()}, {os.cpu_count()} cores, "
+    machine = (f"{platform.machine()} {platform.system()}, {_processor()}, "
+               f"{os.cpu_count()} cores, "
                + ("CPU only" if devices == {"cpu"} else ", ".join(sorted(devices))))
     return (f"Written by commit {STARTED} on {machine}, JAX {jax.__version__}, "
             f"{datetime.date.today()}.")
