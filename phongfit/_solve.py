@@ -132,24 +132,17 @@ def _compressed_jvp(normal_fn, bounds, primals, tangents):
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
 
 
-# The trust region of `lm` grows (its damping shrinks) after a step whose actual reduction
-# of the loss is at least GROW times the reduction its model predicted: 3/4, Moré's and
-# Nocedal & Wright's value, not optimistix's default of 0.99. Toward a bound of the logistic
-# or softplus map the loss falls as e^(-theta), and a step of length x in theta achieves
-# (1 - e^(-x)) / x of its prediction: 0.99 held the steps at x ~ 0.02-0.07, so a start whose
-# best point is at a bound (a dielectric's metallic = 0) crawled there for hundreds of steps;
-# 3/4 lets them grow to x ~ 0.6. (optimistix's dogleg does not crawl there: it steps to the
-# trust region's edge.)
-GROW = 0.75
-
-
+# `lm` keeps optimistix's trust region, which grows only after a step that achieves 0.99 of
+# its predicted reduction. Toward a bound of the logistic map that holds the steps at ~0.035
+# in theta, so a start heading for metallic = 0 crawls for hundreds of steps; growing at 3/4
+# (Moré's value) cut GGX's refinement steps 3-8x, but the crawl also lets the other
+# parameters turn a path back into the range, and without it experiment 10 lost optima:
+# Strauss seeds 276 and 473 (m 0.14 and 0.08 fitted as 0) and GGX seed 481.
 def make_solver(name: str, rtol: float, atol: float):
     """An optimistix solver by name: `lm` (Levenberg-Marquardt), `gauss-newton`, `dogleg`
-    or `bfgs`; the trust region of `lm` grows as GROW says."""
+    or `bfgs`."""
     if name == "lm":
-        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
-        return eqx.tree_at(lambda s: s.search, solver,
-                           optx.ClassicalTrustRegion(high_cutoff=GROW))
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
     if name == "dogleg":

@@ -53,24 +53,6 @@ def test_every_solver_recovers():
         assert relative_error(result.params, params).max() < 1e-6, solver
 
 
-def test_lm_steps_toward_a_bound_grow_instead_of_crawling():
-    """Where the loss falls toward a bound of the logistic map (a dielectric's metallic at
-    0), `lm` must take growing steps there: with optimistix's default trust region it
-    moved theta by ~0.035 a step (the parameter still 1e-3 after 40 steps), and GGX starts
-    crawled for hundreds of steps."""
-    import optimistix as optx
-
-    from phongfit._solve import make_solver
-
-    def residual(theta, _):
-        return jax.numpy.stack([jax.nn.sigmoid(theta[0]) + 0.5, theta[1] - 1.0])
-
-    solution = optx.least_squares(residual, make_solver("lm", 1e-6, 1e-8),
-                                  jax.numpy.array([-4.0, 0.0]), max_steps=40, throw=False)
-    assert jax.nn.sigmoid(solution.value[0]) < 1e-8
-    assert abs(float(solution.value[1]) - 1) < 1e-6
-
-
 def test_second_fit_of_the_same_shapes_does_not_compile_again():
     sc = scene()
     params = truth()
