@@ -19,7 +19,7 @@ Each fit is timed once, after a first fit of the same problem that compiles it; 
 is off (the Phong yardstick is not timed).
 
 Writes experiments/results/20_start_subsample.md.
-Run: `python experiments/20_start_subsample.py [PROBLEMS]` (default 30 per model; about 15
+Run: `python experiments/20_start_subsample.py [PROBLEMS]` (default 30 per model; about 30
 minutes on 2 cores).
 """
 
@@ -82,7 +82,7 @@ def main(count: int) -> None:
     for model in ("ggx", "strauss"):
         for values in SUBSAMPLES:
             use_subsample(values)
-            solved, times, fitted, ok = 0, [], {}, set()
+            times, fitted, ok = [], {}, set()
             for seed in range(count):
                 scene, images, known, truth = problem(model, seed)
                 mask = np.asarray(scene.gbuffer.mask)
@@ -94,10 +94,9 @@ def main(count: int) -> None:
                 result = pf.fit(scene, images, **options)
                 times.append(time.perf_counter() - begin)
                 ratio = result.rmse / rms
-                solved += ratio < 1e-6
                 if ratio < 1e-6:
                     ok.add(seed)
-                if ratio >= 1e-6:
+                else:
                     failures.append(f"| {model} | {values} | {seed} | "
                                     f"{convergence._describe(model, truth)} | {ratio:.2e} | "
                                     f"{convergence._describe(model, result.params)} |")
@@ -109,7 +108,7 @@ def main(count: int) -> None:
             both = ok & reference_ok
             gap = max((float(np.max(np.abs(fitted[s] - reference[s]))) for s in both),
                       default=float("nan"))
-            rows.append(f"| {model} | {values} | {solved} of {count} | "
+            rows.append(f"| {model} | {values} | {len(ok)} of {count} | "
                         f"{statistics.median(times):.2f} | {min(times):.2f} | "
                         f"{max(times):.2f} | {sum(times):.1f} | {gap:.1e} |")
     use_subsample(SUBSAMPLES[0])
