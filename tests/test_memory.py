@@ -131,3 +131,96 @@ def test_a_float64_npy_image_is_read_into_one_array(tmp_path):
     read, peak = _peak(pf.read_image, tmp_path / "i.npy")
     np.testing.assert_array_equal(read, image)
     assert peak < 1.2 * image.nbytes, peak / image.nbytes
+
+
+def _stereo(tmp_path):
+    import data_synth as ds
+
+    return ds.write_dataset(tmp_path / "stereo", size=24, num_lights=3, capture="stereo",
+                            noise=0.01, seed=4, file_format="npy")
+
+
+def test_a_donated_fit_lets_go_of_each_input_once_read_and_fits_the_same(tmp_path,
+                                                                        monkeypatch):
+    """`donate=True`: the images are gone (no reference left) before the terms are made,
+    and the G-buffer's arrays before the start's subsample is chosen; the fit is the same,
+    to the last bit, as the one that keeps them."""
+    from phongfit.fitting import _observe
+
+    path = _stereo(tmp_path)
+    kept = pf.fit(pf.load_dataset(path))
+    dataset = pf.load_dataset(path)
+    # The arrays that own the images' memory (each entry's pixels may be a view of one).
+    images = [weakref.ref(entry.pixels if entry.pixels.base is None else entry.pixels.base)
+              for entry in dataset.images]
+    gbuffer = dataset.scene.gbuffer
+    seen = []
+    terms, rows = _observe._terms, _observe.start_rows
+
+    def terms_after_the_images(*args):
+        gc.collect()
+        seen.append(("images", [alive() is None for alive in images]))
+        return terms(*args)
+
+    def rows_after_the_gbuffer(*args):
+        seen.append(("gbuffer", [gbuffer.position.is_deleted(),
+                                 gbuffer.normal.is_deleted()]))
+        return rows(*args)
+
+    monkeypatch.setattr(_observe, "_terms", terms_after_the_images)
+    monkeypatch.setattr(_observe, "start_rows", rows_after_the_gbuffer)
+    donated = pf.fit(dataset, donate=True)
+    assert seen == [("images", [True] * 3), ("gbuffer", [True, True])]
+    assert all(entry.pixels is None for entry in dataset.images)
+    assert np.asarray(gbuffer.mask).any()  # the mask, which says the shape, is kept
+    np.testing.assert_array_equal(donated.covariance, kept.covariance)
+    for field, value in kept.params.to_dict().items():
+        np.testing.assert_array_equal(donated.params.to_dict()[field], value)
+    assert donated.steps == kept.steps and donated.rmse == kept.rmse
+
+
+def test_a_fit_whose_later_stage_reads_its_inputs_keeps_them_when_donated(tmp_path):
+    """Strauss is compared with the simpler Phong fit of the same images and scene, after
+    its own fit: nothing given to it is let go."""
+    dataset = pf.load_dataset(_stereo(tmp_path))
+    pf.fit(dataset, model="strauss", donate=True)
+    assert all(entry.pixels is not None for entry in dataset.images)
+    assert not dataset.scene.gbuffer.position.is_deleted()
+
+
+def test_a_donated_multi_view_fit_leaves_the_callers_list_alone():
+    """The images of a multi-view fit given as a list: the fit empties its own copy of the
+    list, not the caller's; the G-buffer is let go and the fit is the one that keeps it."""
+    from helpers import synth_scene
+
+    def views_scene():
+        parts = [synth_scene(size=size, seed=1).phongfit_scene() for size in (16, 12)]
+        return pf.Scene.from_views([(p.camera, p.gbuffer) for p in parts], parts[0].lights)
+
+    sc, views = views_scene(), [0, 1, 1]
+    images = [np.asarray(pf.render(truth(), sc.single_view(v), lights=[i]))
+              for i, v in enumerate(views)]
+    images = [np.where(np.isfinite(image), image, 0) for image in images]
+    kept = pf.fit(sc, images, lights=[[0], [1], [2]], views=views, known={"Ia": 0.3})
+    other = views_scene()
+    donated = pf.fit(other, images, lights=[[0], [1], [2]], views=views, known={"Ia": 0.3},
+                     donate=True)
+    assert len(images) == 3 and other.gbuffer.normal.is_deleted()
+    np.testing.assert_array_equal(donated.covariance, kept.covariance)
+
+
+def test_the_cli_donates_what_it_loaded_unless_it_plots_it(tmp_path, monkeypatch):
+    from phongfit._cli import main
+
+    path = _stereo(tmp_path)
+    given, fit = [], pf.fit
+
+    def recorded(*args, **kwargs):
+        given.append(kwargs.get("donate"))
+        return fit(*args, **kwargs)
+
+    monkeypatch.setattr(pf, "fit", recorded)
+    assert main(["fit", str(path), "--quiet", "--out", str(tmp_path / "r.json")]) == 0
+    assert main(["fit", str(path), "--quiet", "--out", str(tmp_path / "r.json"), "--plot",
+                 str(tmp_path / "fit.png")]) == 0
+    assert given == [True, False] and (tmp_path / "fit.png").is_file()

@@ -131,9 +131,12 @@ def _fit_one(args, path: str, out: Path, write: bool = True) -> int:
         choice = phongfit.select_model(dataset, **options)
         result = choice.best
     else:
+        # The dataset's images and G-buffer are handed to the fit, which lets each go once
+        # read (a 4096² float64 fit's peak memory); only --plot reads them afterwards.
         with Heartbeat(args.quiet or watch):
             result = phongfit.fit(dataset, model=args.model, texture=args.texture,
-                                  callback=progress if watch else None, **options)
+                                  callback=progress if watch else None, donate=not args.plot,
+                                  **options)
     doc = {"phongfit_version": phongfit.__version__, "dataset": str(path),
            **result.to_dict(), "loss_history": progress.losses}
     if choice is not None:

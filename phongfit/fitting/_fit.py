@@ -29,6 +29,7 @@ from ._observe import START_VALUES, as_images, lights_per_image
 from ._report import (
     at_bound,
     bound_notes,
+    common_scale,
     covariance,
     left_out_notes,
     report,
@@ -47,7 +48,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         rtol: float | None = None, atol: float | None = None,
         callback: Callable[[float], None] | None = None, compare: bool = True,
         texture: bool = False, holdout: int | None = None,
-        devices: int | None = None, views=None) -> FitResult:
+        devices: int | None = None, views=None, donate: bool = False) -> FitResult:
     """Fit the parameters of a reflectance model that are not known to observed images of a
     known scene.
 
@@ -93,18 +94,28 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     - `holdout`: with a `Dataset`, leave every `holdout`-th image out of the fit (images
       holdout-1, 2 holdout-1, ...) and report how well the fit predicts them
       (`FitResult.holdout`, `phongfit.evaluate`'s overall metrics and the files).
+    - `donate`: hand the images and the scene's G-buffer over to the fit (as `jax.jit`'s
+      `donate_argnums`), which lets go of each once it has read it: the images once their
+      values are taken (a `Dataset`'s entries' `pixels` become None), the G-buffer's
+      arrays once the model's terms are made (they are deleted; its mask is kept). Neither
+      may be used afterwards. For the largest fits, whose peak memory they would otherwise
+      add to (4096² in float64); `phongfit fit` donates what it loaded for the fit alone.
+      Where a later stage needs them (`compare`'s fit of the simpler model, a hold-out or
+      a textured fit), they are kept.
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
     """
-    if holdout is not None:
+    if holdout is not None:  # the held-out images are judged on the scene: nothing donated
         options = dict(model=model, known=known, solver=solver, gauge=gauge,
                        saturation=saturation, loss=loss, loss_scale=loss_scale,
                        max_steps=max_steps, rtol=rtol, atol=atol, callback=callback,
                        compare=compare, texture=texture, devices=devices)
         return _holding_out(scene, images, lights, mask, holdout, options, views)
+    spec = get_model(model)
+    donate = donate and not texture and not (compare and spec.simpler is not None)
     scene, images, lights, known, saturation, views = _unpack(scene, images, lights, known,
-                                                              saturation, views)
+                                                              saturation, views, donate)
     if scene.views and views is None and mask is None:
         raise InputError("a multi-view scene's images each belong to one view: fit a "
                          "Dataset (phongfit.load_dataset), whose images say their view, or "
@@ -126,14 +137,13 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                                  field=option)
         return fit_textured(scene, images, lights=lights, known=known, model=model,
                             saturation=saturation, gauge=gauge, max_steps=min(max_steps, 100))
-    spec = get_model(model)
     num_lights = scene.num_lights
     images = [] if images is None else images
     if isinstance(images, np.ndarray | jax.Array) and np.ndim(images) in (2, 3):
         images = [images]
     if views is None:
         images = as_images(images, scene.gbuffer.shape)
-    elif not images:
+    elif not (images := list(images)):  # its own list, which a donated fit empties
         raise InputError("no observed image given", field="images")
     lights_on = lights_per_image(lights, len(images), num_lights)
     values, free = spec.parse_known(known, num_lights)
@@ -142,7 +152,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     usable = None if mask is None else np.asarray(mask, bool)
     data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
                                               usable, saturation, spec.ties(known, num_lights),
-                                              views)
+                                              views, donate=donate)
     release()  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
@@ -168,7 +178,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     dtype = data.observed.dtype
     kept = dict(steps=int(solved.steps), result=result_message(solved.result),
                 start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
-                IL_scale=_common_scale(spec, out.phi, data))
+                IL_scale=common_scale(spec, out.phi, data))
     if compare and spec.simpler is not None:
         scale = _data_rms(data)
         # This fit's arrays are let go before the simpler model's are made, so that the peak
@@ -186,19 +196,6 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         param_names=spec.names(num_lights), rmse=out.rmse, converged=out.converged,
         identifiability=out.identifiability, pixels={**counts, "values_used": used},
         warnings=warnings, devices=count, processes=processes(), **kept)
-
-
-def _common_scale(spec, phi, data) -> tuple[float, ...] | None:
-    """Per channel, the tied lights' fitted intensity over their given one (None without
-    ties; NaN in a channel where no intensity is given above 0)."""
-    if not data.tie:
-        return None
-    tie, known = np.asarray(data.tie), np.asarray(data.known, float)
-    out = []
-    for column in spec.index("IL", data.num_lights).T:
-        anchors = [int(tie[i]) for i in column if tie[i] >= 0]
-        out.append(float(phi[anchors[0]] / known[anchors[0]]) if anchors else float("nan"))
-    return tuple(out)
 
 
 def _holding_out(dataset, images, lights, mask, every, options, views=None) -> FitResult:
@@ -247,16 +244,19 @@ def _against_simpler(spec, rmse: float, scale: float, arguments: dict) -> tuple[
             f"{spec.simpler}",)
 
 
-def _unpack(scene, images, lights, known, saturation="auto", views=None):
+def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=False):
     """`(scene, images, lights, known, saturation, views)`, from a `Dataset` when one is
-    given (`"auto"` saturation: its images' own levels; else 1). `views`: per image, the
-    view it was taken from, for a multi-view dataset; else as given."""
+    given (`"auto"` saturation: its images' own levels; else 1; `donate`: its images
+    handed over). `views`: per image, the view it was taken from, for a multi-view
+    dataset; else as given."""
     if images is None and hasattr(scene, "images") and hasattr(scene, "scene"):
         dataset = scene
         if views is not None:
             raise InputError("a Dataset's images say their view: leave out views",
                              field="views")
-        return (dataset.scene, [entry.pixels for entry in dataset.images],
+        pixels = (dataset.hand_over_pixels() if donate
+                  else [entry.pixels for entry in dataset.images])
+        return (dataset.scene, pixels,
                 [entry.lights for entry in dataset.images], merge_known(dataset.known, known),
                 dataset.saturation if saturation == "auto" else saturation,
                 [entry.view for entry in dataset.images] if dataset.scene.views else None)

@@ -271,26 +271,45 @@ def _take_rows(data: ModelData, take, valid) -> ModelData:
 
 
 def model_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None,
-               seen=None):
+               seen=None, *, donate: bool = False):
     """`(data, start_data, counts, values_used)` for `model`: its terms and the observations
     at every masked pixel, and the subsample its start searches on (every highlight pixel
     the model names, and an even sample of the rest). `ties`: `model.ties(...)`, for
-    intensities known only relative to one another. `seen`: `observations`'. A
-    multi-view fit's data, grouped by view: `phongfit.fitting._views`."""
+    intensities known only relative to one another. `seen`: `observations`'. `donate`:
+    the list `images` is emptied once their values are taken, and the scene's G-buffer
+    freed once the terms are made (`donated`). A multi-view fit's data, grouped by view:
+    `phongfit.fitting._views`."""
     index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
     size = pixel_count(index.size)
     take = np.zeros(size, np.int32)
     take[: index.size] = index
     valid = np.arange(size) < index.size
     observed, weight, counts = observations(images, take, valid, usable, saturation, seen)
-    used, images, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
-    # On the device before the terms are made, so that the host copies are let go first.
-    observed, weight = _put(observed), _put(weight[..., None])
+    used, count, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
+    if donate:
+        images.clear()
+    # The values on the device before the terms are made, so that the host copy is let go
+    # first; the weights (bool, an eighth of their float size) made float once the terms
+    # are, after a donated G-buffer is let go.
+    observed = _put(observed)
     terms, base = _terms(model, scene, to_device(take), to_device(valid))
+    if donate:
+        donated(scene, terms)
+    weight = _put(weight[..., None])
     data = _data(terms, observed, weight, lights_on, values, free, ties)
     # What the terms' blocks and the host copies freed, handed back before the subsample's
     # arrays are made (at 4096², some 180 MB).
     release()
-    chosen = start_rows(used, None if base is None else np.asarray(base), images)
+    chosen = start_rows(used, None if base is None else np.asarray(base), count)
     start_data = data if chosen is None else _take_rows(data, *map(to_device, chosen))
     return data, start_data, counts, values_used
+
+
+def donated(scene, terms) -> None:
+    """Free the scene's G-buffer arrays (but its mask, which says its shape), once `terms`,
+    made from them, are ready: a donated fit's (`phongfit.fit(..., donate=True)`)."""
+    jax.block_until_ready(terms)
+    gbuffer = scene.gbuffer
+    for array in (gbuffer.position, gbuffer.normal, gbuffer.visibility):
+        if isinstance(array, jax.Array):
+            array.delete()

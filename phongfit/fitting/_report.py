@@ -190,3 +190,16 @@ def bound_notes(model, phi, fitted, num_lights: int) -> list[str]:
                              "want a value beyond it (check the known values that constrain "
                              "it, such as absolute light intensities), or another model")
     return notes
+
+
+def common_scale(spec, phi, data) -> tuple[float, ...] | None:
+    """Per channel, the tied lights' fitted intensity over their given one (None without
+    ties; NaN in a channel where no intensity is given above 0)."""
+    if not data.tie:
+        return None
+    tie, known = np.asarray(data.tie), np.asarray(data.known, float)
+    out = []
+    for column in spec.index("IL", data.num_lights).T:
+        anchors = [int(tie[i]) for i in column if tie[i] >= 0]
+        out.append(float(phi[anchors[0]] / known[anchors[0]]) if anchors else float("nan"))
+    return tuple(out)

@@ -18,6 +18,7 @@ from ._observe import (
     _take_terms,
     _terms,
     as_images,
+    donated,
     model_data,
     observations,
     pixel_count,
@@ -28,14 +29,14 @@ from ._observe import (
 
 
 def fit_data(model, scene, images, lights_on, values, free, usable, saturation, ties=None,
-             views=None):
+             views=None, *, donate: bool = False):
     """`model_data`, or for a multi-view scene's images with their `views` (per image the
     view it was taken from) `view_data`."""
     if views is None:
         return model_data(model, scene, images, lights_on, values, free, usable, saturation,
-                          ties)
+                          ties, donate=donate)
     return view_data(model, scene, images, views, lights_on, values, free, usable,
-                     saturation, ties)
+                     saturation, ties, donate=donate)
 
 
 def checked_views(views, count: int, scene) -> list[int]:
@@ -68,25 +69,31 @@ def view_images(images, scene, views) -> list[np.ndarray]:
 
 
 def view_data(model, scene, images, views, lights_on, values, free, usable, saturation,
-              ties=None):
+              ties=None, *, donate: bool = False):
     """`model_data` for the images of a multi-view scene, grouped by view
     (`ModelData.views`): per view its masked pixels and its images only, so that the
     data, and every pass over it, is linear in each image's own view's pixels. The start's
     subsample is chosen as `model_data`'s, from the pixels of every view (at most
     `START_VALUES` pixel-images over all the images), and grouped by view too: a model's
     `starts` read it as one pixel list (`phongfit._data.flat_views`), and the refinement
-    of each start, many passes, at each image's own view's rows only."""
-    images = view_images(images, scene, views)
-    take, valid, observed, weight, on, counts = _view_observations(scene, images, views,
+    of each start, many passes, at each image's own view's rows only. `donate`:
+    `model_data`'s."""
+    cropped = view_images(images, scene, views)
+    take, valid, observed, weight, on, counts = _view_observations(scene, cropped, views,
                                                                    lights_on, usable,
                                                                    saturation)
+    if donate:
+        images.clear()
+    del cropped
     groups, size = take.shape
     some_usable(weight)
     values_used = int(weight.sum()) * 3
     flat, base = _terms(model, scene, to_device(take.reshape(-1)),
                         to_device(valid.reshape(-1)))
+    if donate:
+        donated(scene, (flat, base))
     used = weight.any(axis=1).reshape(-1)
-    chosen = start_rows(used, None if base is None else np.asarray(base), len(images))
+    chosen = start_rows(used, None if base is None else np.asarray(base), len(views))
     rows = np.flatnonzero(used) if chosen is None else chosen[0][chosen[1]]
     start_data = _grouped(_view_rows(rows, size, groups), flat, observed, weight, on, values,
                           free, ties)

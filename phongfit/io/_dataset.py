@@ -37,8 +37,9 @@ class ImageEntry:
     linear `(H, W, 3)` pixels (in JAX's default float precision, as the G-buffer: float32
     unless float64 is enabled; in a multi-view dataset, its own view's `(h, w, 3)`, as in
     its file, so that a dataset's images hold each view's pixels once, not the stacked
-    frame's), the linear level at which it saturates (None: nowhere, a float HDR image
-    without a scene `saturation`) and its view."""
+    frame's; None once handed over to a donated fit, `Dataset.hand_over_pixels`), the linear
+    level at which it saturates (None: nowhere, a float HDR image without a scene
+    `saturation`) and its view."""
 
     file: str
     lights: tuple[int, ...] | None
@@ -63,6 +64,17 @@ class Dataset:
     def saturation(self) -> list[float | None]:
         """Per image, the linear level at which it saturates (None: nowhere)."""
         return [entry.saturation for entry in self.images]
+
+    def hand_over_pixels(self) -> list[np.ndarray]:
+        """The images' pixels, handed over to the caller: each entry's `pixels` becomes None,
+        so that the list returned holds their only reference here (a donated fit,
+        `phongfit.fit(..., donate=True)`, lets each go once it has read it)."""
+        pixels = [entry.pixels for entry in self.images]
+        for entry in self.images:
+            # The entries are frozen for their readers; handing over is the one change made
+            # to them, by their own class.
+            object.__setattr__(entry, "pixels", None)
+        return pixels
 
 
 def _fail(message, field=None, file="scene.json"):
