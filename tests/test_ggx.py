@@ -278,3 +278,45 @@ def test_the_free_intensities_given_the_colour_are_the_least_squares_ones():
                                   jnp.asarray(truth.Ia) * jnp.asarray(truth.ra), free["IL"],
                                   known["IL"])
     np.testing.assert_allclose(lights, truth.IL, rtol=1e-9)
+
+
+@pytest.mark.parametrize("metallic", [0.0, 0.3, 0.82, 1.0])
+def test_the_fresnel_start_is_the_truth_on_noise_free_data(metallic):
+    """Noise-free, with the roughness searched and metallic between the grid's values (or
+    at its ends): metallic and the base colour come out of one linear fit in closed form,
+    and the free intensities and Ia ra with them. Experiment 20's GGX seed 12 (metallic
+    0.823) failed from the grid's starts, which left its blue at 0.015 for 0.744."""
+    from phongfit.models._ggx import DIELECTRIC_F0, ROUGHNESS_GRID, _start_features, lobes
+    from phongfit.models._ggx_start import fresnel_start
+
+    truth = _params(metallic=metallic, roughness=0.42, base_color=[0.65, 0.56, 0.74])
+    data = _start_problem(truth, {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist(), None,
+                                                   None]})
+    start = fresnel_start(GGX, data, lobes, _start_features, (*ROUGHNESS_GRID, 1.0),
+                          DIELECTRIC_F0)
+    got = GGX.from_vector(start[0], 3)
+    # The roughness from 12 golden-section steps in log roughness between 0.3 and 0.65:
+    # about 2e-3 of it; the rest follow from it.
+    np.testing.assert_allclose(got.roughness, truth.roughness, rtol=3e-3)
+    # A start keeps unit-range values in [0.02, 0.98], where the logistic map is not flat.
+    np.testing.assert_allclose(got.metallic, np.clip(metallic, 0.02, 0.98), atol=5e-3)
+    np.testing.assert_allclose(got.base_color, truth.base_color, atol=1e-2)
+    np.testing.assert_allclose(got.IL, truth.IL, rtol=2e-2)
+
+
+def test_the_fresnel_start_at_the_true_roughness_is_exact():
+    """The closed form itself: at the true roughness (known) metallic, the base colour and
+    the intensities are the truth to rounding."""
+    from phongfit.models._ggx import DIELECTRIC_F0, _start_features, lobes
+    from phongfit.models._ggx_start import fresnel_start
+
+    truth = _params(metallic=0.823, roughness=0.455, base_color=[0.65, 0.56, 0.74])
+    data = _start_problem(truth, {"Ia": 0.3, "roughness": 0.455,
+                                  "IL": [np.asarray(truth.IL[0]).tolist(), None, None]})
+    got = GGX.from_vector(fresnel_start(GGX, data, lobes, _start_features, (0.5,),
+                                        DIELECTRIC_F0)[0], 3)
+    np.testing.assert_allclose(got.metallic, 0.823, rtol=1e-8)
+    np.testing.assert_allclose(got.base_color, truth.base_color, rtol=1e-8)
+    np.testing.assert_allclose(got.IL, truth.IL, rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(got.Ia) * np.asarray(got.ra),
+                               np.asarray(truth.Ia) * np.asarray(truth.ra), rtol=1e-8)

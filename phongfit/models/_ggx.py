@@ -31,6 +31,7 @@ from .._params import _rgb, to_device
 from .._scene import Scene
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
 from ._directions import directions
+from ._ggx_start import fresnel_start
 from ._linear_start import grid_starts
 from ._normal import respond
 
@@ -146,9 +147,14 @@ class GGX(AbstractReflectanceModel):
         return params.ra, f
 
     def starts(self, data):
-        return grid_starts(self, data, _start_features, colour="base_color",
+        grid = grid_starts(self, data, _start_features, colour="base_color",
                            shape=("roughness", ROUGHNESS_GRID),
                            second=("metallic", METALLIC_GRID))
+        # Its search of the roughness reaches the top of the range (1: the grid's 0.9 ends
+        # short of it, which the grid's starts leave to their refinement).
+        fresnel = fresnel_start(self, data, lobes, _start_features, (*ROUGHNESS_GRID, 1.0),
+                                DIELECTRIC_F0)
+        return jnp.concatenate([grid, fresnel.astype(grid.dtype)])
 
     def highlight(self, terms: GGXTerms):
         return terms.lit.astype(terms.n_dot_h.dtype), jnp.log(jnp.where(terms.lit,

@@ -57,13 +57,8 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
         fit = lambda u: linear_fit(data, u)  # noqa: E731
 
     def for_second(b):
-        cost = lambda log_a: fit(features(data.terms, jnp.exp(log_a), b))[1]  # noqa: E731
         if free[shape_name]:
-            ssr = jax.lax.map(lambda a: fit(features(data.terms, a, b))[1], grid)
-            best = jnp.argmin(ssr)
-            low = jnp.log(grid[jnp.maximum(best - 1, 0)])
-            high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
-            a = jnp.exp(golden_section(cost, low, high, GOLDEN_STEPS)[0])
+            a = shape_search(lambda a: fit(features(data.terms, a, b))[1], grid)
         else:
             a = known[shape_name]
         u = features(data.terms, a, b)
@@ -84,6 +79,16 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
     seconds = second_grid if free[second_name] else (known[second_name],)
     starts = jax.lax.map(for_second, jnp.asarray(seconds, data.observed.dtype))
     return starts.reshape(-1, starts.shape[-1])
+
+
+def shape_search(cost, grid):
+    """The shape value of least `cost(value)`: the best of `grid` (ascending, > 0), then
+    golden section in its log between that value's neighbours."""
+    best = jnp.argmin(jax.lax.map(cost, grid))
+    low = jnp.log(grid[jnp.maximum(best - 1, 0)])
+    high = jnp.log(grid[jnp.minimum(best + 1, grid.size - 1)])
+    return jnp.exp(golden_section(lambda log_a: cost(jnp.exp(log_a)), low, high,
+                                  GOLDEN_STEPS)[0])
 
 
 def _with_lights(solution, lights, data, free, known, colour: str) -> dict:
