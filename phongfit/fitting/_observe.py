@@ -279,11 +279,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     the list `images` is emptied once their values are taken, and the scene's G-buffer
     freed once the terms are made (`donated`). A multi-view fit's data, grouped by view:
     `phongfit.fitting._views`."""
-    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
-    size = pixel_count(index.size)
-    take = np.zeros(size, np.int32)
-    take[: index.size] = index
-    valid = np.arange(size) < index.size
+    take, valid = masked_rows(scene)
     observed, weight, counts = observations(images, take, valid, usable, saturation, seen)
     used, count, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
     if donate:
@@ -291,8 +287,10 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     # The values on the device before the terms are made, so that the host copy is let go
     # first; the weights (bool, an eighth of their float size) made float once the terms
     # are, after a donated G-buffer is let go.
-    observed = _put(observed)
-    terms, base = _terms(model, scene, to_device(take), to_device(valid))
+    # The pixel rows too, on the device (at 4096² 66 MB on the host, let go here).
+    observed, take, valid = _put(observed), to_device(take), to_device(valid)
+    terms, base = _terms(model, scene, take, valid)
+    del take, valid
     if donate:
         donated(scene, terms)
     weight = _put(weight[..., None])
@@ -303,6 +301,16 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     chosen = start_rows(used, None if base is None else np.asarray(base), count)
     start_data = data if chosen is None else _take_rows(data, *map(to_device, chosen))
     return data, start_data, counts, values_used
+
+
+def masked_rows(scene) -> tuple[np.ndarray, np.ndarray]:
+    """`(take, valid)`: the flat indices of the G-buffer's masked pixels (int32), padded to
+    `pixel_count`'s length, and which of them are not padding. (Their int64 list, at 4096²
+    105 MB, is let go here, before a fit's data is made.)"""
+    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
+    take = np.zeros(pixel_count(index.size), np.int32)
+    take[: index.size] = index
+    return take, np.arange(take.size) < index.size
 
 
 def donated(scene, terms) -> None:
