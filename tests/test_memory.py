@@ -90,7 +90,12 @@ def test_start_rows_chooses_as_the_set_difference_did():
 
 def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
     """The transfer held the host array through a reference cycle until the next garbage
-    collection: a G-buffer or the observations stayed on the host twice until then."""
+    collection: a G-buffer or the observations stayed on the host twice until then. (The
+    runtime drops its own reference on a thread of its own once the copy is done, which needs
+    the interpreter's lock: in a busy suite that came after this test's first look, so it
+    looks for a second. With the collector off, a cycle would hold the array for ever.)"""
+    import time
+
     array = np.random.default_rng(0).random(1 << 21)  # 16 MiB of float64
     alive = weakref.ref(array)
     was = gc.isenabled()
@@ -98,6 +103,9 @@ def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
     try:
         moved = to_device(array)
         del array
+        deadline = time.monotonic() + 1.0
+        while alive() is not None and time.monotonic() < deadline:
+            time.sleep(0.001)  # lets the runtime's thread take the interpreter's lock
         assert alive() is None
     finally:
         if was:
