@@ -90,10 +90,10 @@ def test_start_rows_chooses_as_the_set_difference_did():
 
 def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
     """The transfer held the host array through a reference cycle until the next garbage
-    collection: a G-buffer or the observations stayed on the host twice until then. (The
-    runtime drops its own reference on a thread of its own once the copy is done, which needs
-    the interpreter's lock: in a busy suite that came after this test's first look, so it
-    looks for a second. With the collector off, a cycle would hold the array for ever.)"""
+    collection: a G-buffer or the observations stayed on the host twice until then. (In one
+    busy suite the array was still alive at the first look, most likely as the runtime drops
+    its own reference on a thread of its own, which needs the interpreter's lock: so it looks
+    for a second. With the collector off, a cycle would hold the array for ever.)"""
     import time
 
     array = np.random.default_rng(0).random(1 << 21)  # 16 MiB of float64
