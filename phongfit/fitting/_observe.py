@@ -284,10 +284,9 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     used, count, values_used = weight.any(axis=0), observed.shape[0], int(weight.sum()) * 3
     if donate:
         images.clear()
-    # The values on the device before the terms are made, so that the host copy is let go
-    # first; the weights (bool, an eighth of their float size) made float once the terms
-    # are, after a donated G-buffer is let go.
-    # The pixel rows too, on the device (at 4096² 66 MB on the host, let go here).
+    # The values and the pixel rows on the device before the terms are made, so that their
+    # host copies are let go first (at 4096², 380 MB); the weights (bool, an eighth of their
+    # float size) made float once the terms are, after a donated G-buffer is let go.
     observed, take, valid = _put(observed), to_device(take), to_device(valid)
     terms, base = _terms(model, scene, take, valid)
     del take, valid
