@@ -13,7 +13,7 @@ import numpy as np
 import phongfit as pf
 from phongfit._params import to_device
 from phongfit.fitting._observe import observations, start_rows
-from tests.helpers import scene, truth
+from tests.helpers import known_for, scene, truth
 
 
 def _peak(fn, *args):
@@ -232,3 +232,33 @@ def test_the_cli_donates_what_it_loaded_unless_it_plots_it(tmp_path, monkeypatch
     assert main(["fit", str(path), "--quiet", "--out", str(tmp_path / "r.json"), "--plot",
                  str(tmp_path / "fit.png")]) == 0
     assert given == [True, False] and (tmp_path / "fit.png").is_file()
+
+
+def test_the_heap_is_trimmed_after_a_stage_of_large_arrays_only(monkeypatch):
+    from phongfit import _memory
+
+    trims = []
+    monkeypatch.setattr(_memory, "_trim", lambda: trims.append)
+    large = {"observed": np.zeros(_memory.WORTH // 8), "terms": [np.zeros(1)]}
+    small = {"observed": np.zeros(_memory.WORTH // 8 - 1)}
+    _memory.release(small)
+    _memory.release(_memory.WORTH - 1)
+    assert trims == []
+    _memory.release(large)
+    _memory.release(_memory.WORTH)
+    _memory.release()
+    assert trims == [0, 0, 0]
+
+
+def test_a_small_fit_leaves_the_heap_untrimmed_and_a_large_one_trims_it(monkeypatch):
+    from phongfit import _memory
+
+    trims = []
+    monkeypatch.setattr(_memory, "_trim", lambda: trims.append)
+    sc = scene(size=16)
+    image = np.asarray(pf.render(truth(), sc))
+    pf.fit(sc, image, known=known_for(truth()), compare=False)
+    assert trims == []
+    monkeypatch.setattr(_memory, "WORTH", 1)
+    pf.fit(sc, image, known=known_for(truth()), compare=False)
+    assert len(trims) == 3

@@ -6,6 +6,7 @@ identifiability report, and left-out pixels."""
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -374,3 +375,25 @@ def test_weighted_energy_equals_the_sum_by_hand():
         full = np.broadcast_to(weight, observed.shape)
         np.testing.assert_allclose(energy, np.sum(full * observed**2), rtol=1e-12)
         np.testing.assert_allclose(total, full.sum(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_the_flat_layout_is_the_pytrees_and_its_indices_cannot_be_changed(case):
+    name, params = case[0], case[1]
+    spec = pf.get_model(name)
+    num_lights = params.IL.shape[0]
+    vector = np.asarray(spec.to_vector(params))
+    flat, _ = jax.flatten_util.ravel_pytree(params)
+    np.testing.assert_array_equal(vector, np.asarray(flat))
+    rebuilt = spec.from_vector(vector, num_lights)
+    for field in spec.fields():
+        np.testing.assert_array_equal(np.asarray(getattr(rebuilt, field)),
+                                      np.asarray(getattr(params, field)))
+        index = spec.index(field, num_lights)
+        np.testing.assert_array_equal(vector[index], np.asarray(getattr(params, field)))
+        with pytest.raises(ValueError):
+            index[...] = 0  # a shared, cached array: a caller's write would move every fit's
+    assert len(spec.names(num_lights)) == spec.size(num_lights) == vector.size
+    assert spec.names(num_lights + 1)[-1] == f"IL[{num_lights}].b"
+    bounds = spec.bounds(num_lights)
+    assert len(bounds.lower) == len(bounds.unit) == vector.size

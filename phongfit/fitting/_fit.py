@@ -17,7 +17,7 @@ import optimistix as optx
 from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
-from .._memory import release
+from .._memory import array_bytes, release
 from .._scene import Scene
 from .._solve import Solved, default_tolerances, make_solver, solve_from
 from ..models import ModelData, NormalEquations, get_model
@@ -153,7 +153,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
                                               usable, saturation, spec.ties(known, num_lights),
                                               views, donate=donate)
-    release()  # the host copies that building the data made and freed
+    release(data)  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
     start_data, _ = shard_pixels(start_data, count)
@@ -171,7 +171,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                                                     max_steps)
     # After the settle step, which waits for the solve's result (JAX dispatches it
     # asynchronously): what the solves freed is handed back, not what they still hold.
-    release()
+    release(size := array_bytes(data))
     notes = left_out_notes(counts) + notes + bound
     out = report(spec, solved, data, used, gauge=gauge, notes=notes, bound_sentences=sentences)
     warnings = out.warnings
@@ -184,7 +184,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         # This fit's arrays are let go before the simpler model's are made, so that the peak
         # memory is the larger of the two fits, not their sum.
         del data, start_data, solved
-        release()
+        release(size)
         warnings += _against_simpler(spec, out.rmse, scale, dict(
             scene=scene, images=images, lights=lights, known=known, mask=mask, views=views,
             saturation=saturation, max_steps=max_steps))

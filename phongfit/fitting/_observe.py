@@ -296,7 +296,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     data = _data(terms, observed, weight, lights_on, values, free, ties)
     # What the terms' blocks and the host copies freed, handed back before the subsample's
     # arrays are made (at 4096², some 180 MB).
-    release()
+    release(data)
     chosen = start_rows(used, None if base is None else np.asarray(base), count)
     start_data = data if chosen is None else _take_rows(data, *map(to_device, chosen))
     return data, start_data, counts, values_used

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 from collections.abc import Mapping
 from typing import ClassVar
 
@@ -93,7 +94,7 @@ class AbstractReflectanceModel(eqx.Module):
     # Everything below follows from the parameter pytree and `ranges`.
 
     def fields(self) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(self.params_type))
+        return _layout(type(self), 0).fields
 
     def example(self, num_lights: int):
         """Parameters of the right shapes (every value 1/2, or 2 where the range starts at
@@ -104,18 +105,13 @@ class AbstractReflectanceModel(eqx.Module):
             for field in self.fields()})
 
     def _shape(self, field: str, num_lights: int) -> tuple[int, ...]:
-        return ((num_lights, 3) if field == "IL" else () if field in self.params_type.SCALARS
-                else (3,))
+        return _layout(type(self), num_lights).shapes[field]
 
     def split(self, vector, num_lights: int) -> dict:
         """The flat `vector` (NumPy or JAX) cut into its fields, shaped as in the pytree."""
-        out, at = {}, 0
-        for field in self.fields():
-            shape = self._shape(field, num_lights)
-            size = int(np.prod(shape))
-            out[field] = vector[at: at + size].reshape(shape)
-            at += size
-        return out
+        layout = _layout(type(self), num_lights)
+        return {field: vector[at: at + size].reshape(shape)
+                for field, (at, size, shape) in layout.slices.items()}
 
     def highlight(self, terms):
         """`(weight, score)` per pixel and light, for picking the start's pixel subsample
@@ -160,8 +156,8 @@ class AbstractReflectanceModel(eqx.Module):
         return out
 
     def index(self, field: str, num_lights: int) -> np.ndarray:
-        """The flat-vector indices of `field`, shaped as the field."""
-        return self.split(np.arange(self.size(num_lights)), num_lights)[field]
+        """The flat-vector indices of `field`, shaped as the field (read-only)."""
+        return _layout(type(self), num_lights).index[field]
 
     def to_vector(self, params):
         """The flat vector: the fields in declaration order, each flattened (the order of
@@ -172,32 +168,20 @@ class AbstractReflectanceModel(eqx.Module):
         if isinstance(vector, jax.Array) and not isinstance(vector, jax.core.Tracer):
             vector = np.asarray(vector)  # cut on the host: each slice of one would compile
         parts = self.split(vector, num_lights)
-        treedef = jax.tree_util.tree_structure(self.example(num_lights))
-        return jax.tree_util.tree_unflatten(treedef, [parts[f] for f in self.fields()])
+        treedef = _layout(type(self), num_lights).treedef
+        return jax.tree_util.tree_unflatten(treedef, list(parts.values()))
 
     def names(self, num_lights: int) -> tuple[str, ...]:
         """One name per entry of the flat vector, from the pytree's paths (`base_color.r`,
         `roughness`, `IL[2].g`)."""
-        leaves = jax.tree_util.tree_flatten_with_path(self.example(num_lights))[0]
-        out = []
-        for path, leaf in leaves:
-            field = path[0].name
-            if leaf.ndim == 0:
-                out.append(field)
-            elif leaf.ndim == 1:
-                out += [f"{field}.{c}" for c in "rgb"]
-            else:
-                out += [f"{field}[{k}].{c}" for k in range(leaf.shape[0]) for c in "rgb"]
-        return tuple(out)
+        return _layout(type(self), num_lights).names
 
     def bounds(self, num_lights: int) -> Bounds:
         """The solver's maps, per entry of the flat vector."""
-        ranges = [self.ranges[f] for f in self.fields()
-                  for _ in range(int(np.prod(self._shape(f, num_lights))))]
-        return Bounds(tuple(_LOWER[r] for r in ranges), tuple(r == UNIT for r in ranges))
+        return _layout(type(self), num_lights).bounds
 
     def size(self, num_lights: int) -> int:
-        return sum(int(np.prod(self._shape(f, num_lights))) for f in self.fields())
+        return _layout(type(self), num_lights).size
 
     def parse_known(self, known, num_lights: int):
         """`(values, free)` over the flat vector: known values (NaN where free) and the mask
@@ -299,6 +283,60 @@ class AbstractReflectanceModel(eqx.Module):
             raise InputError(f"every value of the {self.name} parameters must be given",
                              file=source)
         return self.from_vector(np.asarray(values, jnp.result_type(float)), len(data["IL"]))
+
+
+class _Layout:
+    """Where each field of a model's parameters lies in the flat vector, for `num_lights`
+    lights: worked out once per model class and light count (`_layout`), as the fit asks
+    for it many times over and an `eqx.Module`'s method calls are not free."""
+
+    def __init__(self, model_type, num_lights: int):
+        self._model_type, self._num_lights = model_type, num_lights
+        params_type = model_type.params_type
+        self.fields = tuple(f.name for f in dataclasses.fields(params_type))
+        self.shapes = {field: ((num_lights, 3) if field == "IL" else ()
+                               if field in params_type.SCALARS else (3,))
+                       for field in self.fields}
+        self.slices, at = {}, 0
+        for field, shape in self.shapes.items():
+            size = int(np.prod(shape))
+            self.slices[field] = (at, size, shape)
+            at += size
+        self.size = at
+        self.index = {}
+        for field, (start, size, shape) in self.slices.items():
+            index = np.arange(start, start + size).reshape(shape)
+            index.flags.writeable = False
+            self.index[field] = index
+        ranges = [model_type.ranges[f] for f in self.fields
+                  for _ in range(self.slices[f][1])]
+        self.bounds = Bounds(tuple(_LOWER[r] for r in ranges), tuple(r == UNIT for r in ranges))
+
+    @functools.cached_property
+    def treedef(self):
+        return jax.tree_util.tree_structure(self._example())
+
+    @functools.cached_property
+    def names(self) -> tuple[str, ...]:
+        leaves = jax.tree_util.tree_flatten_with_path(self._example())[0]
+        out = []
+        for path, leaf in leaves:
+            field = path[0].name
+            if leaf.ndim == 0:
+                out.append(field)
+            elif leaf.ndim == 1:
+                out += [f"{field}.{c}" for c in "rgb"]
+            else:
+                out += [f"{field}[{k}].{c}" for k in range(leaf.shape[0]) for c in "rgb"]
+        return tuple(out)
+
+    def _example(self):
+        return self._model_type().example(self._num_lights)
+
+
+@functools.cache
+def _layout(model_type, num_lights: int) -> _Layout:
+    return _Layout(model_type, num_lights)
 
 
 @dataclasses.dataclass(frozen=True)
