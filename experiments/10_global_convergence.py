@@ -14,8 +14,10 @@ A problem counts as solved when the fit's RMS residual is below 1e-6 of the data
 data are noise-free, so the global optimum has residual 0). Writes
 experiments/results/10_global_convergence_MODEL.md, listing every failure with its seed.
 
-Run: `python experiments/10_global_convergence.py MODEL [PROBLEMS]` (default 500; 0.1-1 s a
-problem on 2 cores, plus compiles).
+Run: `python experiments/10_global_convergence.py MODEL [PROBLEMS [FIRST]]` (default 500
+problems from seed 0; 0.1-1 s a problem on 2 cores, plus compiles). From a FIRST seed other
+than 0 (problems no choice of the fit's was made on) it writes
+experiments/results/10_global_convergence_MODEL_from_FIRST.md.
 """
 
 import datetime
@@ -76,10 +78,10 @@ def _describe(model: str, params) -> str:
                      if k in spec.params_type.SCALARS)
 
 
-def main(model: str, count: int) -> None:
+def main(model: str, count: int = 500, first: int = 0) -> None:
     commit = results_commit()  # the code that runs, read before it runs
     solved, failures, begin = 0, [], time.perf_counter()
-    for seed in range(count):
+    for seed in range(first, first + count):
         scene, image, known, truth = problem(model, seed)
         mask = np.asarray(scene.gbuffer.mask)
         data_rms = float(np.sqrt(np.mean(image[mask] ** 2)))
@@ -96,14 +98,15 @@ def main(model: str, count: int) -> None:
                f"JAX {jax.__version__}")
     lines = [f"# Global convergence of {model} ({machine}; commit {commit}; "
              f"{datetime.date.today()})", "",
-             f"{solved} of {count} random noise-free problems solved "
+             f"{solved} of {count} random noise-free problems solved (seeds {first} to "
+             f"{first + count - 1}) "
              f"({100 * solved / count:.1f}%), float64, {elapsed:.0f} s in all (compiles "
              "included).", ""]
     if failures:
         lines += ["| seed | truth | rmse / data rms | fitted |", "|---|---|---|---|",
                   *failures]
-    publish(f"10_global_convergence_{model}", lines)
+    publish(f"10_global_convergence_{model}" + (f"_from_{first}" if first else ""), lines)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 500)
+    main(sys.argv[1], *(int(a) for a in sys.argv[2:4]))

@@ -11,12 +11,14 @@ the optimum's is 0; the final solve on every pixel then finishes from it), how m
 took and how long. For sets of the starts (a policy: the fit refines those only) it counts
 the problems that some start of the set solves, and the steps the set costs.
 
-Writes experiments/results/21_which_start_wins.md.
+Writes experiments/results/21_which_start_wins.md, and every start's record to
+experiments/results/21_which_start_wins.json.
 Run: `python experiments/21_which_start_wins.py [SINGLE [MANY]]` (problems per model and
 set, default 500 and 30; about 40 minutes on 2 cores).
 """
 
 import importlib.util
+import json
 import sys
 import time
 from pathlib import Path
@@ -36,8 +38,8 @@ from phongfit.fitting._views import fit_data  # noqa: E402
 from phongfit.models import NormalEquations  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _results import RESULTS, publish  # noqa: E402
 from _results import commit as results_commit  # noqa: E402
-from _results import publish  # noqa: E402
 
 
 def _load(name: str, file: str):
@@ -49,7 +51,9 @@ def _load(name: str, file: str):
 
 convergence = _load("convergence", "10_global_convergence.py")
 many = _load("many", "20_start_subsample.py")
-REACHES = 1e-4
+# Experiment 10's criterion for the final fit. (The run of d9fdc91 used 1e-4, and counted
+# starts that the final solve did not finish from: GGX seed 413's 0.7 starts, at 4e-5.)
+REACHES = 1e-6
 MAX_STEPS = 1024  # `fit`'s default
 
 
@@ -128,6 +132,7 @@ def policies(model: str) -> dict:
                                                                                 "0.7", "1"},
                 "fresnel only": {"fresnel"}, "fresnel + m 0": {"fresnel", "0"},
                 "fresnel + m 0, 1": {"fresnel", "0", "1"},
+                "fresnel + m 0.7, 1": {"fresnel", "0.7", "1"},
                 "fresnel + m 0, 0.35": {"fresnel", "0", "0.35"}}
     else:
         from phongfit.models._strauss import GRID_M
@@ -149,7 +154,7 @@ def main(single: int, count_many: int) -> None:
              "keeps, summed over the problems (seconds after a first call that compiled).",
              "", "| model | problems | starts refined | problems solved | steps | seconds |",
              "|---|---|---|---|---|---|"]
-    per_start = []
+    per_start, raw = [], {}
     for model in ("ggx", "strauss"):
         for kind, count in (("single", single), ("many", count_many)):
             records = []
@@ -158,6 +163,7 @@ def main(single: int, count_many: int) -> None:
                 records.append(record)
                 print(f"{model} {kind} {seed}: " + ", ".join(
                     f"{r:.0e}/{s}" for r, s, _ in record), flush=True)
+            raw[f"{model} {kind}"] = records
             names = labels(model, len(records[0]))
             for name, keep in policies(model).items():
                 solved = steps = seconds = 0
@@ -180,6 +186,8 @@ def main(single: int, count_many: int) -> None:
               "| model | problems | start | reaches the optimum | steps | seconds |",
               "|---|---|---|---|---|---|", *per_start]
     publish("21_which_start_wins", lines)
+    # Every start's (relative rms, steps, seconds), to read at another threshold.
+    (RESULTS / "21_which_start_wins.json").write_text(json.dumps({"commit": commit, **raw}))
 
 
 if __name__ == "__main__":
