@@ -192,7 +192,11 @@ def lobes(terms: GGXTerms, roughness, metallic):
 #                            - base_color^2 m (1 - m)(1 - S) d + [g (1 - S) + S] s
 # (d and s the diffuse and specular lobes). The square's feature vanishes at m = 0 and 1.
 ROUGHNESS_GRID = (0.05, 0.08, 0.13, 0.2, 0.3, 0.45, 0.65, 0.9)
-METALLIC_GRID = (0.0, 0.35, 0.7, 1.0)
+# The grid's metallic values. With the Fresnel start, which takes metallic in closed form,
+# the former grid's 0 and 0.35 (0, 0.35, 0.7, 1) rescued no problem that start misses in the
+# run of experiment 21 (its printed records, at experiment 10's threshold); 0.7 and 1 did.
+# With them the fit refines five starts, not nine (three where every intensity is known).
+METALLIC_GRID = (0.7, 1.0)
 
 
 def _start_features(terms: GGXTerms, roughness, metallic):
