@@ -1,7 +1,8 @@
 """Which of GGX's and Strauss's starts reach the optimum: could the fit refine fewer?
 
 GGX and Strauss refine every start (GGX: its grid of metallic values, one or two starts per
-value, and the Fresnel start; Strauss: its grid of metalness values) on the start's subsample
+value, and the Fresnel start, with the grid at metallic 0, 0.35, 0.7 and 1 as it was before
+the fit kept 0.7 and 1 alone; Strauss: its grid of metalness values) on the start's subsample
 and keep the best; that refinement is most of their fit's time (experiment 11). This
 experiment refines each start alone, as the fit does (the same data, subsample, solver,
 tolerances and step limit), on experiment 10's random single-image problems and experiment
@@ -35,7 +36,7 @@ from phongfit._solve import default_tolerances, make_solver, solve_from  # noqa:
 from phongfit.fitting._fit import refine_steps  # noqa: E402
 from phongfit.fitting._observe import as_images, lights_per_image  # noqa: E402
 from phongfit.fitting._views import fit_data  # noqa: E402
-from phongfit.models import NormalEquations  # noqa: E402
+from phongfit.models import NormalEquations, _ggx  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import RESULTS, publish  # noqa: E402
@@ -49,6 +50,9 @@ def _load(name: str, file: str):
     return module
 
 
+# The grid this experiment judges: GGX's former one (the fit keeps 0.7 and 1 since 3ee4e51,
+# on this experiment's run of d9fdc91), so that every set of the policies below can be read.
+_ggx.METALLIC_GRID = (0.0, 0.35, 0.7, 1.0)
 convergence = _load("convergence", "10_global_convergence.py")
 many = _load("many", "20_start_subsample.py")
 # Experiment 10's criterion for the final fit. (The run of d9fdc91 used 1e-4, and counted
@@ -111,7 +115,7 @@ def refined(model: str, scene, images, lights, known):
 def labels(model: str, count: int) -> list[str]:
     """What each of `count` starts is: its grid value (and variant), or the Fresnel start."""
     if model == "ggx":
-        from phongfit.models._ggx import METALLIC_GRID as grid
+        grid = _ggx.METALLIC_GRID
         per = (count - 1) // len(grid)
         names = [f"m {m:g}" + ("" if per == 1 else (" factored", " alternated")[v])
                  for m in grid for v in range(per)]
