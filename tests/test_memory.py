@@ -88,29 +88,62 @@ def test_start_rows_chooses_as_the_set_difference_did():
                 np.testing.assert_array_equal(got, want)
 
 
-def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
-    """The transfer held the host array through a reference cycle until the next garbage
-    collection: a G-buffer or the observations stayed on the host twice until then. (In one
-    busy suite the array was still alive at the first look, most likely as the runtime drops
-    its own reference on a thread of its own, which needs the interpreter's lock: so it looks
-    for a second. With the collector off, a cycle would hold the array for ever.)"""
+def _placed(count: int, offset: int) -> np.ndarray:
+    """`count` random float64 values starting `offset` bytes past a 64-byte boundary: on the
+    CPU, device_put shares the memory of an aligned array (offset 0) and copies any other."""
+    raw = np.empty(count * 8 + 128, np.uint8)
+    start = -raw.ctypes.data % 64 + offset
+    array = raw[start:start + count * 8].view(np.float64)
+    array[...] = np.random.default_rng(offset).random(count)
+    return array
+
+
+def test_a_callers_array_changed_after_the_transfer_leaves_the_device_array_as_it_was():
+    """device_put shared a 64-byte-aligned host array's memory (jax-ml/jax#37830), so a caller
+    changing its array afterwards changed the "immutable" JAX array (a G-buffer's mask, a
+    parameter vector), by chance of where the allocator put it."""
+    for count in (1000, 1 << 21):
+        for offset in (0, 8, 16):
+            array = _placed(count, offset)
+            moved = to_device(array)
+            was = np.asarray(moved).copy()
+            array[:] = -1.0
+            np.testing.assert_array_equal(np.asarray(moved), was)
+    sc = scene(size=24)
+    mask = np.asarray(sc.gbuffer.mask)
+    raw = np.empty(mask.size + 64, bool)
+    placed = raw[-raw.ctypes.data % 64:][:mask.size].reshape(mask.shape)
+    placed[...] = mask
+    gbuffer = pf.GBuffer(np.asarray(sc.gbuffer.position), np.asarray(sc.gbuffer.normal), placed)
+    placed[...] = True
+    np.testing.assert_array_equal(np.asarray(gbuffer.mask), mask)
+
+
+def test_a_large_array_of_ours_moved_to_the_device_is_shared_or_let_go_never_held_twice():
+    """An array of our own (`owned`: the observations, a G-buffer's copy) is either shared by
+    the device array (aligned) or copied and let go with its last owner. The transfer held a
+    copied host array through a reference cycle until the next garbage collection; with the
+    collector off, a cycle would hold it for ever. (The runtime may drop its own reference
+    on a thread of its own, which needs the interpreter's lock: so it looks for a second.)"""
     import time
 
-    array = np.random.default_rng(0).random(1 << 21)  # 16 MiB of float64
-    alive = weakref.ref(array)
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        moved = to_device(array)
-        del array
-        deadline = time.monotonic() + 1.0
-        while alive() is not None and time.monotonic() < deadline:
-            time.sleep(0.001)  # lets the runtime's thread take the interpreter's lock
-        assert alive() is None
-    finally:
-        if was:
-            gc.enable()
-    assert moved.shape == (1 << 21,)
+    for offset, shared in ((0, True), (8, False)):
+        array = _placed(1 << 21, offset)  # 16 MiB of float64
+        alive, pointer = weakref.ref(array.base), array.ctypes.data  # the memory's owner
+        was = gc.isenabled()
+        gc.disable()
+        try:
+            moved = to_device(array, owned=True)
+            del array
+            deadline = time.monotonic() + 1.0
+            while not shared and alive() is not None and time.monotonic() < deadline:
+                time.sleep(0.001)  # lets the runtime's thread take the interpreter's lock
+            assert (moved.unsafe_buffer_pointer() == pointer) is shared
+            assert (alive() is not None) is shared
+        finally:
+            if was:
+                gc.enable()
+        assert moved.shape == (1 << 21,)
 
 
 def test_unattenuated_phong_terms_hold_the_highlight_as_bool():
