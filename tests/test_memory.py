@@ -8,7 +8,9 @@ import gc
 import tracemalloc
 import weakref
 
+import jax
 import numpy as np
+import pytest
 
 import phongfit as pf
 from phongfit._params import to_device
@@ -184,8 +186,8 @@ def _stereo(tmp_path):
 def test_a_donated_fit_lets_go_of_each_input_once_read_and_fits_the_same(tmp_path,
                                                                         monkeypatch):
     """`donate=True`: the images are gone (no reference left) before the terms are made,
-    and the G-buffer's arrays before the start's subsample is chosen; the fit is the same,
-    to the last bit, as the one that keeps them."""
+    and so are the G-buffer's full frames (the terms are made from its masked pixels'
+    rows); the fit is the same, to the last bit, as the one that keeps them."""
     from phongfit.fitting import _observe
 
     path = _stereo(tmp_path)
@@ -196,20 +198,16 @@ def test_a_donated_fit_lets_go_of_each_input_once_read_and_fits_the_same(tmp_pat
               for entry in dataset.images]
     gbuffer = dataset.scene.gbuffer
     seen = []
-    terms, rows = _observe._terms, _observe.start_rows
+    terms = _observe._terms
 
     def terms_after_the_images(*args):
         gc.collect()
         seen.append(("images", [alive() is None for alive in images]))
-        return terms(*args)
-
-    def rows_after_the_gbuffer(*args):
         seen.append(("gbuffer", [gbuffer.position.is_deleted(),
                                  gbuffer.normal.is_deleted()]))
-        return rows(*args)
+        return terms(*args)
 
     monkeypatch.setattr(_observe, "_terms", terms_after_the_images)
-    monkeypatch.setattr(_observe, "start_rows", rows_after_the_gbuffer)
     donated = pf.fit(dataset, donate=True)
     assert seen == [("images", [True] * 3), ("gbuffer", [True, True])]
     assert all(entry.pixels is None for entry in dataset.images)
@@ -218,6 +216,38 @@ def test_a_donated_fit_lets_go_of_each_input_once_read_and_fits_the_same(tmp_pat
     for field, value in kept.params.to_dict().items():
         np.testing.assert_array_equal(donated.params.to_dict()[field], value)
     assert donated.steps == kept.steps and donated.rmse == kept.rmse
+
+
+@pytest.mark.parametrize("model", ["phong", "ggx"])
+def test_a_donated_gbuffers_data_made_from_its_masked_rows_is_the_full_frames_data(model):
+    """A donated fit makes its terms from the G-buffer's masked pixels alone (one column of
+    rows, each full frame deleted once read): with a visibility map and point lights, for a
+    model whose terms name their pixels (Phong: the pixels' flat indices, not the rows') and
+    one whose terms do not, its data and start data are the kept G-buffer's, to the last
+    bit."""
+    from phongfit.fitting._observe import model_data
+
+    spec = pf.get_model(model)
+    sc = scene(size=24)
+    visibility = np.random.default_rng(3).random((*sc.gbuffer.shape, sc.num_lights)) < 0.7
+    g = sc.gbuffer
+    images = [np.asarray(pf.render(truth(), sc, lights=[k])) for k in range(sc.num_lights)]
+    lights_on = np.eye(sc.num_lights, dtype=bool)
+    values, free = spec.parse_known(None, sc.num_lights)
+
+    def data(donate):
+        fresh = pf.Scene(sc.camera, sc.lights, pf.GBuffer(
+            np.asarray(g.position), np.asarray(g.normal), np.asarray(g.mask), visibility * 0.9))
+        out = model_data(spec, fresh, list(images), lights_on, values, free, None, 1.0,
+                         donate=donate)[:2]
+        return out, fresh.gbuffer
+
+    (want, kept), (got, donated) = data(False), data(True)
+    assert not kept.position.is_deleted()
+    assert donated.position.is_deleted() and donated.visibility.is_deleted()
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_a_fit_whose_later_stage_reads_its_inputs_keeps_them_when_donated(tmp_path):

@@ -11,10 +11,11 @@ import numpy as np
 
 from .._data import CHUNK, ModelData, block_count, light_slots
 from .._errors import InputError
-from .._geometry import padded_size, shading_geometry, take_pixels
+from .._geometry import ShadingGeometry, padded_size, shading_geometry, take_pixels
 from .._memory import release
 from .._params import to_device
 from .._render import lights_on_vector
+from .._scene import ViewsCamera
 
 
 def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:
@@ -290,7 +291,12 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     # float size) made float once the terms are, after a donated G-buffer is let go.
     observed, take, valid = (_put(observed), to_device(take, owned=True),
                              to_device(valid, owned=True))
-    terms, base = _terms(model, scene, take, valid)
+    if donate and not isinstance(scene.camera, ViewsCamera):
+        terms, base = _terms(model, *_columns(scene, take), valid)
+        if isinstance(terms, ShadingGeometry):  # the pixels' own flat indices, not the rows'
+            terms = eqx.tree_at(lambda t: t.index, terms, take)
+    else:
+        terms, base = _terms(model, scene, take, valid)
     del take, valid
     if donate:
         donated(scene, terms)
@@ -314,11 +320,34 @@ def masked_rows(scene) -> tuple[np.ndarray, np.ndarray]:
     return take, np.arange(take.size) < index.size
 
 
+@jax.jit
+def _rows_of(array, take):
+    return array.reshape(-1, array.shape[-1])[take][:, None]
+
+
+def _columns(scene, take):
+    """`(scene, rows)`: a donated scene with its G-buffer at the flat pixels `take` only, as
+    one column (`(pixels, 1, ...)`, read at `rows`), each full frame deleted once its rows
+    are taken. The terms are then made beside the masked pixels' geometry, not beside the
+    full frames: at 4096² in float64, with 80% of the frame masked, 175 MB less at the fit's
+    peak. (A multi-view scene's camera is per pixel: it keeps its frames.)"""
+    gbuffer, arrays = scene.gbuffer, {}
+    for name in ("position", "normal", "visibility"):
+        if (array := getattr(gbuffer, name)) is not None:
+            arrays[name] = _rows_of(array, take).block_until_ready()
+            array.delete()
+    arrays["mask"] = jnp.ones((take.shape[0], 1), bool)
+    names = tuple(arrays)
+    column = eqx.tree_at(lambda s: tuple(getattr(s.gbuffer, n) for n in names), scene,
+                         tuple(arrays.values()), is_leaf=lambda x: x is None)
+    return column, jnp.arange(take.shape[0], dtype=take.dtype)
+
+
 def donated(scene, terms) -> None:
     """Free the scene's G-buffer arrays (but its mask, which says its shape), once `terms`,
     made from them, are ready: a donated fit's (`phongfit.fit(..., donate=True)`)."""
     jax.block_until_ready(terms)
     gbuffer = scene.gbuffer
     for array in (gbuffer.position, gbuffer.normal, gbuffer.visibility):
-        if isinstance(array, jax.Array):
+        if isinstance(array, jax.Array) and not array.is_deleted():
             array.delete()
