@@ -34,7 +34,7 @@ import numpy as np
 from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 from ._params import _check_range, _rgb, to_device
-from ._scene import Scene, light_attenuation, light_directions
+from ._scene import Scene, falling_lights, light_attenuation, light_directions
 
 KF, KS, KJ = 1.12, 1.01, 0.1
 
@@ -92,7 +92,7 @@ class StraussGeometry(eqx.Module):
     n_dot_l: jax.Array  # clamped at 0, times visibility
     incidence: jax.Array  # alpha: angle(N, L) / (pi / 2)
     view_angle: jax.Array  # beta: angle(N, V) / (pi / 2), per pixel
-    spec_weight: jax.Array  # visibility where L.N > 0 and R.V > 0
+    spec_weight: jax.Array  # visibility where L.N > 0 and R.V > 0 (bool where it is 1)
     log_rv: jax.Array  # log(R.V) there, else 0
     valid: jax.Array
 
@@ -112,9 +112,11 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
     highlight = lit & (r_dot_v > 0) & keep
     n_dot_v = jnp.clip(jnp.sum(normal * view, -1), -1, 1)
     angle = lambda cosine: jnp.arccos(jnp.clip(cosine, 0, 1)) / (jnp.pi / 2)  # noqa: E731
+    # vis is 1 everywhere without a visibility map or falloff: the weight is then bool
+    unit = g.visibility is None and not falling_lights(scene)
     return StraussGeometry(
         jnp.where(lit & keep, n_dot_l, 0) * vis, angle(n_dot_l), angle(n_dot_v),
-        jnp.where(highlight, vis, 0),
+        highlight if unit else jnp.where(highlight, vis, 0),
         jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0), valid)
 
 
@@ -134,7 +136,8 @@ def reflectivity(geometry: StraussGeometry, s, m, t):
     # s comes through the logistic map, which rounds to exactly 1 in float32 long before the
     # fit is done: 1 - s is floored at the precision's epsilon so that h and its derivative
     # stay finite (h is 3e7 there in float32, a lobe no pixel resolves).
-    lobe = geometry.spec_weight * jnp.exp(geometry.log_rv * 3 / jnp.maximum(1 - s, _EPS(s))) * rj
+    weight = geometry.spec_weight.astype(geometry.log_rv.dtype)
+    lobe = weight * jnp.exp(geometry.log_rv * 3 / jnp.maximum(1 - s, _EPS(s))) * rj
     return rd, d, fresnel, lobe
 
 

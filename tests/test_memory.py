@@ -148,22 +148,36 @@ def test_a_large_array_of_ours_moved_to_the_device_is_shared_or_let_go_never_hel
         assert moved.shape == (1 << 21,)
 
 
-def test_unattenuated_phong_terms_hold_the_highlight_as_bool():
-    """With no visibility map and no falloff the specular weight is 0 or 1: held as bool (an
-    eighth of float64's bytes), it shades exactly as the same weights in float do."""
-    model = pf.get_model("phong")
+@pytest.mark.parametrize("model, field", [("phong", "spec_weight"), ("ggx", "visibility"),
+                                          ("strauss", "spec_weight")])
+def test_unattenuated_terms_hold_their_light_weight_as_bool(model, field):
+    """With no visibility map and no falloff a light's weight in the terms is 0 or 1: held
+    as bool (an eighth of float64's bytes; at 4096² with 3 lights, 277 MB less), it shades
+    exactly as the same weights in float do; with falloff or a visibility map it is float."""
+    spec = pf.get_model(model)
+    params = {"phong": truth(),
+              "ggx": pf.GGXParams([0.8, 0.5, 0.3], 0.3, 0.4, [0.2, 0.2, 0.2], 0.3,
+                                  [[0.9, 0.8, 0.7], [0.5, 0.6, 0.7], [0.4, 0.4, 0.4]]),
+              "strauss": pf.StraussParams([0.8, 0.5, 0.3], 0.6, 0.3, 0.0, 0.3,
+                                          [[0.9, 0.8, 0.7], [0.5, 0.6, 0.7], [0.4, 0.4, 0.4]]),
+              }[model]
     sc = scene(size=24)
     index = np.flatnonzero(np.asarray(sc.gbuffer.mask))
     valid = np.ones(index.size, bool)
-    terms = model.terms(sc, index, valid)
-    assert terms.spec_weight.dtype == bool and terms.diffuse.dtype == np.float64
-    as_float = dataclasses.replace(terms, spec_weight=terms.spec_weight.astype(np.float64))
+    terms = spec.terms(sc, index, valid)
+    assert getattr(terms, field).dtype == bool
+    as_float = dataclasses.replace(terms, **{field: getattr(terms, field).astype(np.float64)})
     lights_on = np.eye(3)
-    np.testing.assert_array_equal(np.asarray(model.shade(truth(), terms, lights_on)),
-                                  np.asarray(model.shade(truth(), as_float, lights_on)))
+    np.testing.assert_array_equal(np.asarray(spec.shade(params, terms, lights_on)),
+                                  np.asarray(spec.shade(params, as_float, lights_on)))
     falling = pf.Scene(sc.camera, [pf.PointLight(np.asarray(light.position), "inverse-square")
                                    for light in sc.lights], sc.gbuffer)
-    assert model.terms(falling, index, valid).spec_weight.dtype == np.float64
+    assert getattr(spec.terms(falling, index, valid), field).dtype == np.float64
+    g = sc.gbuffer
+    shaded = pf.Scene(sc.camera, sc.lights, pf.GBuffer(
+        np.asarray(g.position), np.asarray(g.normal), np.asarray(g.mask),
+        np.full((*g.shape, 3), 0.5)))
+    assert getattr(spec.terms(shaded, index, valid), field).dtype == np.float64
 
 
 def test_a_float64_npy_image_is_read_into_one_array(tmp_path):

@@ -335,7 +335,8 @@ def test_a_solve_holds_no_copy_of_the_terms(name, monkeypatch):
     temporaries of one block of pixels, not of every term: with the images as the outer loop
     of the blockwise normal equations, JAX hoisted the cutting of the terms into blocks out of
     it, a copy of every pixel's terms (GGX, 48 images of 512²: 263 MB), so the temporaries
-    were at least the terms' size (here 1.8x and 1.6x; 0.6x and less now)."""
+    were at least the terms' size (here 1.8x and 1.6x; under 0.7x now, at 96², where the
+    terms, whose light weights are bool, still outweigh one block's temporaries)."""
     from phongfit._solve import compressed_residual, to_unconstrained
     from phongfit.models import NormalEquations
     from phongfit.models._normal import LINEAR_SHARE
@@ -344,7 +345,7 @@ def test_a_solve_holds_no_copy_of_the_terms(name, monkeypatch):
     # blocks of 128 pixels in the normal equations (the lights-linear path's are a share)
     monkeypatch.setattr(_data, "CHUNK", 128 * (LINEAR_SHARE if spec.lights_linear else 1))
     monkeypatch.setattr(_observe, "CHUNK", 128)
-    sc = scene(size=64)
+    sc = scene(size=96)
     params = next(case[1] for case in MODEL_CASES if case[0] == name)
     images = _images(name, params, sc, lights=[[0], [1], [2]])
     values, free = spec.parse_known({}, 3)

@@ -28,7 +28,7 @@ import numpy as np
 from .._custom_types import RGB, LightsRGB, PixelLights, PixelMask, Scalar
 from .._errors import InputError
 from .._params import _rgb, to_device
-from .._scene import Scene
+from .._scene import Scene, falling_lights
 from ._base import POSITIVE, UNIT, AbstractReflectanceModel
 from ._directions import directions
 from ._ggx_start import fresnel_start
@@ -86,8 +86,9 @@ def _check(params: GGXParams) -> None:
 
 
 class GGXTerms(eqx.Module):
-    """Per-pixel, per-light geometry of GGX: the clamped cosines, N.H and V.H, visibility,
-    and where a light contributes (N.L > 0, N.V > 0, a valid pixel)."""
+    """Per-pixel, per-light geometry of GGX: the clamped cosines, N.H and V.H, visibility
+    (bool, `lit` itself, without a visibility map or falloff), and where a light contributes
+    (N.L > 0, N.V > 0, a valid pixel)."""
 
     n_dot_l: PixelLights
     n_dot_v: jax.Array
@@ -128,8 +129,11 @@ class GGX(AbstractReflectanceModel):
         clamp = lambda x: jnp.where(lit, jnp.clip(x, 0, 1), 0)  # noqa: E731
         n_dot_h = jnp.einsum("pkc,pc->pk", half, normal)
         v_dot_h = jnp.einsum("pkc,pc->pk", half, view)
+        # Without a visibility map or falloff the visibility is 1 wherever a light is lit:
+        # then it is `lit` itself (bool, an eighth of float64's bytes), and shades the same.
+        unit = scene.gbuffer.visibility is None and not falling_lights(scene)
         return GGXTerms(clamp(n_dot_l), jnp.clip(n_dot_v, 0, 1), clamp(n_dot_h),
-                        clamp(v_dot_h), jnp.where(lit, visibility, 0), lit)
+                        clamp(v_dot_h), lit if unit else jnp.where(lit, visibility, 0), lit)
 
     def shade(self, params: GGXParams, terms: GGXTerms, lights_on):
         return respond(self, params, terms, lights_on)
@@ -180,7 +184,7 @@ def lobes(terms: GGXTerms, roughness, metallic):
     vis_den = (n_dot_l * jnp.sqrt(n_dot_v**2 * (1 - a2) + a2)
                + n_dot_v * jnp.sqrt(n_dot_l**2 * (1 - a2) + a2))
     visibility = jnp.where(lit, 0.5 / jnp.where(lit, vis_den, 1), 0)
-    radiance = terms.visibility * n_dot_l
+    radiance = terms.visibility.astype(n_dot_l.dtype) * n_dot_l
     schlick = (1 - terms.v_dot_h) ** 5
     return radiance / jnp.pi, radiance * distribution * visibility, schlick
 

@@ -59,7 +59,7 @@ class Strauss(AbstractReflectanceModel):
         return strauss_response(params, terms)
 
     def highlight(self, terms: StraussGeometry):
-        return terms.spec_weight, terms.log_rv
+        return terms.spec_weight.astype(terms.log_rv.dtype), terms.log_rv
 
     def starts(self, data: ModelData):
         """One start per metalness of the grid: the smoothness of least linear-fit residual
