@@ -10,9 +10,8 @@ the stored solves filled by a run before it), `fit - load` is what the fit adds.
 dataset's arrays are its images and its G-buffer as loaded (both in the fit's
 precision).
 
-Run: `python experiments/16_fit_memory.py [MODEL ...]` (default: phong; the 4096² rows are
-Phong's only, the 48-image rows every model named). Writes
-experiments/results/16_fit_memory.md.
+Run: `python experiments/16_fit_memory.py [MODEL ...]` (default: phong; both datasets' rows
+for every model named). Writes experiments/results/16_fit_memory.md.
 """
 
 import os
@@ -83,7 +82,7 @@ def main(models: list[str]) -> None:
         stereo = ds.write_dataset(Path(tmp) / "stereo", size=512, num_lights=48,
                                   capture="stereo", light_kind="directional", noise=0.01,
                                   seed=0, file_format="npy")
-        cases = [(large, "4096² sphere, 3 lights, 1 image", "phong")]
+        cases = [(large, "4096² sphere, 3 lights, 1 image", m) for m in models]
         cases += [(stereo, "512² sphere, 48 images, 1 light each", m) for m in models]
         for path, name, model in cases:
             for precision in ([], ["--float32"]):
