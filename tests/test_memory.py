@@ -264,13 +264,33 @@ def test_a_donated_gbuffers_data_made_from_its_masked_rows_is_the_full_frames_da
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_a_fit_whose_later_stage_reads_its_inputs_keeps_them_when_donated(tmp_path):
-    """Strauss is compared with the simpler Phong fit of the same images and scene, after
-    its own fit: nothing given to it is let go."""
-    dataset = pf.load_dataset(_stereo(tmp_path))
-    pf.fit(dataset, model="strauss", donate=True)
-    assert all(entry.pixels is not None for entry in dataset.images)
-    assert not dataset.scene.gbuffer.position.is_deleted()
+def test_a_donated_fit_compared_with_a_simpler_model_fits_that_one_first(tmp_path,
+                                                                         monkeypatch):
+    """Strauss is compared with the simpler Phong fit of the same images and scene. Kept, the
+    Phong fit follows Strauss's (where Strauss's is not exact); donated, it comes first, on
+    the inputs as given, and Strauss's own fit then lets go of them. The result, its
+    warnings (noisy data: the comparison is made) included, is the kept fit's."""
+    from phongfit.fitting import _fit
+
+    path = _stereo(tmp_path)
+    order, data = [], _fit.fit_data
+
+    def fit_data(spec, *args, **kwargs):
+        order.append(spec.name)
+        return data(spec, *args, **kwargs)
+
+    monkeypatch.setattr(_fit, "fit_data", fit_data)
+    kept = pf.fit(pf.load_dataset(path), model="strauss")
+    assert order == ["strauss", "phong"]
+    order.clear()
+    dataset = pf.load_dataset(path)
+    donated = pf.fit(dataset, model="strauss", donate=True)
+    assert order == ["phong", "strauss"]
+    assert all(entry.pixels is None for entry in dataset.images)
+    assert dataset.scene.gbuffer.position.is_deleted()
+    assert donated.warnings == kept.warnings and donated.rmse == kept.rmse
+    for field, value in kept.params.to_dict().items():
+        np.testing.assert_array_equal(donated.params.to_dict()[field], value)
 
 
 def test_a_donated_multi_view_fit_leaves_the_callers_list_alone():

@@ -39,6 +39,7 @@ from ._report import (
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
+from ._simpler import is_exact, simpler_fit, simpler_warning
 from ._views import fit_data
 
 
@@ -100,8 +101,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       arrays once the model's terms are made (they are deleted; its mask is kept). Neither
       may be used afterwards. For the largest fits, whose peak memory they would otherwise
       add to (4096² in float64); `phongfit fit` donates what it loaded for the fit alone.
-      Where a later stage needs them (`compare`'s fit of the simpler model, a hold-out or
-      a textured fit), they are kept.
+      Where `compare` has a simpler model to fit, that fit is made first, on what was
+      given, so that this one can still let go; a hold-out or a textured fit keeps them.
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
@@ -113,7 +114,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
                        compare=compare, texture=texture, devices=devices)
         return _holding_out(scene, images, lights, mask, holdout, options, views)
     spec = get_model(model)
-    donate = donate and not texture and not (compare and spec.simpler is not None)
+    compared = compare and spec.simpler is not None
+    donate = donate and not texture
     scene, images, lights, known, saturation, views = _unpack(scene, images, lights, known,
                                                               saturation, views, donate)
     if scene.views and views is None and mask is None:
@@ -150,6 +152,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     if not free.any():
         raise InputError("every parameter is known: there is nothing to fit", field="known")
     usable = None if mask is None else np.asarray(mask, bool)
+    arguments = dict(scene=scene, images=images, lights=lights, known=known, mask=mask,
+                     views=views, saturation=saturation, max_steps=max_steps)
+    # A donated fit lets go of what the simpler model's fit would read: that one comes first.
+    simpler = simpler_fit(spec, dict(arguments)) if compared and donate else None
     data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
                                               usable, saturation, spec.ties(known, num_lights),
                                               views, donate=donate)
@@ -179,15 +185,15 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     kept = dict(steps=int(solved.steps), result=result_message(solved.result),
                 start=spec.from_vector(jnp.asarray(solved.start, dtype), num_lights),
                 IL_scale=common_scale(spec, out.phi, data))
-    if compare and spec.simpler is not None:
+    if compared:
         scale = _data_rms(data)
         # This fit's arrays are let go before the simpler model's are made, so that the peak
         # memory is the larger of the two fits, not their sum.
         del data, start_data, solved
         release(size)
-        warnings += _against_simpler(spec, out.rmse, scale, dict(
-            scene=scene, images=images, lights=lights, known=known, mask=mask, views=views,
-            saturation=saturation, max_steps=max_steps))
+        if simpler is None and not is_exact(out.rmse, scale):
+            simpler = simpler_fit(spec, arguments)
+        warnings += simpler_warning(spec, out.rmse, scale, simpler)
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
     return FitResult(
@@ -218,30 +224,10 @@ def _holding_out(dataset, images, lights, mask, every, options, views=None) -> F
         "every": every, "images": [e["file"] for e in measured.images], **measured.overall})
 
 
-SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
-
-
 def _data_rms(data) -> float:
     """The weighted RMS of the observed values."""
     energy, weight = weighted_energy(data)
     return float(jnp.sqrt(energy / jnp.maximum(weight, 1)))
-
-
-def _against_simpler(spec, rmse: float, scale: float, arguments: dict) -> tuple[str, ...]:
-    """A warning when the simpler model fits the same data much better (`scale`: the data's
-    weighted RMS)."""
-    if not rmse > 1e-6 * scale:  # (nearly) exact: nothing fits better
-        return ()
-    fields = {*get_model(spec.simpler).fields(), "IL_scale"}
-    known = {k: v for k, v in (arguments.pop("known") or {}).items() if k in fields}
-    simpler = fit(model=spec.simpler, known=known, compare=False, **arguments)
-    if not rmse > SIMPLER_RATIO * simpler.rmse:
-        return ()
-    return (f"the residual (rmse {rmse:.3g}) is {rmse / simpler.rmse:.1f}x that of the "
-            f"simpler {spec.simpler} model on the same data ({simpler.rmse:.3g}): this fit may "
-            "have stopped at a poor optimum, or a known value or a bound of a range (such as "
-            f"absolute light intensities with c <= 1) constrains it; compare --model "
-            f"{spec.simpler}",)
 
 
 def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=False):
