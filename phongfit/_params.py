@@ -14,26 +14,25 @@ from ._custom_types import RGB, LightsRGB, Scalar
 from ._errors import InputError
 
 _LARGE = 1 << 24  # bytes (16 MiB): a transfer this large is waited for (`to_device`)
-_ALIGN = 64  # bytes: the alignment at which device_put on the CPU shares a host array
+_ALIGN = 64  # bytes: the alignment at which device_put on the CPU shares a host array's memory
 
 
-def to_device(value, dtype=None, *, owned: bool = False) -> jax.Array:
+def to_device(value, dtype=None) -> jax.Array:
     """`value` as a JAX array of `dtype` (JAX's precision of its type if None): a host value
     by device_put, as jnp.asarray of one compiles a program for each new shape and dtype
     (some 15 ms each at the start of every process); a JAX array or tracer by jnp.asarray.
 
     On the CPU, device_put shares the memory of a 64-byte-aligned NumPy array instead of
     copying it, even with may_alias=False (jax-ml/jax#37830): the caller changing its array
-    afterwards would change the JAX array. So a host array that may be the caller's is copied
-    first, into memory of our own; `owned` says that `value` is a new array no one else holds
-    (a G-buffer or observations made for this call), which may be shared as it is."""
+    afterwards would change the JAX array, and the host array would outlive the JAX array
+    until a full garbage collection (a reference cycle holds it). Such an array is first
+    copied to memory that is not so aligned, which device_put copies as it copies any other."""
     if isinstance(value, jax.Array):
         return jnp.asarray(value, dtype)
     array = np.asarray(value, dtype)
     array = array.astype(jax.dtypes.canonicalize_dtype(array.dtype), copy=False)
-    if (not owned and isinstance(value, np.ndarray) and np.may_share_memory(array, value)
-            and jax.default_backend() == "cpu"):  # an accelerator's transfer is a copy
-        array = _aligned_copy(array)
+    if array.ctypes.data % _ALIGN == 0 and array.size and jax.default_backend() == "cpu":
+        array = _unaligned_copy(array)
     del value
     out = jax.device_put(array)
     if array.nbytes >= _LARGE:
@@ -47,11 +46,10 @@ def to_device(value, dtype=None, *, owned: bool = False) -> jax.Array:
     return out
 
 
-def _aligned_copy(array: np.ndarray) -> np.ndarray:
-    """A C-ordered copy of `array` starting on a 64-byte boundary: device_put on the CPU
-    shares such memory rather than copying it again, so the copy is the only one made."""
-    raw = np.empty(array.nbytes + _ALIGN, np.uint8)
-    start = -raw.ctypes.data % _ALIGN
+def _unaligned_copy(array: np.ndarray) -> np.ndarray:
+    """A C-ordered copy of `array` starting 16 bytes past a 64-byte boundary."""
+    raw = np.empty(array.nbytes + 2 * _ALIGN, np.uint8)
+    start = -raw.ctypes.data % _ALIGN + 16
     copy = raw[start:start + array.nbytes].view(array.dtype).reshape(array.shape)
     copy[...] = array
     return copy

@@ -49,11 +49,10 @@ def _point(value, name: str) -> np.ndarray:
     return point
 
 
-def _default_float(array: np.ndarray, owned: bool = False) -> Array:
-    # to_device (device_put) copies a NumPy array once, or shares one of our own (`owned`);
-    # jnp.asarray of a large one held two copies at its peak, and compiles a staging
-    # program per shape.
-    return to_device(array, jnp.result_type(float), owned=owned)
+def _default_float(array: np.ndarray) -> Array:
+    # to_device (device_put) copies a NumPy array once; jnp.asarray of a large one held two
+    # copies at its peak, and compiles a staging program per shape.
+    return to_device(array, jnp.result_type(float))
 
 
 def _toward(vector):
@@ -166,9 +165,9 @@ class GBuffer(eqx.Module):
             raise InputError("the mask is empty: no pixel sees the object", field="mask")
         # One array at a time, changed in place in our own copy and let go once converted,
         # so that loading a large G-buffer holds one float64 copy beside the arrays made.
-        self.position = _default_float(_masked_finite(position, "position", mask), True)
+        self.position = _default_float(_masked_finite(position, "position", mask))
         self.normal = _default_float(_unit_normals(_masked_finite(normal, "normal", mask),
-                                                   mask), True)
+                                                   mask))
         self.mask = to_device(mask)
         self.visibility = None if visibility is None else _default_float(
             _visibility(visibility, mask.shape)

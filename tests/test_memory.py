@@ -103,12 +103,14 @@ def _placed(count: int, offset: int) -> np.ndarray:
 def test_a_callers_array_changed_after_the_transfer_leaves_the_device_array_as_it_was():
     """device_put shared a 64-byte-aligned host array's memory (jax-ml/jax#37830), so a caller
     changing its array afterwards changed the "immutable" JAX array (a G-buffer's mask, a
-    parameter vector), by chance of where the allocator put it."""
+    parameter vector), by chance of where the allocator put it; the device array is a copy
+    whatever the alignment."""
     for count in (1000, 1 << 21):
         for offset in (0, 8, 16):
             array = _placed(count, offset)
             moved = to_device(array)
             was = np.asarray(moved).copy()
+            assert moved.unsafe_buffer_pointer() != array.ctypes.data
             array[:] = -1.0
             np.testing.assert_array_equal(np.asarray(moved), was)
     sc = scene(size=24)
@@ -121,31 +123,56 @@ def test_a_callers_array_changed_after_the_transfer_leaves_the_device_array_as_i
     np.testing.assert_array_equal(np.asarray(gbuffer.mask), mask)
 
 
-def test_a_large_array_of_ours_moved_to_the_device_is_shared_or_let_go_never_held_twice():
-    """An array of our own (`owned`: the observations, a G-buffer's copy) is either shared by
-    the device array (aligned) or copied and let go with its last owner. The transfer held a
-    copied host array through a reference cycle until the next garbage collection; with the
-    collector off, a cycle would hold it for ever. (The runtime may drop its own reference
-    on a thread of its own, which needs the interpreter's lock: so it looks for a second.)"""
+def test_a_large_host_array_moved_to_the_device_is_let_go_with_its_owner():
+    """The host array, on or off a 64-byte boundary, is let go with its last owner: never held
+    twice. The transfer held a copied array through a reference cycle until the next garbage
+    collection, and a shared (aligned) one until a full one, after the device array had gone;
+    with the collector off, a cycle would hold it for ever. (The runtime may drop its own
+    reference on a thread of its own, which needs the interpreter's lock: so it looks for a
+    second.)"""
     import time
 
-    for offset, shared in ((0, True), (8, False)):
+    for offset in (0, 8, 16):
         array = _placed(1 << 21, offset)  # 16 MiB of float64
-        alive, pointer = weakref.ref(array.base), array.ctypes.data  # the memory's owner
+        alive = weakref.ref(array.base)  # the memory's owner
         was = gc.isenabled()
         gc.disable()
         try:
-            moved = to_device(array, owned=True)
+            moved = to_device(array)
             del array
             deadline = time.monotonic() + 1.0
-            while not shared and alive() is not None and time.monotonic() < deadline:
+            while alive() is not None and time.monotonic() < deadline:
                 time.sleep(0.001)  # lets the runtime's thread take the interpreter's lock
-            assert (moved.unsafe_buffer_pointer() == pointer) is shared
-            assert (alive() is not None) is shared
+            assert alive() is None, offset
         finally:
             if was:
                 gc.enable()
         assert moved.shape == (1 << 21,)
+
+
+def test_no_host_copy_of_an_array_outlives_its_device_array():
+    """Once the device array has gone, no host copy of it is left: a copy that device_put
+    shared (an aligned one) was held by a reference cycle until a full garbage collection,
+    beside the next fit's arrays. NumPy's allocations are traced from after the source was
+    made, so what is left is what the transfer made."""
+    import time
+
+    for offset in (0, 8):
+        array = _placed(1 << 21, offset)  # 16 MiB of float64
+        was = gc.isenabled()
+        gc.disable()
+        tracemalloc.start()
+        try:
+            moved = to_device(array)
+            del moved
+            deadline = time.monotonic() + 1.0
+            while tracemalloc.get_traced_memory()[0] > 1 << 20 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            assert tracemalloc.get_traced_memory()[0] < 1 << 20, offset
+        finally:
+            tracemalloc.stop()
+            if was:
+                gc.enable()
 
 
 @pytest.mark.parametrize("model, field", [("phong", "spec_weight"), ("ggx", "visibility"),

@@ -204,12 +204,11 @@ def _take(data: ModelData, take, valid) -> ModelData:
 
 
 def _put(array):
-    """A host array of ours (the observations or their weights) on the device in JAX's float
-    precision, without a second copy where device_put can share it (jnp.asarray held two
-    copies at its peak); a device array is kept as it is."""
+    """A host array on the device in JAX's float precision: device_put copies it once
+    (jnp.asarray held two copies at its peak); a device array is kept as it is."""
     if isinstance(array, jax.Array):
         return array
-    return to_device(array, jnp.result_type(float), owned=True)
+    return to_device(array, jnp.result_type(float))
 
 
 def _data(terms, observed, weight, lights_on, values, free, ties=None) -> ModelData:
@@ -289,8 +288,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     # The values and the pixel rows on the device before the terms are made, so that their
     # host copies are let go first (at 4096², 380 MB); the weights (bool, an eighth of their
     # float size) made float once the terms are, after a donated G-buffer is let go.
-    observed, take, valid = (_put(observed), to_device(take, owned=True),
-                             to_device(valid, owned=True))
+    observed, take, valid = _put(observed), to_device(take), to_device(valid)
     if donate and not isinstance(scene.camera, ViewsCamera):
         terms, base = _terms(model, *_columns(scene, take), valid)
         if isinstance(terms, ShadingGeometry):  # the pixels' own flat indices, not the rows'
