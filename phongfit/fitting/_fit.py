@@ -97,8 +97,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       (`FitResult.holdout`, `phongfit.evaluate`'s overall metrics and the files).
     - `donate`: hand the images and the scene's G-buffer over to the fit (as `jax.jit`'s
       `donate_argnums`), which lets go of each once it has read it: the images once their
-      values are taken (a `Dataset`'s entries' `pixels` become None), the G-buffer's
-      arrays once the model's terms are made (they are deleted; its mask is kept). Neither
+      values are taken (a `Dataset`'s entries' `pixels` become None), each G-buffer array
+      once its masked pixels' rows are taken for the terms (deleted; the mask is kept). Neither
       may be used afterwards. For the largest fits, whose peak memory they would otherwise
       add to (4096² in float64); `phongfit fit` donates what it loaded for the fit alone.
       Where `compare` has a simpler model to fit, that fit is made first, on what was
