@@ -204,6 +204,22 @@ def test_unseen_highlight_leaves_rs_and_h_undetermined():
     assert any("highlight" in m for m in report.messages)
 
 
+@pytest.mark.parametrize("shape", [(5, 5), (2, 5, 5), "images+1"])
+def test_a_mask_of_the_wrong_shape_is_refused_with_the_shapes_it_takes(shape):
+    """Not the G-buffer's (H, W), nor one per image: an InputError that names both shapes
+    (before: an IndexError from deep in the fit, or a second image's mask taken as the
+    first's)."""
+    sc = scene(size=8)
+    image = np.nan_to_num(np.asarray(pf.render(truth(), sc)))
+    if shape == "images+1":
+        shape = (2, *sc.gbuffer.shape)
+    with pytest.raises(pf.InputError) as error:
+        pf.fit(sc, image, mask=np.ones(shape, bool))
+    assert error.value.field == "mask"
+    assert f"{tuple(sc.gbuffer.shape)}" in error.value.message
+    assert f"{(1, *sc.gbuffer.shape)}" in error.value.message
+
+
 def test_saturated_and_nonfinite_pixels_are_left_out_and_counted():
     sc = scene()
     params = truth()

@@ -291,33 +291,70 @@ def test_a_donated_gbuffers_data_made_from_its_masked_rows_is_the_full_frames_da
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_a_donated_fit_compared_with_a_simpler_model_fits_that_one_first(tmp_path,
-                                                                         monkeypatch):
-    """Strauss is compared with the simpler Phong fit of the same images and scene. Kept, the
-    Phong fit follows Strauss's (where Strauss's is not exact); donated, it comes first, on
-    the inputs as given, and Strauss's own fit then lets go of them. The result, its
-    warnings (noisy data: the comparison is made) included, is the kept fit's."""
+def test_a_donated_fit_is_compared_with_the_simpler_model_on_its_own_copy(tmp_path,
+                                                                          monkeypatch):
+    """Strauss is compared with the simpler Phong fit of the same images and scene, which
+    follows Strauss's (where Strauss's is not exact) and reads its own copy of the masked
+    pixels, a column taken before Strauss's fit: donated, Strauss's fit lets go of the
+    inputs all the same, and the result, its warnings (noisy data: the comparison is made)
+    included, is the kept fit's."""
     from phongfit.fitting import _fit
 
     path = _stereo(tmp_path)
     order, data = [], _fit.fit_data
 
-    def fit_data(spec, *args, **kwargs):
-        order.append(spec.name)
-        return data(spec, *args, **kwargs)
+    def fit_data(spec, scene, *args, **kwargs):
+        order.append((spec.name, scene.gbuffer.shape))
+        return data(spec, scene, *args, **kwargs)
 
     monkeypatch.setattr(_fit, "fit_data", fit_data)
-    kept = pf.fit(pf.load_dataset(path), model="strauss")
-    assert order == ["strauss", "phong"]
+    dataset = pf.load_dataset(path)
+    column = (int(np.count_nonzero(dataset.scene.gbuffer.mask)), 1)
+    kept = pf.fit(dataset, model="strauss")
+    assert order == [("strauss", dataset.scene.gbuffer.shape), ("phong", column)]
     order.clear()
     dataset = pf.load_dataset(path)
     donated = pf.fit(dataset, model="strauss", donate=True)
-    assert order == ["phong", "strauss"]
+    assert order == [("strauss", dataset.scene.gbuffer.shape), ("phong", column)]
     assert all(entry.pixels is None for entry in dataset.images)
     assert dataset.scene.gbuffer.position.is_deleted()
     assert donated.warnings == kept.warnings and donated.rmse == kept.rmse
     for field, value in kept.params.to_dict().items():
         np.testing.assert_array_equal(donated.params.to_dict()[field], value)
+
+
+def test_beyond_its_limit_the_comparison_reads_an_even_sample_on_both_sides(tmp_path,
+                                                                            monkeypatch):
+    """With more than `SIMPLER_VALUES` pixel-images the simpler fit reads every stride-th
+    masked pixel, and the residual it is compared with is the fit's own on those pixels
+    (checked against `evaluate`'s residuals there), which the warning says."""
+    from phongfit.fitting import _fit, _simpler
+
+    path = _stereo(tmp_path)
+    monkeypatch.setattr(_simpler, "SIMPLER_VALUES", 300)
+    monkeypatch.setattr(_simpler, "SIMPLER_RATIO", 0.0)  # so that the warning is made
+    seen, warning = {}, _fit.simpler_warning
+
+    def simpler_warning(spec, rmse, scale, simpler, comparison=None):
+        seen.update(rmse=rmse, comparison=comparison, simpler=simpler)
+        return warning(spec, rmse, scale, simpler, comparison)
+
+    monkeypatch.setattr(_fit, "simpler_warning", simpler_warning)
+    dataset = pf.load_dataset(path)
+    result = pf.fit(dataset, model="strauss")
+    index = np.flatnonzero(np.asarray(dataset.scene.gbuffer.mask))
+    stride = -(-index.size * len(dataset.images) // 300)
+    rows = index[::stride]
+    comparison = seen["comparison"]
+    assert stride > 1 and (comparison.rows, comparison.pixels) == (rows.size, index.size)
+    assert comparison.arguments["scene"].gbuffer.shape == (rows.size, 1)
+    assert seen["simpler"].pixels["values_used"] <= 3 * 300
+    residuals = [r.reshape(-1, 3)[rows] for r in pf.evaluate(dataset, result).residuals]
+    np.testing.assert_allclose(seen["rmse"], np.sqrt(np.nanmean(np.square(residuals))),
+                               rtol=1e-9)
+    assert seen["rmse"] != result.rmse
+    assert any(f"an even sample of {rows.size} of its {index.size} pixels" in w
+               for w in result.warnings)
 
 
 def test_a_donated_multi_view_fit_leaves_the_callers_list_alone():

@@ -25,7 +25,7 @@ from . import _stored
 from ._distributed import processes
 from ._evaluate import evaluate
 from ._identify import null_tolerance
-from ._observe import START_VALUES, as_images, lights_per_image
+from ._observe import START_VALUES, as_images, lights_per_image, usable_mask
 from ._report import (
     at_bound,
     bound_notes,
@@ -39,7 +39,7 @@ from ._report import (
 from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
-from ._simpler import is_exact, simpler_fit, simpler_warning
+from ._simpler import comparison_inputs, is_exact, sample_rmse, simpler_fit, simpler_warning
 from ._views import fit_data
 
 
@@ -83,7 +83,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     - `callback`: called with the sum of squared residuals at each solver evaluation.
     - `compare`: for a model that names a simpler one (Strauss and GGX: Phong), fit that too
       when the residual is not negligible, and warn when this fit's residual is far above
-      it (a poor optimum, or a known value or bound that constrains the fit).
+      it (a poor optimum, or a known value or bound that constrains the fit). It reads its
+      own copy of the masked pixels, or beyond `SIMPLER_VALUES` pixel-images (about a
+      million) an even sample of them, on which this fit's residual is then measured too
+      (`phongfit.fitting._simpler`).
     - `texture`: fit a per-pixel colour map with the global parameters (the model's
       `texture` field: rd for the Phong family, base_color for GGX; two or more images
       with different lights; `phongfit.fit_textured`, which takes `gauge`, `saturation` and
@@ -101,8 +104,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       once its masked pixels' rows are taken for the terms (deleted; the mask is kept). Neither
       may be used afterwards. For the largest fits, whose peak memory they would otherwise
       add to (4096² in float64); `phongfit fit` donates what it loaded for the fit alone.
-      Where `compare` has a simpler model to fit, that fit is made first, on what was
-      given, so that this one can still let go; a hold-out or a textured fit keeps them.
+      (The comparison's copy is taken first; a multi-view fit's simpler model is fitted
+      first, on what was given.) A hold-out or a textured fit keeps them.
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
@@ -151,14 +154,17 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     values, free = spec.parse_known(known, num_lights)
     if not free.any():
         raise InputError("every parameter is known: there is nothing to fit", field="known")
-    usable = None if mask is None else np.asarray(mask, bool)
-    arguments = dict(scene=scene, images=images, lights=lights, known=known, mask=mask,
+    usable = usable_mask(mask, scene.gbuffer.shape, len(images))
+    ties = spec.ties(known, num_lights)
+    arguments = dict(scene=scene, images=images, lights=lights, known=known, mask=usable,
                      views=views, saturation=saturation, max_steps=max_steps)
-    # A donated fit lets go of what the simpler model's fit would read: that one comes first.
-    simpler = simpler_fit(spec, dict(arguments)) if compared and donate else None
+    # The simpler model's fit reads its own copy of the masked pixels, taken before this fit
+    # lets go of the inputs; a multi-view fit's reads the inputs, and, donated, comes first.
+    comparison = comparison_inputs(scene, images, usable, arguments) if compared else None
+    simpler = (simpler_fit(spec, dict(arguments)) if compared and donate and comparison is None
+               else None)
     data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
-                                              usable, saturation, spec.ties(known, num_lights),
-                                              views, donate=donate)
+                                              usable, saturation, ties, views, donate=donate)
     release(data)  # the host copies that building the data made and freed
     count = device_count(devices)
     data, count = shard_pixels(data, count)
@@ -191,9 +197,12 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         # memory is the larger of the two fits, not their sum.
         del data, start_data, solved
         release(size)
-        if simpler is None and not is_exact(out.rmse, scale):
-            simpler = simpler_fit(spec, arguments)
-        warnings += simpler_warning(spec, out.rmse, scale, simpler)
+        rmse = out.rmse
+        if simpler is None and not is_exact(rmse, scale):
+            simpler = simpler_fit(spec, dict(comparison.arguments) if comparison else arguments)
+            if comparison is not None and comparison.sampled:  # this fit's, on the sample
+                rmse = sample_rmse(spec, out.phi, comparison, lights_on, values, free, ties)
+        warnings += simpler_warning(spec, rmse, scale, simpler, comparison)
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))
     err[np.diag(out.covariance) == np.inf] = np.inf
     return FitResult(

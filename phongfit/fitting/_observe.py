@@ -324,22 +324,43 @@ def _rows_of(array, take):
 
 
 def _columns(scene, take):
-    """`(scene, rows)`: a donated scene with its G-buffer at the flat pixels `take` only, as
-    one column (`(pixels, 1, ...)`, read at `rows`), each full frame deleted once its rows
-    are taken. The terms are then made beside the masked pixels' geometry, not beside the
-    full frames: at 4096² in float64 (3 lights, 80% of the frame masked) the peak of one
-    process fell from 2039 to 1797 MiB. (A multi-view scene's camera is per pixel: it keeps
-    its frames.)"""
+    """`(scene, rows)`: a donated scene with its G-buffer at the flat pixels `take` only
+    (`column_scene`), read at `rows`, each full frame deleted once its rows are taken. The
+    terms are then made beside the masked pixels' geometry, not beside the full frames: at
+    4096² in float64 (3 lights, 80% of the frame masked) the peak of one process fell from
+    2039 to 1797 MiB. (A multi-view scene's camera is per pixel: it keeps its frames.)"""
+    return column_scene(scene, take, delete=True), jnp.arange(take.shape[0], dtype=take.dtype)
+
+
+def column_scene(scene, take, *, delete: bool = False):
+    """The single-view `scene` at the flat pixels `take` only: its G-buffer's arrays as one
+    column, `(pixels, 1, ...)`, every pixel of it masked; `delete`: each full frame deleted
+    once its rows are taken."""
     gbuffer, arrays = scene.gbuffer, {}
     for name in ("position", "normal", "visibility"):
         if (array := getattr(gbuffer, name)) is not None:
             arrays[name] = _rows_of(array, take).block_until_ready()
-            array.delete()
+            if delete:
+                array.delete()
     arrays["mask"] = jnp.ones((take.shape[0], 1), bool)
     names = tuple(arrays)
-    column = eqx.tree_at(lambda s: tuple(getattr(s.gbuffer, n) for n in names), scene,
-                         tuple(arrays.values()), is_leaf=lambda x: x is None)
-    return column, jnp.arange(take.shape[0], dtype=take.dtype)
+    return eqx.tree_at(lambda s: tuple(getattr(s.gbuffer, n) for n in names), scene,
+                       tuple(arrays.values()), is_leaf=lambda x: x is None)
+
+
+def usable_mask(mask, shape: tuple[int, int], count: int) -> np.ndarray | None:
+    """`fit`'s `mask` as booleans, `(H, W)` or one per image `(count, H, W)` of the
+    G-buffer's `shape` (None: none given); else `InputError`."""
+    if mask is None:
+        return None
+    usable = np.asarray(mask)
+    if usable.shape not in (tuple(shape), (count, *shape)):
+        raise InputError(f"expected the mask's shape to be the G-buffer's, {tuple(shape)}, "
+                         f"or one per image, {(count, *shape)}; got {usable.shape}",
+                         field="mask")
+    if usable.dtype != bool and not np.isin(usable, (0, 1)).all():
+        raise InputError("expected booleans (or 0/1)", field="mask")
+    return usable.astype(bool)
 
 
 def donated(scene, terms) -> None:

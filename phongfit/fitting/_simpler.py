@@ -1,12 +1,62 @@
 """The comparison of a fit with the simpler model's (GGX's and Strauss's with Phong's): a
 warning when the simpler model fits the same data much better, which a poor optimum, a known
-value or a bound of a range explains more often than the data do."""
+value or a bound of a range explains more often than the data do.
+
+The simpler fit reads its own copy of the masked pixels, taken before the fit (which may let
+go of the images and G-buffer: `fit(..., donate=True)`): their values and geometry as one
+column (`column_scene`), so that it holds neither the full frames nor the larger model's
+data. Beyond `SIMPLER_VALUES` pixel-images it reads an even sample of the masked pixels, and
+the fit's residual is measured on the same sample: the comparison is a diagnostic against a
+factor of `SIMPLER_RATIO`, which a million values tell as well as the whole frame, at a
+fraction of the fit's time and memory (at 4096², a second fit of 13 M pixels).
+"""
 
 from __future__ import annotations
 
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._scene import ViewsCamera
 from ..models import get_model
+from ._observe import column_scene, model_data
 
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
+SIMPLER_VALUES = 1 << 20  # the pixel-images the comparison reads at most
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """What the simpler fit reads: `arguments` for `phongfit.fit` (a column scene, its
+    images, lights, known values, mask, saturation and step limit), and how many of the
+    masked `pixels` it has (`rows`: fewer where it is an even sample)."""
+
+    arguments: dict
+    rows: int
+    pixels: int
+
+    @property
+    def sampled(self) -> bool:
+        return self.rows < self.pixels
+
+
+def comparison_inputs(scene, images, usable, arguments: dict) -> Comparison | None:
+    """The simpler fit's own copy of `images` (linear `(H, W, 3)`) and of the single-view
+    `scene`'s geometry at its masked pixels, or at an even sample of them where there are
+    more than `SIMPLER_VALUES` pixel-images; `usable`: `fit`'s mask (`usable_mask`). None
+    for a multi-view scene, whose fit reads the inputs as given."""
+    if arguments["views"] is not None or isinstance(scene.camera, ViewsCamera):
+        return None
+    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
+    rows = index[::max(1, -(-index.size * len(images) // SIMPLER_VALUES))]
+    columns = [np.asarray(image).reshape(-1, 3)[rows][:, None] for image in images]
+    if usable is not None:
+        usable = usable.reshape(*usable.shape[:-2], -1)[..., rows, None]
+    column = column_scene(scene, jnp.asarray(rows, jnp.int32))
+    return Comparison({**arguments, "scene": column, "images": columns, "mask": usable},
+                      int(rows.size), int(index.size))
 
 
 def simpler_fit(spec, arguments: dict):
@@ -20,18 +70,40 @@ def simpler_fit(spec, arguments: dict):
     return fit(model=spec.simpler, known=known, compare=False, **arguments)
 
 
+def sample_rmse(spec, phi, comparison: Comparison, lights_on, values, free, ties) -> float:
+    """The RMS residual of `spec`'s physical vector `phi` on the comparison's pixels, with
+    the fit's lights, known values, free parameters and ties (`model_data`'s)."""
+    arguments = comparison.arguments
+    data, _, _, used = model_data(spec, arguments["scene"], list(arguments["images"]),
+                                  lights_on, values, free, arguments["mask"],
+                                  arguments["saturation"], ties)
+    ssr = _ssr(spec, jnp.asarray(phi, data.observed.dtype), data)
+    return float(np.sqrt(float(ssr) / max(used, 1)))
+
+
+@eqx.filter_jit
+def _ssr(model, phi, data):
+    from ._fit import _residuals
+
+    return jnp.sum(data.weight * _residuals(model, phi, data) ** 2)
+
+
 def is_exact(rmse: float, scale: float) -> bool:
     """(Nearly) exact, so that no model fits better: within 1e-6 of the data's RMS."""
     return not rmse > 1e-6 * scale
 
 
-def simpler_warning(spec, rmse: float, scale: float, simpler) -> tuple[str, ...]:
+def simpler_warning(spec, rmse: float, scale: float, simpler,
+                    comparison: Comparison | None = None) -> tuple[str, ...]:
     """The warning when the `simpler` fit (None: not made) does much better than this one,
-    of residual `rmse` (`scale`: the data's weighted RMS)."""
+    of residual `rmse` on the same pixels (`scale`: the data's weighted RMS; `comparison`:
+    where the simpler fit read a sample, which the sentence names)."""
     if simpler is None or is_exact(rmse, scale) or not rmse > SIMPLER_RATIO * simpler.rmse:
         return ()
+    pixels = ("" if comparison is None or not comparison.sampled else
+              f" (an even sample of {comparison.rows} of its {comparison.pixels} pixels)")
     return (f"the residual (rmse {rmse:.3g}) is {rmse / simpler.rmse:.1f}x that of the "
-            f"simpler {spec.simpler} model on the same data ({simpler.rmse:.3g}): this fit may "
-            "have stopped at a poor optimum, or a known value or a bound of a range (such as "
-            f"absolute light intensities with c <= 1) constrains it; compare --model "
-            f"{spec.simpler}",)
+            f"simpler {spec.simpler} model on the same data{pixels} ({simpler.rmse:.3g}): "
+            "this fit may have stopped at a poor optimum, or a known value or a bound of a "
+            "range (such as absolute light intensities with c <= 1) constrains it; compare "
+            f"--model {spec.simpler}",)
