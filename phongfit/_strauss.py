@@ -90,11 +90,23 @@ class StraussGeometry(eqx.Module):
     """Per-pixel, per-light geometric terms of the Strauss model (computed once)."""
 
     n_dot_l: jax.Array  # clamped at 0, times visibility
-    incidence: jax.Array  # alpha: angle(N, L) / (pi / 2)
     view_angle: jax.Array  # beta: angle(N, V) / (pi / 2), per pixel
     spec_weight: jax.Array  # visibility where L.N > 0 and R.V > 0 (bool where it is 1)
     log_rv: jax.Array  # log(R.V) there, else 0
     valid: jax.Array
+    # alpha, where the visibility is not 1 everywhere (else None: `incidence` is
+    # _angle(n_dot_l), the same values wherever they show, and one pixel-by-light array
+    # fewer to hold: at 4096² with 3 lights in float64, 320 MB)
+    held_incidence: jax.Array | None = None
+
+    @property
+    def incidence(self) -> jax.Array:
+        """alpha: angle(N, L) / (pi / 2), per pixel and light."""
+        return _angle(self.n_dot_l) if self.held_incidence is None else self.held_incidence
+
+
+def _angle(cosine):
+    return jnp.arccos(jnp.clip(cosine, 0, 1)) / (jnp.pi / 2)
 
 
 def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
@@ -111,13 +123,14 @@ def strauss_geometry(scene: Scene, index, valid) -> StraussGeometry:
     lit, keep = n_dot_l > 0, valid[:, None]
     highlight = lit & (r_dot_v > 0) & keep
     n_dot_v = jnp.clip(jnp.sum(normal * view, -1), -1, 1)
-    angle = lambda cosine: jnp.arccos(jnp.clip(cosine, 0, 1)) / (jnp.pi / 2)  # noqa: E731
-    # vis is 1 everywhere without a visibility map or falloff: the weight is then bool
+    # vis is 1 everywhere without a visibility map or falloff: the weight is then bool, and
+    # alpha follows from the clamped N.L (at padding, where nothing shows, it is alpha of 0)
     unit = g.visibility is None and not falling_lights(scene)
     return StraussGeometry(
-        jnp.where(lit & keep, n_dot_l, 0) * vis, angle(n_dot_l), angle(n_dot_v),
+        jnp.where(lit & keep, n_dot_l, 0) * vis, _angle(n_dot_v),
         highlight if unit else jnp.where(highlight, vis, 0),
-        jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0), valid)
+        jnp.where(highlight, jnp.log(jnp.where(highlight, r_dot_v, 1)), 0), valid,
+        None if unit else _angle(n_dot_l))
 
 
 def _EPS(s):

@@ -8,7 +8,9 @@ import gc
 import tracemalloc
 import weakref
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -205,6 +207,44 @@ def test_unattenuated_terms_hold_their_light_weight_as_bool(model, field):
         np.asarray(g.position), np.asarray(g.normal), np.asarray(g.mask),
         np.full((*g.shape, 3), 0.5)))
     assert getattr(spec.terms(shaded, index, valid), field).dtype == np.float64
+
+
+def test_terms_that_follow_from_others_are_derived_not_held():
+    """GGX holds no V.H (it is (N.L + N.V) / (2 N.H) where lit: checked against V.H from
+    the G-buffer's vectors), and Strauss no angle of incidence where the visibility is 1
+    everywhere (it is the angle of the clamped N.L: the same values as the one held with a
+    visibility map of ones, and the same shading): at 4096² with 3 lights in float64, 320 MB
+    less each."""
+    sc = scene(size=24)
+    index = np.flatnonzero(np.asarray(sc.gbuffer.mask))
+    valid = np.ones(index.size, bool)
+    ggx = pf.get_model("ggx").terms(sc, index, valid)
+    assert "v_dot_h" not in {f.name for f in dataclasses.fields(ggx)}
+    g = sc.gbuffer
+    position = np.asarray(g.position).reshape(-1, 3)[index]
+    view = np.asarray(sc.camera.eye) - position
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    light = np.stack([np.asarray(lt.position) - position for lt in sc.lights], axis=1)
+    light /= np.linalg.norm(light, axis=-1, keepdims=True)
+    half = light + view[:, None]
+    half /= np.linalg.norm(half, axis=-1, keepdims=True)
+    lit = np.asarray(ggx.lit)
+    assert lit.mean() > 0.3
+    np.testing.assert_allclose(np.asarray(ggx.v_dot_h)[lit],
+                               np.einsum("pkc,pc->pk", half, view)[lit], rtol=0, atol=1e-14)
+    assert np.all(np.asarray(ggx.v_dot_h)[~lit] == 0)
+    spec = pf.get_model("strauss")
+    unit = spec.terms(sc, index, valid)
+    # The same G-buffer arrays (GBuffer() normalises its normals again) with a map of ones
+    ones = eqx.tree_at(lambda s: s.gbuffer.visibility, sc, jnp.ones((*g.shape, 3)),
+                       is_leaf=lambda x: x is None)
+    held = spec.terms(ones, index, valid)
+    assert unit.held_incidence is None and held.held_incidence is not None
+    np.testing.assert_array_equal(np.asarray(unit.incidence), np.asarray(held.incidence))
+    params = pf.StraussParams([0.8, 0.5, 0.3], 0.6, 0.3, 0.0, 0.3,
+                              [[0.9, 0.8, 0.7], [0.5, 0.6, 0.7], [0.4, 0.4, 0.4]])
+    np.testing.assert_array_equal(np.asarray(spec.shade(params, unit, np.eye(3))),
+                                  np.asarray(spec.shade(params, held, np.eye(3))))
 
 
 def test_a_float64_npy_image_is_read_into_one_array(tmp_path):

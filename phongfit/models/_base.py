@@ -131,9 +131,11 @@ class AbstractReflectanceModel(eqx.Module):
         return blockwise_normal_equations(self, phi, data)
 
     def light_terms(self, terms, slots):
-        """The terms of the lights `slots` only (their light axis cut to those)."""
-        return eqx.tree_at(lambda t: [getattr(t, f) for f in self.light_fields], terms,
-                           [getattr(terms, f)[:, slots] for f in self.light_fields])
+        """The terms of the lights `slots` only (their light axis cut to those; a field that
+        is None, not held, stays so)."""
+        fields = [f for f in self.light_fields if getattr(terms, f) is not None]
+        return eqx.tree_at(lambda t: [getattr(t, f) for f in fields], terms,
+                           [getattr(terms, f)[:, slots] for f in fields])
 
     def gauge_candidates(self, free, num_lights: int, lights_used) -> list:
         """Structural null directions, as `Gauge`s: along each the rendered images do not

@@ -86,16 +86,25 @@ def _check(params: GGXParams) -> None:
 
 
 class GGXTerms(eqx.Module):
-    """Per-pixel, per-light geometry of GGX: the clamped cosines, N.H and V.H, visibility
-    (bool, `lit` itself, without a visibility map or falloff), and where a light contributes
-    (N.L > 0, N.V > 0, a valid pixel)."""
+    """Per-pixel, per-light geometry of GGX: the clamped cosines N.L, N.V and N.H,
+    visibility (bool, `lit` itself, without a visibility map or falloff), and where a light
+    contributes (N.L > 0, N.V > 0, a valid pixel). V.H follows from the cosines (`v_dot_h`):
+    one pixel-by-light array fewer to hold (at 4096² with 3 lights in float64, 320 MB)."""
 
     n_dot_l: PixelLights
     n_dot_v: jax.Array
     n_dot_h: PixelLights
-    v_dot_h: PixelLights
     visibility: PixelLights
     lit: PixelMask
+
+    @property
+    def v_dot_h(self) -> PixelLights:
+        """V.H where lit (else 0). With H = (L + V) / |L + V|, N.H = (N.L + N.V) / |L + V|
+        and V.H = (1 + L.V) / |L + V| = |L + V| / 2, so V.H = (N.L + N.V) / (2 N.H), and
+        N.H >= (N.L + N.V) / 2 > 0 wherever a light is lit."""
+        ratio = (self.n_dot_l + self.n_dot_v[:, None]) / (2 * jnp.where(self.lit,
+                                                                         self.n_dot_h, 1))
+        return jnp.where(self.lit, jnp.clip(ratio, 0, 1), 0)
 
 
 class GGX(AbstractReflectanceModel):
@@ -114,8 +123,7 @@ class GGX(AbstractReflectanceModel):
     texture_degree: ClassVar[int] = 2
     channel_separable: ClassVar[bool] = True
     lights_linear: ClassVar[bool] = True
-    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "v_dot_h", "visibility",
-                                               "lit")
+    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "n_dot_h", "visibility", "lit")
     highlight_fields: ClassVar[tuple[str, ...]] = ("roughness", "metallic")
 
     def terms(self, scene: Scene, index, valid) -> GGXTerms:
@@ -128,12 +136,11 @@ class GGX(AbstractReflectanceModel):
         lit = (n_dot_l > 0) & (n_dot_v > 0)[:, None] & valid[:, None]
         clamp = lambda x: jnp.where(lit, jnp.clip(x, 0, 1), 0)  # noqa: E731
         n_dot_h = jnp.einsum("pkc,pc->pk", half, normal)
-        v_dot_h = jnp.einsum("pkc,pc->pk", half, view)
         # Without a visibility map or falloff the visibility is 1 wherever a light is lit:
         # then it is `lit` itself (bool, an eighth of float64's bytes), and shades the same.
         unit = scene.gbuffer.visibility is None and not falling_lights(scene)
         return GGXTerms(clamp(n_dot_l), jnp.clip(n_dot_v, 0, 1), clamp(n_dot_h),
-                        clamp(v_dot_h), lit if unit else jnp.where(lit, visibility, 0), lit)
+                        lit if unit else jnp.where(lit, visibility, 0), lit)
 
     def shade(self, params: GGXParams, terms: GGXTerms, lights_on):
         return respond(self, params, terms, lights_on)

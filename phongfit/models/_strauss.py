@@ -46,7 +46,8 @@ class Strauss(AbstractReflectanceModel):
                                         "Ia": POSITIVE, "IL": POSITIVE}
     defaults: ClassVar[dict] = {"t": 0.0}
     simpler: ClassVar[str | None] = "phong"
-    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "incidence", "spec_weight", "log_rv")
+    light_fields: ClassVar[tuple[str, ...]] = ("n_dot_l", "spec_weight", "log_rv",
+                                               "held_incidence")
     highlight_fields: ClassVar[tuple[str, ...]] = ("s", "m")
 
     def terms(self, scene: Scene, index, valid) -> StraussGeometry:
