@@ -11,7 +11,7 @@ import numpy as np
 
 from .._data import CHUNK, ModelData, block_count, light_slots
 from .._errors import InputError
-from .._geometry import ShadingGeometry, padded_size, shading_geometry, take_pixels
+from .._geometry import padded_size, shading_geometry, take_pixels
 from .._memory import release
 from .._params import to_device
 from .._render import lights_on_vector
@@ -291,8 +291,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     observed, take, valid = _put(observed), to_device(take), to_device(valid)
     if donate and not isinstance(scene.camera, ViewsCamera):
         terms, base = _terms(model, *_columns(scene, take), valid)
-        if isinstance(terms, ShadingGeometry):  # the pixels' own flat indices, not the rows'
-            terms = eqx.tree_at(lambda t: t.index, terms, take)
+        terms = model.with_pixels(terms, take)  # the pixels' own flat indices, not the rows'
     else:
         terms, base = _terms(model, scene, take, valid)
     del take, valid

@@ -48,6 +48,7 @@ class AbstractReflectanceModel(eqx.Module):
     Optional: `normal_equations` (a faster exact path than the default forward-mode blocks),
     `defaults` (values known unless the user frees them, e.g. Strauss's opaque t = 0),
     `gauge_candidates` (structural null directions with the value that fixes each),
+    `with_pixels` (for terms that hold their pixels' flat indices),
     `highlight` (for the start's pixel subsample) and `highlight_fields` (what a missing
     highlight leaves undetermined), `channel_separable` (True where each RGB parameter's
     channel-c entry changes only channel c of the colour, as when every product is per
@@ -129,6 +130,12 @@ class AbstractReflectanceModel(eqx.Module):
         """`(J^T J, J^T r, |r|^2)` of the weighted residual at the physical vector `phi`; by
         default by forward-mode differentiation of `shade`, a block of pixels at a time."""
         return blockwise_normal_equations(self, phi, data)
+
+    def with_pixels(self, terms, index):
+        """The terms with `index` as their pixels' flat indices in the frame, for terms made
+        from a column of the G-buffer's rows (`phongfit.fitting._observe.column_scene`),
+        which name the column's rows. By default the terms name no pixel: as they are."""
+        return terms
 
     def light_terms(self, terms, slots):
         """The terms of the lights `slots` only (their light axis cut to those; a field that

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -53,6 +54,9 @@ class _PhongFamily(AbstractReflectanceModel):
 
     def shade(self, params: PhongParams, terms: ShadingGeometry, lights_on):
         return shade(params, terms, lights_on)
+
+    def with_pixels(self, terms: ShadingGeometry, index) -> ShadingGeometry:
+        return eqx.tree_at(lambda t: t.index, terms, index)
 
     def starts(self, data: ModelData):
         return start(data)[None]
