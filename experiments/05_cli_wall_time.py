@@ -4,12 +4,15 @@ Shows the first run (empty caches), warm runs (JAX's persistent compilation cach
 stored solves that `phongfit` keeps under ~/.cache/phongfit/jax, or $PHONGFIT_CACHE), with
 progress on and with `--quiet`, in float64 and float32, and a warm run whose stored solves were
 removed (XLA's compiled programs still cached: what tracing and lowering cost), beside the time
-of `python -c "import jax, optimistix, phongfit"` on the same machine. Warm figures and the
+of `python -c "import jax, optimistix, phongfit"` on the same machine. The Phong fit in both
+precisions; GGX and Strauss in float64, whose fits of these Phong images are not exact, so
+each is compared with the simpler Phong fit (of its own copy of the masked pixels), as every
+`phongfit fit --model ggx` or `--model strauss` of a real capture is. Warm figures and the
 import are medians of 7 rounds (min and max beside), each round running the import and every
 warm fit once, so that the machine's drift falls on all alike. Writes
 experiments/results/cli_wall_time.md.
 
-Run: `python experiments/05_cli_wall_time.py` (about two minutes).
+Run: `python experiments/05_cli_wall_time.py` (about five minutes).
 """
 
 import os
@@ -50,11 +53,14 @@ def main() -> None:
         fits = {name: [sys.executable, "-m", "phongfit", *precision, "fit", str(dataset),
                        "--out", str(Path(tmp) / "result.json")]
                 for name, precision in (("float64", []), ("float32", ["--float32"]))}
+        fits.update({f"{model}, float64": [*fits["float64"], "--model", model]
+                     for model in ("ggx", "strauss")})
         first = {}
         for name, fit in fits.items():
             shutil.rmtree(cache, ignore_errors=True)
             first[name] = timed(fit, env)
-        timed(fits["float64"], env)  # both precisions' caches filled
+        for fit in fits.values():  # every fit's caches filled (each first run emptied them)
+            timed(fit, env)
         # The warm runs and the imports take turns, round after round, so that the machine's
         # drift over the minutes of the run (this VM's timings wander by up to 2x) falls on
         # each alike.
