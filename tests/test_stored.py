@@ -50,6 +50,32 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     assert second.steps == plain.steps and second.converged
 
 
+@pytest.mark.slow  # about 45 s on 2 cores: six GGX programs compiled, three exported
+def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
+    """A GGX dielectric: metallic heads for 0, so the fit solves twice more (with metallic
+    fixed there, and onward from where it stopped). Both are stored beside the solve, and a
+    later process reads all three back (nothing exported again) to the same fit."""
+    sc = scene(size=10)
+    truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, 0.0, [0.1, 0.1, 0.1], 0.3,
+                         [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]])
+    images = [np.nan_to_num(np.asarray(pf.render(truth, sc, lights=[k], model="ggx")))
+              for k in range(3)]
+
+    def fit():
+        return pf.fit(sc, images, lights=[[0], [1], [2]], model="ggx", known={"Ia": 0.3})
+
+    with _stored.stored_solves(tmp_path):
+        first = fit()
+    assert any(g.startswith("metallic = 0 (at the bound") for g in first.identifiability.gauges)
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 3
+    _stored._loaded.clear()
+    monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
+    with _stored.stored_solves(tmp_path):
+        second = fit()
+    np.testing.assert_array_equal(_vector(first), _vector(second))
+    assert second.identifiability.gauges == first.identifiability.gauges
+
+
 def test_new_static_options_are_a_new_key(problem, tmp_path):
     with _stored.stored_solves(tmp_path):
         _fit_it(problem)

@@ -371,14 +371,16 @@ def _settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=No
         return solved, data, (), []
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
-    polished = _polish(model, fixed, bounded, optimiser, max_steps, normal_fn)
+    # From the disk store, as the solve is: a warm process neither traces nor lowers them.
+    polished = _stored.call(_polish, (model, fixed, bounded, optimiser, max_steps, normal_fn),
+                            SOLVED)
     # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
     # from where it stopped, and the bound is kept only if it fits at least as well. It goes
     # on for ONWARD_STEPS at most: near an optimum inside the range it converges in a few,
     # and toward the bound it only crawls (the logistic map's slope falls with the distance
     # to the bound), which cost up to max_steps passes over every pixel for nothing.
-    onward = _polish(model, solved.phi, data, optimiser, min(max_steps, ONWARD_STEPS),
-                     normal_fn)
+    onward = _stored.call(_polish, (model, solved.phi, data, optimiser,
+                                    min(max_steps, ONWARD_STEPS), normal_fn), SOLVED)
     floor = rtol**2 * float(weighted_energy(data)[0])
     best_free = min(float(solved.ssr), float(onward.ssr))
     if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
