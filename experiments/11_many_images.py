@@ -6,13 +6,15 @@ model in float64 and float32: the time of a warm fit (median of 3, after a first
 compiles), the time to render every image (median of 5; each image rendered with only its
 own lights, the least work a renderer must do), their ratio, the compile time (first call
 less a warm one), solver steps, and the peak resident memory of the process beyond what it
-held after loading the data. Noise-free images, Ia and IL[0] known, `compare=False` (the
-Phong yardstick fit is not timed). Each (model, precision, lights per image) runs in its own
-process; a row stops after a warm fit longer than `LONGEST` (the table then ends early).
+held after loading the data. Noise-free images (with `--noise SIGMA`, Gaussian noise of that
+standard deviation added to each, as a capture has: no start is then exact, and every one is
+refined), Ia and IL[0] known, `compare=False` (the Phong yardstick fit is not timed). Each
+(model, precision, lights per image) runs in its own process; a row stops after a warm fit
+longer than `LONGEST` (the table then ends early).
 
-Writes experiments/results/11_many_images.md.
-Run: `python experiments/11_many_images.py [MODEL ...]` (default: phong ggx strauss; several
-minutes on 2 cores).
+Writes experiments/results/11_many_images.md (with noise, 11_many_images_noise.md).
+Run: `python experiments/11_many_images.py [--noise SIGMA] [MODEL ...]` (default: phong ggx
+strauss; several minutes on 2 cores, up to half an hour with noise).
 """
 
 import datetime
@@ -44,7 +46,7 @@ def _truth(pf, model, num_lights, rng):
                           *intensities)
 
 
-def worker(model: str, precision: str, per_image: int) -> list:
+def worker(model: str, precision: str, per_image: int, noise: float = 0.0) -> list:
     import jax
 
     jax.config.update("jax_enable_x64", precision == "float64")
@@ -62,6 +64,8 @@ def worker(model: str, precision: str, per_image: int) -> list:
         truth = _truth(pf, model, num_lights, np.random.default_rng(0))
         lights = [[(i + j) % num_lights for j in range(per_image)] for i in range(count)]
         images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
+        noisy = np.random.default_rng(1)
+        images = [image + noise * noisy.standard_normal(image.shape) for image in images]
         known = {"Ia": [0.3] * 3,
                  "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
         spec = pf.get_model(model)
@@ -95,12 +99,13 @@ def worker(model: str, precision: str, per_image: int) -> list:
     return rows
 
 
-def main(models) -> None:
+def main(models, noise: float = 0.0) -> None:
     commit = results_commit()
     machine = f"{platform.machine()}, {os.cpu_count()} cores, CPU only"
     lines = [f"# Many images at one-pass cost ({machine}; commit {commit}; "
              f"{datetime.date.today()})", "",
-             f"{SIZE}² sphere, directional lights, noise-free; warm fit = median of 3, "
+             f"{SIZE}² sphere, directional lights, "
+             f"{f'Gaussian noise {noise:g}' if noise else 'noise-free'}; warm fit = median of 3, "
              "render = median of 5 of rendering every image with only its own lights; peak "
              "memory beyond the loaded data, per process.", "",
              "| model | precision | lights/image | images | lights | render all (ms) | fit "
@@ -110,7 +115,8 @@ def main(models) -> None:
         for precision in ("float64", "float32"):
             for per_image in (1, 3):
                 done = subprocess.run([sys.executable, __file__, "--worker", model, precision,
-                                       str(per_image)], capture_output=True, text=True)
+                                       str(per_image), str(noise)], capture_output=True,
+                                      text=True)
                 if done.returncode != 0:
                     lines.append(f"| {model} | {precision} | {per_image} | failed: "
                                  f"{done.stderr.strip().splitlines()[-1][:120]} |")
@@ -122,11 +128,15 @@ def main(models) -> None:
                         f"{1e3 * row['fit_s']:.0f} | {row['fit_s'] / row['render_s']:.1f} | "
                         f"{row['compile_s']:.1f} | {row['steps']} | {row['ok']} | "
                         f"{row['peak_mb']:.0f} | {row['data_mb']:.1f} |")
-    publish("11_many_images", lines)
+    publish("11_many_images_noise" if noise else "11_many_images", lines)
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":
-        print(json.dumps(worker(sys.argv[2], sys.argv[3], int(sys.argv[4]))))
+        print(json.dumps(worker(sys.argv[2], sys.argv[3], int(sys.argv[4]),
+                                float(sys.argv[5]))))
     else:
-        main(sys.argv[1:] or ["phong", "ggx", "strauss"])
+        arguments = sys.argv[1:]
+        noisy = arguments[:1] == ["--noise"]
+        main(arguments[2 if noisy else 0:] or ["phong", "ggx", "strauss"],
+             float(arguments[1]) if noisy else 0.0)

@@ -235,12 +235,14 @@ def test_some_intensities_known_and_some_free_reach_the_optimum(seed):
     np.testing.assert_allclose(result.params.metallic, truth.metallic, atol=1e-5)
 
 
-def _start_problem(truth, known):
-    """GGX model data of three noise-free images of `truth` (one light each)."""
+def _start_problem(truth, known, noise=0.0):
+    """GGX model data of three images of `truth` (one light each; noise-free unless a
+    `noise` standard deviation is given)."""
     from phongfit.fitting import _observe
 
-    sc = scene()
+    sc, rng = scene(), np.random.default_rng(0)
     images = [np.asarray(pf.render(truth, sc, lights=[k])) for k in range(3)]
+    images = [image + noise * rng.standard_normal(image.shape) for image in images]
     values, free = GGX.parse_known(known, 3)
     return _observe.model_data(GGX, sc, images, np.eye(3), values, free, None, None)[0]
 
@@ -320,3 +322,30 @@ def test_the_fresnel_start_at_the_true_roughness_is_exact():
     np.testing.assert_allclose(got.IL, truth.IL, rtol=1e-8)
     np.testing.assert_allclose(np.asarray(got.Ia) * np.asarray(got.ra),
                                np.asarray(truth.Ia) * np.asarray(truth.ra), rtol=1e-8)
+
+
+def test_once_a_refined_start_is_exact_no_other_is_refined():
+    """Noise-free, the Fresnel start has the least loss of GGX's starts, is refined first
+    and fits exactly, so no other start is refined (on experiment 11's 8 images each of the
+    grid's crawled hundreds of steps into a poorer basin); with noise no start is exact and
+    every one is refined."""
+    import equinox as eqx
+
+    from phongfit._data import flat_views
+    from phongfit._solve import make_solver
+    from phongfit.fitting._starts import best_start
+    from phongfit.models import NormalEquations
+
+    truth = _params(metallic=0.6)
+    known = {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist(), None, None]}
+    choose = eqx.filter_jit(best_start)
+    for noise in (0.0, 1e-3):
+        data = _start_problem(truth, known, noise)
+        starts = GGX.starts(flat_views(data))
+        phi, refined = choose(starts, data, make_solver("lm", 1e-6, 1e-8), 64,
+                              NormalEquations(GGX), GGX.bounds(3))
+        assert int(refined) == (1 if noise == 0 else starts.shape[0]), noise
+        got = GGX.from_vector(phi, 3)
+        np.testing.assert_allclose(got.metallic, 0.6, atol=1e-6 if noise == 0 else 1e-2)
+        np.testing.assert_allclose(got.base_color, truth.base_color,
+                                   atol=1e-6 if noise == 0 else 1e-2)

@@ -40,6 +40,7 @@ from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
 from ._simpler import comparison_inputs, is_exact, sample_rmse, simpler_fit, simpler_warning
+from ._starts import best_start
 from ._views import fit_data
 
 
@@ -292,18 +293,9 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
     starts = model.starts(flat_views(start_data))
-    if starts.shape[0] == 1:
-        phi0 = starts[0]
-    else:
-        def refine(start):
-            phi, _, _ = solve_from(start, start_data, loose_solver,
-                                   max_steps=refine_steps(start_data, max_steps),
-                                   normal_fn=normal_fn, bounds=bounds)
-            return phi, normal_fn(phi, start_data)[2]
-
-        # lax.map, not vmap: a vmapped solve runs every start for the slowest one's steps.
-        phis, ssr = jax.lax.map(refine, starts)
-        phi0 = phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))]
+    phi0 = starts[0] if starts.shape[0] == 1 else best_start(
+        starts, start_data, loose_solver, refine_steps(start_data, max_steps), normal_fn,
+        bounds)[0]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)

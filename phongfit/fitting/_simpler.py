@@ -88,9 +88,12 @@ def _ssr(model, phi, data):
     return jnp.sum(data.weight * _residuals(model, phi, data) ** 2)
 
 
+EXACT = 1e-6  # of the data's RMS: the residual of a fit that no other can beat
+
+
 def is_exact(rmse: float, scale: float) -> bool:
-    """(Nearly) exact, so that no model fits better: within 1e-6 of the data's RMS."""
-    return not rmse > 1e-6 * scale
+    """(Nearly) exact, so that no model fits better: within `EXACT` of the data's RMS."""
+    return not rmse > EXACT * scale
 
 
 def simpler_warning(spec, rmse: float, scale: float, simpler,
