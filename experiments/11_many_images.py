@@ -64,8 +64,10 @@ def worker(model: str, precision: str, per_image: int, noise: float = 0.0) -> li
         truth = _truth(pf, model, num_lights, np.random.default_rng(0))
         lights = [[(i + j) % num_lights for j in range(per_image)] for i in range(count)]
         images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
-        noisy = np.random.default_rng(1)
-        images = [image + noise * noisy.standard_normal(image.shape) for image in images]
+        if noise:  # in the images' own precision, as the fit's are
+            noisy = np.random.default_rng(1)
+            images = [(image + noise * noisy.standard_normal(image.shape)).astype(image.dtype)
+                      for image in images]
         known = {"Ia": [0.3] * 3,
                  "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
         spec = pf.get_model(model)
