@@ -148,3 +148,53 @@ def test_views_are_refused_for_one_view_and_for_a_dataset(views_scene, tmp_path)
     with pytest.raises(pf.InputError) as error:
         pf.fit(views_scene, _images(views_scene, name, params), lights=LIGHTS, known=known)
     assert error.value.field == "scene" and "give views" in error.value.message
+
+
+def test_a_multi_view_comparison_reads_a_column_per_view_and_an_even_sample_of_it(
+        views_scene, monkeypatch):
+    """The simpler fit of a multi-view fit reads its own copy of each view's masked pixels
+    (one column per view): the same fit as Phong's of the inputs themselves; beyond
+    `SIMPLER_VALUES` pixel-images (each image's own view's), every stride-th of each view's
+    pixels, with the fit's own residual measured there (checked against a render)."""
+    from phongfit.fitting import _fit, _simpler
+
+    name, params, known = MODEL_CASES[0]
+    images = _images(views_scene, name, params, noise=0.003)
+    monkeypatch.setattr(_simpler, "SIMPLER_RATIO", 0.0)  # so that the comparison is made
+    seen, warning = {}, _fit.simpler_warning
+
+    def simpler_warning(spec, rmse, scale, simpler, comparison=None):
+        seen.update(rmse=rmse, comparison=comparison, simpler=simpler)
+        return warning(spec, rmse, scale, simpler, comparison)
+
+    monkeypatch.setattr(_fit, "simpler_warning", simpler_warning)
+    fit = lambda: pf.fit(views_scene, images, lights=LIGHTS, views=VIEWS,  # noqa: E731
+                         known=known, saturation=None, model="strauss")
+    fit()
+    masked = [int(np.asarray(views_scene.crop(views_scene.gbuffer.mask, v)).sum())
+              for v in range(3)]
+    column = seen["comparison"].arguments["scene"]
+    assert column.views == ((0, masked[0], 1), (masked[0], masked[1], 1),
+                            (sum(masked[:2]), masked[2], 1))
+    phong = pf.fit(views_scene, images, lights=LIGHTS, views=VIEWS, known=known,
+                   saturation=None)
+    a, b = (np.asarray(get_model(name).to_vector(r.params)) for r in (seen["simpler"], phong))
+    assert not seen["comparison"].sampled and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
+
+    limit = 600
+    monkeypatch.setattr(_simpler, "SIMPLER_VALUES", limit)
+    result = fit()
+    stride = -(-sum(masked[v] for v in VIEWS) // limit)
+    residuals = []
+    for image, view, lights in zip(images, VIEWS, LIGHTS):
+        own = views_scene.single_view(view)
+        rows = np.flatnonzero(np.asarray(own.gbuffer.mask))[::stride]
+        rendered = np.asarray(pf.render(result.params, own, model="strauss", lights=lights))
+        residuals.append((rendered - image).reshape(-1, 3)[rows])
+    comparison = seen["comparison"]
+    assert stride > 1 and comparison.rows == sum(-(-m // stride) for m in masked)
+    assert comparison.pixels == sum(masked)
+    assert seen["simpler"].pixels["values_used"] <= 3 * limit
+    np.testing.assert_allclose(seen["rmse"], np.sqrt(np.mean(np.concatenate(residuals) ** 2)),
+                               rtol=1e-9)
+    assert any(f"an even sample of {comparison.rows} of its" in w for w in result.warnings)

@@ -105,8 +105,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
       once its masked pixels' rows are taken for the terms (deleted; the mask is kept). Neither
       may be used afterwards. For the largest fits, whose peak memory they would otherwise
       add to (4096² in float64); `phongfit fit` donates what it loaded for the fit alone.
-      (The comparison's copy is taken first; a multi-view fit's simpler model is fitted
-      first, on what was given.) A hold-out or a textured fit keeps them.
+      (The comparison's copy is taken first.) A hold-out or a textured fit keeps them.
 
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
@@ -160,10 +159,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     arguments = dict(scene=scene, images=images, lights=lights, known=known, mask=usable,
                      views=views, saturation=saturation, max_steps=max_steps)
     # The simpler model's fit reads its own copy of the masked pixels, taken before this fit
-    # lets go of the inputs; a multi-view fit's reads the inputs, and, donated, comes first.
+    # lets go of the inputs.
     comparison = comparison_inputs(scene, images, usable, arguments) if compared else None
-    simpler = (simpler_fit(spec, dict(arguments)) if compared and donate and comparison is None
-               else None)
     data, start_data, counts, used = fit_data(spec, scene, images, lights_on, values, free,
                                               usable, saturation, ties, views, donate=donate)
     release(data)  # the host copies that building the data made and freed
@@ -198,10 +195,10 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         # memory is the larger of the two fits, not their sum.
         del data, start_data, solved
         release(size)
-        rmse = out.rmse
-        if simpler is None and not is_exact(rmse, scale):
-            simpler = simpler_fit(spec, dict(comparison.arguments) if comparison else arguments)
-            if comparison is not None and comparison.sampled:  # this fit's, on the sample
+        rmse, simpler = out.rmse, None
+        if not is_exact(rmse, scale):
+            simpler = simpler_fit(spec, dict(comparison.arguments))
+            if comparison.sampled:  # this fit's residual, on the sample
                 rmse = sample_rmse(spec, out.phi, comparison, lights_on, values, free, ties)
         warnings += simpler_warning(spec, rmse, scale, simpler, comparison)
     err = np.sqrt(np.clip(np.diag(out.covariance), 0, None))

@@ -15,7 +15,7 @@ from .._geometry import padded_size, shading_geometry, take_pixels
 from .._memory import release
 from .._params import to_device
 from .._render import lights_on_vector
-from .._scene import ViewsCamera
+from .._scene import Scene, ViewsCamera
 
 
 def as_images(images, shape: tuple[int, int]) -> list[np.ndarray]:
@@ -289,7 +289,7 @@ def model_data(model, scene, images, lights_on, values, free, usable, saturation
     # host copies are let go first (at 4096², 380 MB); the weights (bool, an eighth of their
     # float size) made float once the terms are, after a donated G-buffer is let go.
     observed, take, valid = _put(observed), to_device(take), to_device(valid)
-    if donate and not isinstance(scene.camera, ViewsCamera):
+    if donate:
         terms, base = _terms(model, *_columns(scene, take), valid)
         terms = model.with_pixels(terms, take)  # the pixels' own flat indices, not the rows'
     else:
@@ -327,15 +327,19 @@ def _columns(scene, take):
     (`column_scene`), read at `rows`, each full frame deleted once its rows are taken. The
     terms are then made beside the masked pixels' geometry, not beside the full frames: at
     4096² in float64 (3 lights, 80% of the frame masked) the peak of one process fell from
-    2039 to 1797 MiB. (A multi-view scene's camera is per pixel: it keeps its frames.)"""
+    2039 to 1797 MiB."""
     return column_scene(scene, take, delete=True), jnp.arange(take.shape[0], dtype=take.dtype)
 
 
-def column_scene(scene, take, *, delete: bool = False):
-    """The single-view `scene` at the flat pixels `take` only: its G-buffer's arrays as one
-    column, `(pixels, 1, ...)`, every pixel of it masked; `delete`: each full frame deleted
-    once its rows are taken."""
-    gbuffer, arrays = scene.gbuffer, {}
+def column_scene(scene, take, *, delete: bool = False, views=()):
+    """The `scene` at the flat pixels `take` only: its G-buffer's arrays (and a multi-view
+    scene's per-pixel viewers) as one column, `(pixels, 1, ...)`, every pixel of it masked,
+    with the layout `views` (`Scene.views`; none: one view); `delete`: each full frame
+    deleted once its rows are taken."""
+    gbuffer, arrays, camera = scene.gbuffer, {}, scene.camera
+    if isinstance(camera, ViewsCamera):
+        camera = ViewsCamera(_rows_of(camera.anchor, take),
+                             camera.distant.reshape(-1)[take][:, None])
     for name in ("position", "normal", "visibility"):
         if (array := getattr(gbuffer, name)) is not None:
             arrays[name] = _rows_of(array, take).block_until_ready()
@@ -343,8 +347,9 @@ def column_scene(scene, take, *, delete: bool = False):
                 array.delete()
     arrays["mask"] = jnp.ones((take.shape[0], 1), bool)
     names = tuple(arrays)
-    return eqx.tree_at(lambda s: tuple(getattr(s.gbuffer, n) for n in names), scene,
-                       tuple(arrays.values()), is_leaf=lambda x: x is None)
+    gbuffer = eqx.tree_at(lambda g: tuple(getattr(g, n) for n in names), gbuffer,
+                          tuple(arrays.values()), is_leaf=lambda x: x is None)
+    return Scene(camera, scene.lights, gbuffer, views)
 
 
 def usable_mask(mask, shape: tuple[int, int], count: int) -> np.ndarray | None:

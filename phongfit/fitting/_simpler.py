@@ -4,11 +4,12 @@ value or a bound of a range explains more often than the data do.
 
 The simpler fit reads its own copy of the masked pixels, taken before the fit (which may let
 go of the images and G-buffer: `fit(..., donate=True)`): their values and geometry as one
-column (`column_scene`), so that it holds neither the full frames nor the larger model's
-data. Beyond `SIMPLER_VALUES` pixel-images it reads an even sample of the masked pixels, and
-the fit's residual is measured on the same sample: the comparison is a diagnostic against a
-factor of `SIMPLER_RATIO`, which a million values tell as well as the whole frame, at a
-fraction of the fit's time and memory (at 4096², a second fit of 13 M pixels).
+column (`column_scene`; a multi-view fit's, one column per view), so that it holds neither
+the full frames nor the larger model's data. Beyond `SIMPLER_VALUES` pixel-images it reads
+an even sample of the masked pixels, and the fit's residual is measured on the same sample:
+the comparison is a diagnostic against a factor of `SIMPLER_RATIO`, which a million values
+tell as well as the whole frame, at a fraction of the fit's time and memory (at 4096², a
+second fit of 13 M pixels).
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._scene import ViewsCamera
 from ..models import get_model
-from ._observe import column_scene, model_data
+from ._observe import column_scene
+from ._views import checked_views, fit_data, view_images
 
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
 SIMPLER_VALUES = 1 << 20  # the pixel-images the comparison reads at most
@@ -42,21 +43,66 @@ class Comparison:
         return self.rows < self.pixels
 
 
-def comparison_inputs(scene, images, usable, arguments: dict) -> Comparison | None:
-    """The simpler fit's own copy of `images` (linear `(H, W, 3)`) and of the single-view
-    `scene`'s geometry at its masked pixels, or at an even sample of them where there are
-    more than `SIMPLER_VALUES` pixel-images; `usable`: `fit`'s mask (`usable_mask`). None
-    for a multi-view scene, whose fit reads the inputs as given."""
-    if arguments["views"] is not None or isinstance(scene.camera, ViewsCamera):
-        return None
-    index = np.flatnonzero(np.asarray(scene.gbuffer.mask).reshape(-1))
-    rows = index[::max(1, -(-index.size * len(images) // SIMPLER_VALUES))]
-    columns = [np.asarray(image).reshape(-1, 3)[rows][:, None] for image in images]
+def comparison_inputs(scene, images, usable, arguments: dict) -> Comparison:
+    """The simpler fit's own copy of `images` and of the `scene`'s geometry at its masked
+    pixels, or at an even sample of them where there are more than `SIMPLER_VALUES`
+    pixel-images (counting each image's own view's pixels); `usable`: `fit`'s mask
+    (`usable_mask`). A multi-view fit's (`arguments["views"]`, per image its view) is a
+    multi-view column scene: per view the column of its pixels."""
+    views = arguments["views"]
+    mask = np.asarray(scene.gbuffer.mask)
+    if views is None:
+        index = [np.flatnonzero(mask.reshape(-1))]
+        own = [index[0].size] * len(images)
+    else:
+        views = checked_views(views, len(images), scene)
+        index = [_view_index(scene, mask, v) for v in range(scene.num_views)]
+        own = [index[v].size for v in views]
+    stride = max(1, -(-sum(own) // SIMPLER_VALUES))
+    chosen = [rows[::stride] for rows in index]
+    if views is None:
+        take, layout = chosen[0], ()
+        columns = [np.asarray(image).reshape(-1, 3)[take][:, None] for image in images]
+    else:
+        take, layout, empty = _view_take(scene, chosen)
+        columns = [_view_column(scene, image, view, take, layout)
+                   for image, view in zip(images, views)]
+    column = column_scene(scene, jnp.asarray(take, jnp.int32), views=layout)
+    if views is not None and empty.any():  # a view none of whose pixels is masked
+        column = eqx.tree_at(lambda s: s.gbuffer.mask, column, jnp.asarray(~empty[:, None]))
     if usable is not None:
-        usable = usable.reshape(*usable.shape[:-2], -1)[..., rows, None]
-    column = column_scene(scene, jnp.asarray(rows, jnp.int32))
+        usable = usable.reshape(*usable.shape[:-2], -1)[..., take, None]
     return Comparison({**arguments, "scene": column, "images": columns, "mask": usable},
-                      int(rows.size), int(index.size))
+                      sum(rows.size for rows in chosen), sum(rows.size for rows in index))
+
+
+def _view_index(scene, mask, view: int) -> np.ndarray:
+    """The flat indices, in the stacked frame, of view `view`'s masked pixels."""
+    row, _, width = scene.views[view]
+    local = np.flatnonzero(scene.crop(mask, view).reshape(-1))
+    return (row + local // width) * mask.shape[1] + local % width
+
+
+def _view_take(scene, chosen):
+    """`(take, layout, empty)`: the views' `chosen` pixels joined (a view with none: its
+    first pixel, `empty` there), and the layout of their columns (`Scene.views`)."""
+    frame, parts, layout, row = scene.gbuffer.shape[1], [], [], 0
+    for view, rows in enumerate(chosen):
+        parts.append(rows if rows.size else np.array([scene.views[view][0] * frame]))
+        layout.append((row, parts[-1].size, 1))
+        row += parts[-1].size
+    empty = np.concatenate([np.full(p.size, not c.size) for p, c in zip(parts, chosen)])
+    return np.concatenate(parts), tuple(layout), empty
+
+
+def _view_column(scene, image, view: int, take, layout):
+    """An image of view `view` (view-sized, or the stacked frame) at its view's rows of
+    `take`: `(n, 1, 3)`."""
+    image = view_images([image], scene, [view])[0]
+    start, count, _ = layout[view]
+    row, _, width = scene.views[view]
+    rows = np.divmod(take[start:start + count], scene.gbuffer.shape[1])
+    return image.reshape(-1, 3)[(rows[0] - row) * width + rows[1]][:, None]
 
 
 def simpler_fit(spec, arguments: dict):
@@ -74,9 +120,9 @@ def sample_rmse(spec, phi, comparison: Comparison, lights_on, values, free, ties
     """The RMS residual of `spec`'s physical vector `phi` on the comparison's pixels, with
     the fit's lights, known values, free parameters and ties (`model_data`'s)."""
     arguments = comparison.arguments
-    data, _, _, used = model_data(spec, arguments["scene"], list(arguments["images"]),
-                                  lights_on, values, free, arguments["mask"],
-                                  arguments["saturation"], ties)
+    data, _, _, used = fit_data(spec, arguments["scene"], list(arguments["images"]),
+                                lights_on, values, free, arguments["mask"],
+                                arguments["saturation"], ties, arguments["views"])
     ssr = _ssr(spec, jnp.asarray(phi, data.observed.dtype), data)
     return float(np.sqrt(float(ssr) / max(used, 1)))
 
