@@ -103,6 +103,14 @@ def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):
     assert by_views.converged and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
     assert np.allclose(by_views.covariance, by_masks.covariance, rtol=1e-6, atol=0)
     assert by_views.pixels["values_used"] == by_masks.pixels["values_used"]
+    # donated, the terms are made from the masked rows of the G-buffer and the viewers
+    other = pf.Scene.from_views([(views_scene.single_view(v).camera,
+                                  views_scene.single_view(v).gbuffer) for v in range(3)],
+                                views_scene.lights)
+    donated = pf.fit(other, list(stacked), lights=LIGHTS, mask=seen, known=known,
+                     saturation=None, donate=True)
+    assert other.gbuffer.normal.is_deleted()
+    np.testing.assert_array_equal(donated.covariance, by_masks.covariance)
     # the stacked frame's images are cropped to their views: the same fit
     again = pf.fit(views_scene, stacked, lights=LIGHTS, views=VIEWS, known=known,
                    saturation=None)
