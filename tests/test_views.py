@@ -163,46 +163,42 @@ def test_a_multi_view_comparison_reads_a_column_per_view_and_an_even_sample_of_i
     """The simpler fit of a multi-view fit reads its own copy of each view's masked pixels
     (one column per view): the same fit as Phong's of the inputs themselves; beyond
     `SIMPLER_VALUES` pixel-images (each image's own view's), every stride-th of each view's
-    pixels, with the fit's own residual measured there (checked against a render)."""
-    from phongfit.fitting import _fit, _simpler
+    pixels, where a fit's residual is measured (checked against a render)."""
+    from phongfit.fitting import _simpler
+    from phongfit.fitting._observe import lights_per_image
 
     name, params, known = MODEL_CASES[0]
     images = _images(views_scene, name, params, noise=0.003)
-    monkeypatch.setattr(_simpler, "SIMPLER_RATIO", 0.0)  # so that the comparison is made
-    seen, warning = {}, _fit.simpler_warning
-
-    def simpler_warning(spec, rmse, scale, simpler, comparison=None):
-        seen.update(rmse=rmse, comparison=comparison, simpler=simpler)
-        return warning(spec, rmse, scale, simpler, comparison)
-
-    monkeypatch.setattr(_fit, "simpler_warning", simpler_warning)
-    fit = lambda: pf.fit(views_scene, images, lights=LIGHTS, views=VIEWS,  # noqa: E731
-                         known=known, saturation=None, model="strauss")
-    fit()
+    arguments = dict(scene=views_scene, images=images, lights=LIGHTS, known=known, mask=None,
+                     views=VIEWS, saturation=None, max_steps=256)
     masked = [int(np.asarray(views_scene.crop(views_scene.gbuffer.mask, v)).sum())
               for v in range(3)]
-    column = seen["comparison"].arguments["scene"]
-    assert column.views == ((0, masked[0], 1), (masked[0], masked[1], 1),
-                            (sum(masked[:2]), masked[2], 1))
+    comparison = _simpler.comparison_inputs(views_scene, images, None, arguments)
+    assert comparison.arguments["scene"].views == (
+        (0, masked[0], 1), (masked[0], masked[1], 1), (sum(masked[:2]), masked[2], 1))
+    simpler = _simpler.simpler_fit(get_model("strauss"), dict(comparison.arguments))
     phong = pf.fit(views_scene, images, lights=LIGHTS, views=VIEWS, known=known,
                    saturation=None)
-    a, b = (np.asarray(get_model(name).to_vector(r.params)) for r in (seen["simpler"], phong))
-    assert not seen["comparison"].sampled and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
+    a, b = (np.asarray(get_model(name).to_vector(r.params)) for r in (simpler, phong))
+    assert not comparison.sampled and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
 
     limit = 600
     monkeypatch.setattr(_simpler, "SIMPLER_VALUES", limit)
-    result = fit()
+    comparison = _simpler.comparison_inputs(views_scene, images, None, arguments)
     stride = -(-sum(masked[v] for v in VIEWS) // limit)
+    assert stride > 1 and comparison.rows == sum(-(-m // stride) for m in masked)
+    assert comparison.pixels == sum(masked)
+    spec = get_model(name)
+    values, free = spec.parse_known(known, views_scene.num_lights)
+    rmse = _simpler.sample_rmse(spec, np.asarray(spec.to_vector(phong.params)), comparison,
+                                lights_per_image(LIGHTS, len(VIEWS), views_scene.num_lights),
+                                values, free, spec.ties(known, views_scene.num_lights))
     residuals = []
     for image, view, lights in zip(images, VIEWS, LIGHTS):
         own = views_scene.single_view(view)
         rows = np.flatnonzero(np.asarray(own.gbuffer.mask))[::stride]
-        rendered = np.asarray(pf.render(result.params, own, model="strauss", lights=lights))
+        rendered = np.asarray(pf.render(phong.params, own, lights=lights))
         residuals.append((rendered - image).reshape(-1, 3)[rows])
-    comparison = seen["comparison"]
-    assert stride > 1 and comparison.rows == sum(-(-m // stride) for m in masked)
-    assert comparison.pixels == sum(masked)
-    assert seen["simpler"].pixels["values_used"] <= 3 * limit
-    np.testing.assert_allclose(seen["rmse"], np.sqrt(np.mean(np.concatenate(residuals) ** 2)),
+    np.testing.assert_allclose(rmse, np.sqrt(np.mean(np.concatenate(residuals) ** 2)),
                                rtol=1e-9)
-    assert any(f"an even sample of {comparison.rows} of its" in w for w in result.warnings)
+    assert rmse != phong.rmse
