@@ -214,7 +214,8 @@ def _run_tests(clone: Path, tests) -> tuple[bool, float]:
     env = {**os.environ, "PYTHONPATH": str(clone), "JAX_PLATFORMS": "cpu"}
     start = time.perf_counter()
     try:
-        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p",
+        # One process (-n 0): a mutant's few tests gain nothing from the suite's workers.
+        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-n", "0", "-p",
                                "no:cacheprovider", *tests], cwd=clone, env=env,
                               capture_output=True, text=True, timeout=TIMEOUT)
         passed = done.returncode == 0
