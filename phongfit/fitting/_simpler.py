@@ -22,7 +22,7 @@ import numpy as np
 
 from ..models import get_model
 from ._observe import column_scene
-from ._views import checked_views, fit_data, view_images
+from ._views import checked_views, fit_data, view_images, view_pixels
 
 SIMPLER_RATIO = 2.0  # a residual this many times the simpler model's is worth a warning
 SIMPLER_VALUES = 1 << 20  # the pixel-images the comparison reads at most
@@ -54,9 +54,10 @@ def comparison_inputs(scene, images, usable, arguments: dict) -> Comparison:
     if views is None:
         index = [np.flatnonzero(mask.reshape(-1))]
         own = [index[0].size] * len(images)
-    else:
+    else:  # per view its own flat pixels
         views = checked_views(views, len(images), scene)
-        index = [_view_index(scene, mask, v) for v in range(scene.num_views)]
+        index = [np.flatnonzero(scene.crop(mask, v).reshape(-1))
+                 for v in range(scene.num_views)]
         own = [index[v].size for v in views]
     stride = max(1, -(-sum(own) // SIMPLER_VALUES))
     chosen = [rows[::stride] for rows in index]
@@ -64,45 +65,21 @@ def comparison_inputs(scene, images, usable, arguments: dict) -> Comparison:
         take, layout = chosen[0], ()
         columns = [np.asarray(image).reshape(-1, 3)[take][:, None] for image in images]
     else:
-        take, layout, empty = _view_take(scene, chosen)
-        columns = [_view_column(scene, image, view, take, layout)
+        # A view none of whose pixels is masked keeps one, masked out (`empty`).
+        kept = [rows if rows.size else np.zeros(1, rows.dtype) for rows in chosen]
+        take = np.concatenate([view_pixels(scene, v, rows) for v, rows in enumerate(kept)])
+        starts = np.cumsum([0] + [rows.size for rows in kept])
+        layout = tuple((int(a), int(b - a), 1) for a, b in zip(starts, starts[1:]))
+        empty = np.concatenate([np.full(k.size, not c.size) for k, c in zip(kept, chosen)])
+        columns = [view_images([image], scene, [view])[0].reshape(-1, 3)[kept[view]][:, None]
                    for image, view in zip(images, views)]
     column = column_scene(scene, jnp.asarray(take, jnp.int32), views=layout)
-    if views is not None and empty.any():  # a view none of whose pixels is masked
+    if views is not None and empty.any():
         column = eqx.tree_at(lambda s: s.gbuffer.mask, column, jnp.asarray(~empty[:, None]))
     if usable is not None:
         usable = usable.reshape(*usable.shape[:-2], -1)[..., take, None]
     return Comparison({**arguments, "scene": column, "images": columns, "mask": usable},
                       sum(rows.size for rows in chosen), sum(rows.size for rows in index))
-
-
-def _view_index(scene, mask, view: int) -> np.ndarray:
-    """The flat indices, in the stacked frame, of view `view`'s masked pixels."""
-    row, _, width = scene.views[view]
-    local = np.flatnonzero(scene.crop(mask, view).reshape(-1))
-    return (row + local // width) * mask.shape[1] + local % width
-
-
-def _view_take(scene, chosen):
-    """`(take, layout, empty)`: the views' `chosen` pixels joined (a view with none: its
-    first pixel, `empty` there), and the layout of their columns (`Scene.views`)."""
-    frame, parts, layout, row = scene.gbuffer.shape[1], [], [], 0
-    for view, rows in enumerate(chosen):
-        parts.append(rows if rows.size else np.array([scene.views[view][0] * frame]))
-        layout.append((row, parts[-1].size, 1))
-        row += parts[-1].size
-    empty = np.concatenate([np.full(p.size, not c.size) for p, c in zip(parts, chosen)])
-    return np.concatenate(parts), tuple(layout), empty
-
-
-def _view_column(scene, image, view: int, take, layout):
-    """An image of view `view` (view-sized, or the stacked frame) at its view's rows of
-    `take`: `(n, 1, 3)`."""
-    image = view_images([image], scene, [view])[0]
-    start, count, _ = layout[view]
-    row, _, width = scene.views[view]
-    rows = np.divmod(take[start:start + count], scene.gbuffer.shape[1])
-    return image.reshape(-1, 3)[(rows[0] - row) * width + rows[1]][:, None]
 
 
 def simpler_fit(spec, arguments: dict):

@@ -68,6 +68,12 @@ def view_images(images, scene, views) -> list[np.ndarray]:
     return out
 
 
+def view_pixels(scene, view: int, local: np.ndarray) -> np.ndarray:
+    """The flat indices, in the stacked frame, of view `view`'s own flat pixels `local`."""
+    row, _, width = scene.views[view]
+    return (row + local // width) * scene.gbuffer.shape[1] + local % width
+
+
 def view_data(model, scene, images, views, lights_on, values, free, usable, saturation,
               ties=None, *, donate: bool = False):
     """`model_data` for the images of a multi-view scene, grouped by view
@@ -111,7 +117,7 @@ def _view_observations(scene, images, views, lights_on, usable, saturation):
     to the most images of any view); `counts` as `observations`'."""
     views = np.asarray(views, int)
     levels = saturation_levels(saturation, len(images))
-    mask, frame = np.asarray(scene.gbuffer.mask), scene.gbuffer.shape[1]
+    mask = np.asarray(scene.gbuffer.mask)
     groups = [v for v in range(scene.num_views) if np.any(views == v)]
     members = [np.flatnonzero(views == v) for v in groups]
     local = [np.flatnonzero(scene.crop(mask, v).reshape(-1)) for v in groups]
@@ -124,8 +130,7 @@ def _view_observations(scene, images, views, lights_on, usable, saturation):
     on = np.zeros((len(groups), depth, lights_on.shape[1]))
     counts = dict.fromkeys(("used", "saturated", "nonfinite", "masked_out"), 0)
     for g, (view, chosen, index) in enumerate(zip(groups, members, local)):
-        row, _, width = scene.views[view]
-        take[g, : index.size] = (row + index // width) * frame + index % width
+        take[g, : index.size] = view_pixels(scene, view, index)
         rows = np.zeros(size, np.int64)
         rows[: index.size] = index
         if usable is None or np.ndim(usable) == 2:
