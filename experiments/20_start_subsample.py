@@ -36,8 +36,8 @@ import numpy as np  # noqa: E402
 
 import data_synth as ds  # noqa: E402
 import phongfit as pf  # noqa: E402
-import phongfit.fitting._fit as fit_module  # noqa: E402
 import phongfit.fitting._observe as observe  # noqa: E402
+import phongfit.fitting._starts as starts_module  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
@@ -73,7 +73,7 @@ def use_subsample(values: int) -> None:
     """The start's subsample holds at most `values` pixel-images; the refinement's step limit
     follows it, as it follows START_VALUES in the library."""
     observe.START_VALUES = values
-    fit_module.REFINE_WORK = fit_module.REFINE_STEPS * values
+    starts_module.REFINE_WORK = starts_module.REFINE_STEPS * values
 
 
 def main(count: int) -> None:

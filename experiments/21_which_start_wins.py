@@ -33,8 +33,8 @@ import numpy as np  # noqa: E402
 import phongfit as pf  # noqa: E402
 from phongfit._data import flat_views  # noqa: E402
 from phongfit._solve import default_tolerances, make_solver, solve_from  # noqa: E402
-from phongfit.fitting._fit import refine_steps  # noqa: E402
 from phongfit.fitting._observe import as_images, lights_per_image  # noqa: E402
+from phongfit.fitting._starts import coarse, refine_steps  # noqa: E402
 from phongfit.fitting._views import fit_data  # noqa: E402
 from phongfit.models import NormalEquations, _ggx  # noqa: E402
 
@@ -80,10 +80,16 @@ def _starts(spec, start_data):
 
 @eqx.filter_jit
 def _refine(spec, start, start_data, solver):
+    """As `best_start` refines a start: on the coarse subsample, then on the start's."""
     normal_fn = NormalEquations(spec)
-    phi, _, steps = solve_from(start, start_data, solver,
-                               max_steps=refine_steps(start_data, MAX_STEPS),
-                               normal_fn=normal_fn, bounds=spec.bounds(start_data.num_lights))
+    bounds = spec.bounds(start_data.num_lights)
+    thin, limit = coarse(start_data), refine_steps(start_data, MAX_STEPS)
+    phi, _, steps = solve_from(start, thin, solver, max_steps=limit, normal_fn=normal_fn,
+                               bounds=bounds)
+    if thin is not start_data:
+        phi, _, more = solve_from(phi, start_data, solver, max_steps=limit,
+                                  normal_fn=normal_fn, bounds=bounds)
+        steps = steps + more
     return normal_fn(phi, start_data)[2], steps
 
 

@@ -247,6 +247,45 @@ def _start_problem(truth, known, noise=0.0):
     return _observe.model_data(GGX, sc, images, np.eye(3), values, free, None, None)[0]
 
 
+def test_the_starts_race_on_the_coarse_subsample_and_the_winner_ends_at_the_full_optimum():
+    """With noise, every start is refined on every k-th pixel (here k = 4) and the best is
+    refined on the whole subsample: it ends at that subsample's optimum, the one the race on
+    the whole subsample (as before the coarse stage) reaches, not at the coarse one (which
+    the noise of its fewer pixels moves)."""
+    import equinox as eqx
+
+    from phongfit._data import flat_views
+    from phongfit._solve import make_solver, solve_from
+    from phongfit.fitting import _starts
+    from phongfit.models import NormalEquations
+
+    truth = _params(metallic=0.6)
+    data = _start_problem(truth, {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist(), None,
+                                                    None]}, noise=1e-3)
+    solver, normal_fn = make_solver("lm", 1e-10, 1e-12), NormalEquations(GGX)
+    starts = GGX.starts(flat_views(data))
+    loss = eqx.filter_jit(lambda phi, d: normal_fn(phi, d)[2])
+
+    def polished(phi):
+        return solve_from(phi, data, solver, max_steps=256, normal_fn=normal_fn,
+                          bounds=GGX.bounds(3))[0]
+
+    race, most = eqx.filter_jit(_starts.best_start), _starts.values(data) // 4
+    whole, _ = race(starts, data, solver, 64, normal_fn, GGX.bounds(3),
+                    coarse_values=_starts.values(data))
+    staged, refined = race(starts, data, solver, 64, normal_fn, GGX.bounds(3),
+                           coarse_values=most)
+    thin = _starts.coarse(data, most)
+    assert thin.observed.shape[1] == -(-data.observed.shape[1] // 4)
+    assert int(refined) == starts.shape[0]
+    raced, _ = eqx.filter_jit(_starts._race)(starts, thin, solver, 256, normal_fn,
+                                             GGX.bounds(3))
+    # the coarse optimum is not the whole subsample's; the staged one is, and is the race's
+    assert float(loss(raced, data)) > float(loss(staged, data)) * (1 + 1e-6)
+    np.testing.assert_allclose(loss(staged, data), loss(polished(staged), data), rtol=1e-10)
+    np.testing.assert_allclose(staged, whole, rtol=1e-6, atol=1e-9)
+
+
 def test_the_colour_search_with_every_intensity_known_recovers_the_truth():
     """At the true roughness and metallic, noise-free: Ia ra in closed form and the colour
     searched in [0, 1] per channel (a 33-value grid, then 12 golden-section steps, which

@@ -151,7 +151,7 @@ def test_the_refine_limit_bounds_the_work_of_a_start_on_many_images():
     one at most REFINE_WORK pixel-image-steps, never under REFINE_STEPS."""
     from types import SimpleNamespace
 
-    from phongfit.fitting._fit import REFINE_STEPS, REFINE_WORK, refine_steps
+    from phongfit.fitting._starts import REFINE_STEPS, REFINE_WORK, refine_steps
 
     def limit(images, pixels, max_steps=1024):
         return refine_steps(SimpleNamespace(observed=np.zeros((images, pixels, 3))),

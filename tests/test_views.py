@@ -89,6 +89,39 @@ def test_the_grouped_normal_equations_are_the_flat_ones(views_scene, case):
         assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), name
 
 
+def test_the_coarse_subsample_is_every_kth_pixel_of_each_view(views_scene):
+    """The starts' race reads every k-th pixel of each view's own pixels (the least k that
+    leaves at most the given pixel-images), its terms beside its values: its normal
+    equations are the sum over the views of each view's rows 0, k, 2k, ... taken apart."""
+    from phongfit._data import per_view
+    from phongfit.fitting._observe import _take_rows
+    from phongfit.fitting._starts import coarse, values
+
+    spec = get_model("ggx")
+    params = pf.GGXParams([0.8, 0.5, 0.3], 0.3, 0.4, [0.2, 0.15, 0.1], [0.3] * 3,
+                          [[0.6, 0.5, 0.4]] * 3)
+    (grouped, *_), (flat, *_) = _both(views_scene, spec,
+                                      _images(views_scene, "ggx", params, noise=0.01))
+    phi = spec.to_vector(params) * 1.05
+    normal_fn = NormalEquations(spec)
+    for data in (grouped, flat):
+        pixels = data.observed.shape[-2]
+        most = values(data) // pixels * -(-pixels // 3)  # images x a third of the pixels
+        thin = coarse(data, most)
+        assert thin.observed.shape[-2] == -(-pixels // 3) and values(thin) == most
+        assert values(coarse(data, most - 1)) < most and coarse(data, values(data)) is data
+        rows = jnp.arange(0, pixels, 3)
+
+        def taken(view):
+            return normal_fn(phi, _take_rows(view, rows, jnp.ones(rows.shape, bool)))
+
+        parts = per_view(taken, data)
+        expected = [np.sum(a, axis=0) for a in parts] if data.views else parts
+        for a, b in zip(normal_fn(phi, thin), expected):
+            a, b = np.asarray(a), np.asarray(b)
+            assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), data.views
+
+
 def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):
     name, params, known = MODEL_CASES[0]
     images = _images(views_scene, name, params, noise=0.003)

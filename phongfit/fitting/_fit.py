@@ -25,7 +25,7 @@ from . import _stored
 from ._distributed import processes
 from ._evaluate import evaluate
 from ._identify import null_tolerance
-from ._observe import START_VALUES, as_images, lights_per_image, usable_mask
+from ._observe import as_images, lights_per_image, usable_mask
 from ._report import (
     at_bound,
     bound_notes,
@@ -259,25 +259,6 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=
             None if views is None else list(views))
 
 
-# Steps for refining each start on the subsample: up to 4x max_steps where the subsample is
-# small (a smooth or rough metal can take hundreds along the ridge of metallic against base
-# colour, and a start in a poor basin as many: the best start is only known at the end; on
-# experiment 10's Strauss seed 72 the winner sat 52x above another start's loss for 150 steps
-# before falling to the optimum, so no start is stopped early), but no more than REFINE_WORK
-# pixel-image-steps, so that a start in a poor basin (a metal start on a dielectric crawled
-# 1167 steps on 96 images) cannot cost more than a few fits; never fewer than REFINE_STEPS.
-REFINE_MULTIPLE = 4
-REFINE_STEPS = 512
-REFINE_WORK = REFINE_STEPS * START_VALUES
-
-
-def refine_steps(start_data: ModelData, max_steps: int) -> int:
-    """The step limit for refining each start on `start_data` (static: from its shape; for
-    data grouped by view, the values of each image's own view)."""
-    values = int(np.prod(start_data.observed.shape[:-1]))
-    return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values, 1)))
-
-
 # The structure of what `_solve` returns, for a solve read from the disk store.
 SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 3)
 
@@ -285,14 +266,13 @@ SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None) -> Solved:
-    """From the model's start (several: each refined on the subsample, one after another,
-    and the best kept), solved on every pixel; the normal equations there."""
+    """From the model's start (several: `best_start`), solved on every pixel; the normal
+    equations there."""
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
     starts = model.starts(flat_views(start_data))
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
-        starts, start_data, loose_solver, refine_steps(start_data, max_steps), normal_fn,
-        bounds)[0]
+        starts, start_data, loose_solver, max_steps, normal_fn, bounds)[0]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)

@@ -1,36 +1,104 @@
-"""Choosing among a model's starts: each refined on the subsample, and the best kept.
+"""Choosing among a model's starts: each refined on a coarse subsample, the best kept and
+refined on the start's subsample.
 
 The starts are refined one after another (`lax.scan`, not `vmap`: a vmapped solve runs every
 start for the slowest one's steps), best first by their loss as they stand. Once a refined
-start fits the subsample exactly (a loss within `EXACT` of the data's RMS, as
-`_simpler.is_exact` judges a fit), no other start can do better than it by more than what
-the data resolve, and the rest are not refined: on noise-free images a closed-form start
-(GGX's Fresnel start) is exact where the grid's starts each crawl hundreds of steps into
-poorer basins. On data with noise no start is exact and every one is refined, as before.
+start fits exactly (a loss within `EXACT` of the data's RMS, as `_simpler.is_exact` judges a
+fit), no other start can do better than it by more than what the data resolve, and the rest
+are not refined: on noise-free images a closed-form start (GGX's Fresnel start) is exact
+where the grid's starts each crawl hundreds of steps into poorer basins. On data with noise no
+start is exact and every one is refined.
+
+That race runs on a coarse subsample: every `k`-th pixel of the start's subsample (its
+highlight pixels and its even sample alike), at most `COARSE_VALUES` pixel-images. Each start
+needs as many steps there as on the full subsample (a step moves along the same landscape,
+sampled more thinly), and each step costs the pixels it reads: on 8 noisy 128² images a GGX
+fit took 8.6 s with its five starts refined on 65536 pixel-images and 0.8 s with them refined
+on 4096 (experiment 22 counts which optimum each way reaches). The winner is then refined on
+the whole start's subsample, from a point that is near its optimum there, in a few steps.
 """
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .._data import weighted_energy
+from .._data import ModelData, weighted_energy
 from .._solve import solve_from
+from ._observe import START_VALUES
 from ._simpler import EXACT
 
+# Steps for refining each start: up to 4x max_steps where the subsample is small (a smooth or
+# rough metal can take hundreds along the ridge of metallic against base colour, and a start
+# in a poor basin as many: the best start is only known at the end; on experiment 10's Strauss
+# seed 72 the winner sat 52x above another start's loss for 150 steps before falling to the
+# optimum, so no start is stopped early), but no more than REFINE_WORK pixel-image-steps, so
+# that a start in a poor basin (a metal start on a dielectric crawled 1167 steps on 96 images)
+# cannot cost more than a few fits; never fewer than REFINE_STEPS.
+REFINE_MULTIPLE = 4
+REFINE_STEPS = 512
+REFINE_WORK = REFINE_STEPS * START_VALUES
+# The coarse subsample the starts race on: 4096 pixel-images (512 pixels of each of 8 images,
+# 32 of each of 128). Data no larger than this is raced on as it is.
+COARSE_VALUES = 4096
 
-def best_start(starts, start_data, solver, max_steps: int, normal_fn, bounds):
-    """`(phi, refined)`: the refined start (of `starts`, `(S, p)`) with the least loss on
-    `start_data`, and how many starts were refined; each by `solver` for at most
-    `max_steps` (traced: call it inside a jitted solve)."""
-    loss = lambda phi: normal_fn(phi, start_data)[2]  # noqa: E731
-    exact = EXACT**2 * weighted_energy(start_data)[0]
+
+def values(data: ModelData) -> int:
+    """The pixel-images of `data` (static: from its shape; for data grouped by view, the
+    values of each image's own view)."""
+    return int(np.prod(data.observed.shape[:-1]))
+
+
+def refine_steps(data: ModelData, max_steps: int) -> int:
+    """The step limit for refining a start on `data`, in a fit of at most `max_steps`."""
+    return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values(data), 1)))
+
+
+def coarse(data: ModelData, most: int = COARSE_VALUES) -> ModelData:
+    """Every `k`-th pixel of `data` (of each view's, for data grouped by view), the least `k`
+    that leaves at most `most` pixel-images; `data` itself where it holds no more."""
+    pixels = data.observed.shape[-2]
+    rows = values(data) // max(pixels, 1)  # images (of every view)
+    kept = max(most // max(rows, 1), 1)
+    if kept >= pixels:
+        return data
+    stride = -(-pixels // kept)
+    arrays, static = eqx.partition(data.terms, eqx.is_array)
+    pick = [slice(None)] * data.pixel_axis + [slice(None, None, stride)]
+    arrays = jax.tree_util.tree_map(lambda a: a[tuple(pick)], arrays)
+    return eqx.tree_at(lambda d: (d.terms, d.observed, d.weight), data,
+                       (eqx.combine(arrays, static), data.observed[..., ::stride, :],
+                        data.weight[..., ::stride, :]))
+
+
+def best_start(starts, start_data, solver, max_steps: int, normal_fn, bounds,
+               coarse_values: int = COARSE_VALUES):
+    """`(phi, refined)`: of `starts` `(S, p)`, the one whose refinement has the least loss on
+    the coarse subsample of `start_data` (at most `coarse_values` pixel-images), refined on
+    `start_data`; and how many starts were refined. Each refinement is by `solver`, for
+    at most `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted
+    solve)."""
+    thin, steps = coarse(start_data, coarse_values), refine_steps(start_data, max_steps)
+    phi, refined = _race(starts, thin, solver, steps, normal_fn, bounds)
+    if thin is not start_data:
+        phi, _, _ = solve_from(phi, start_data, solver, max_steps=steps, normal_fn=normal_fn,
+                               bounds=bounds)
+    return phi, refined
+
+
+def _race(starts, data, solver, max_steps: int, normal_fn, bounds):
+    """`(phi, refined)`: the refined start with the least loss on `data`, and how many were
+    refined (the rest are not, once one is exact)."""
+    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
+    exact = EXACT**2 * weighted_energy(data)[0]
     first = jnp.argsort(jax.lax.map(loss, starts))
-    none = jnp.asarray(jnp.inf, start_data.observed.dtype)
+    none = jnp.asarray(jnp.inf, data.observed.dtype)
 
     def refine(best, start):
         def run(start):
-            phi, _, _ = solve_from(start, start_data, solver, max_steps=max_steps,
+            phi, _, _ = solve_from(start, data, solver, max_steps=max_steps,
                                    normal_fn=normal_fn, bounds=bounds)
             return phi, loss(phi).astype(none.dtype)
 
