@@ -2,6 +2,7 @@
 and give what reading every image at every view's pixels, with the other views' left out,
 gives."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -120,6 +121,44 @@ def test_the_coarse_subsample_is_every_kth_pixel_of_each_view(views_scene):
         for a, b in zip(normal_fn(phi, thin), expected):
             a, b = np.asarray(a), np.asarray(b)
             assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), data.views
+        # With the model's highlight: its brightest quarter of the pixels kept, and every
+        # k-th of the rest, each pixel once.
+        lit = coarse(data, most, spec.highlight)
+        top = -(-pixels // 3) // 4
+        stride = -(-pixels // (-(-pixels // 3) - top))
+
+        def brightest(view):
+            weight, score = (np.asarray(a) for a in spec.highlight(view.terms))
+            seen = np.any(np.asarray(view.weight) > 0, axis=(0, 2))
+            base = np.where(seen, np.max(np.where(weight > 0, score, -np.inf), axis=1),
+                            -np.inf)
+            chosen = np.union1d(np.argsort(-base, kind="stable")[:top],
+                                np.arange(0, pixels, stride))
+            return normal_fn(phi, _take_rows(view, jnp.asarray(chosen),
+                                             jnp.ones(chosen.size, bool)))
+
+        parts = per_view(brightest, data) if not data.views else [
+            np.sum(a, axis=0) for a in _each_view(brightest, data)]
+        for a, b in zip(normal_fn(phi, lit), parts):
+            a, b = np.asarray(a), np.asarray(b)
+            assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b)), data.views
+
+
+def _each_view(fn, data):
+    """`fn` of each view's data (ungrouped) on the host, stacked: as `per_view`, untraced."""
+    import dataclasses
+
+    import equinox as eqx
+
+    arrays, static = eqx.partition(data.terms, eqx.is_array)
+    out = []
+    for v in range(data.observed.shape[0]):
+        terms = eqx.combine(jax.tree_util.tree_map(lambda a: a[v], arrays), static)
+        out.append(fn(dataclasses.replace(
+            data, terms=terms, observed=data.observed[v], weight=data.weight[v],
+            lights_on=data.lights_on[v], slots=data.slots[v],
+            slot_weight=data.slot_weight[v], views=False)))
+    return [np.stack([np.asarray(o[i]) for o in out]) for i in range(len(out[0]))]
 
 
 def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):

@@ -272,7 +272,8 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     bounds = model.bounds(data.num_lights)
     starts = model.starts(flat_views(start_data))
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
-        starts, start_data, loose_solver, max_steps, normal_fn, bounds)[0]
+        starts, start_data, loose_solver, max_steps, normal_fn, bounds,
+        highlight=model.highlight)[0]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)

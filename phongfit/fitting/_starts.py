@@ -27,7 +27,7 @@ import numpy as np
 
 from .._data import ModelData, weighted_energy
 from .._solve import solve_from
-from ._observe import START_VALUES
+from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
 
 # Steps for refining each start: up to 4x max_steps where the subsample is small (a smooth or
@@ -56,31 +56,58 @@ def refine_steps(data: ModelData, max_steps: int) -> int:
     return min(REFINE_MULTIPLE * max_steps, max(REFINE_STEPS, REFINE_WORK // max(values(data), 1)))
 
 
-def coarse(data: ModelData, most: int = COARSE_VALUES) -> ModelData:
-    """Every `k`-th pixel of `data` (of each view's, for data grouped by view), the least `k`
-    that leaves at most `most` pixel-images; `data` itself where it holds no more."""
+def coarse(data: ModelData, most: int = COARSE_VALUES, highlight=None) -> ModelData:
+    """At most `most` pixel-images of `data` (of each view's pixels, for data grouped by
+    view): where `highlight` (a model's, `(weight, score)` per pixel and light from the
+    terms) names one, the pixels of highest score, a quarter of them as in the start's
+    subsample (`START_HIGHLIGHT_PIXELS` of `START_PIXELS`), so that a sharp highlight that
+    only a few pixels show is in it; and every `k`-th of the rest, the least `k` that fits.
+    `data` itself where it holds no more."""
     pixels = data.observed.shape[-2]
     rows = values(data) // max(pixels, 1)  # images (of every view)
     kept = max(most // max(rows, 1), 1)
     if kept >= pixels:
         return data
-    stride = -(-pixels // kept)
+    lobe = None if highlight is None else highlight(data.terms)
+    top = 0 if lobe is None else kept * START_HIGHLIGHT_PIXELS // START_PIXELS
+    even = jnp.arange(0, pixels, -(-pixels // (kept - top)))
+    if top:
+        weight, score = lobe
+        seen = jnp.any(data.weight > 0, axis=(-3, -1))
+        base = jnp.where(seen, jnp.max(jnp.where(weight > 0, score, -jnp.inf), axis=-1),
+                         -jnp.inf)
+        brightest = jax.lax.top_k(base, top)[1]
+        index = jnp.concatenate([brightest, jnp.broadcast_to(even.astype(brightest.dtype), (
+            *base.shape[:-1], even.size))], axis=-1)
+        # a pixel both among the brightest and on the stride counts once
+        again = jnp.zeros(base.shape, bool)
+        again = (jax.vmap(lambda a, i: a.at[i].set(True))(again, brightest) if data.views
+                 else again.at[brightest].set(True))[..., even]
+        keep = jnp.concatenate([jnp.ones_like(brightest, bool), ~again], axis=-1)
+    else:
+        index = jnp.broadcast_to(even, (*data.observed.shape[:-3], even.size))
+        keep = jnp.ones(index.shape, bool)
     arrays, static = eqx.partition(data.terms, eqx.is_array)
-    pick = [slice(None)] * data.pixel_axis + [slice(None, None, stride)]
-    arrays = jax.tree_util.tree_map(lambda a: a[tuple(pick)], arrays)
+
+    def rows_of(terms, observed, weight, index, keep):
+        return (jax.tree_util.tree_map(lambda a: a[index], terms), observed[:, index],
+                weight[:, index] * keep[None, :, None].astype(weight.dtype))
+
+    pick = jax.vmap(rows_of) if data.views else rows_of
+    terms, observed, weight = pick(arrays, data.observed, data.weight, index, keep)
     return eqx.tree_at(lambda d: (d.terms, d.observed, d.weight), data,
-                       (eqx.combine(arrays, static), data.observed[..., ::stride, :],
-                        data.weight[..., ::stride, :]))
+                       (eqx.combine(terms, static), observed, weight))
 
 
 def best_start(starts, start_data, solver, max_steps: int, normal_fn, bounds,
-               coarse_values: int = COARSE_VALUES):
+               coarse_values: int = COARSE_VALUES, highlight=None):
     """`(phi, refined)`: of `starts` `(S, p)`, the one whose refinement has the least loss on
-    the coarse subsample of `start_data` (at most `coarse_values` pixel-images), refined on
-    `start_data`; and how many starts were refined. Each refinement is by `solver`, for
-    at most `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted
-    solve)."""
-    thin, steps = coarse(start_data, coarse_values), refine_steps(start_data, max_steps)
+    the coarse subsample of `start_data` (`coarse`: at most `coarse_values` pixel-images,
+    the brightest by the model's `highlight` among them), refined on `start_data`; and how
+    many starts were refined. Each refinement is by `solver`, for at most
+    `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted solve)."""
+    thin = coarse(start_data, coarse_values, highlight)
+    steps = refine_steps(start_data, max_steps)
     phi, refined = _race(starts, thin, solver, steps, normal_fn, bounds)
     if thin is not start_data:
         phi, _, _ = solve_from(phi, start_data, solver, max_steps=steps, normal_fn=normal_fn,
