@@ -3,9 +3,10 @@ faster?
 
 GGX and Strauss refine each of their starts before the solve on every pixel; on data with
 noise no start fits exactly, so every one is refined, and that refinement is most of a fit's
-time. Since `best_start` learned the coarse stage, the starts race on every k-th pixel of the
-start's subsample (at most `COARSE_VALUES` pixel-images) and only the winner is refined on
-the whole subsample. This experiment fits random photometric-stereo problems with noise both
+time. Since `best_start` learned the coarse stage, the starts race on a coarse subsample of
+the start's (at most `COARSE_VALUES` pixel-images: a quarter of them the brightest by the
+model's highlight score, the rest every k-th pixel) and only the winner is refined on the
+whole subsample. This experiment fits random photometric-stereo problems with noise both
 ways, the race on the coarse subsample (as `fit` does now) and on the whole subsample (as it
 did before: `coarse_values` the subsample's size), and compares the optimum each reaches:
 the same (RMS residuals within 1e-9 of each other, relative), or which is lower.
@@ -13,9 +14,11 @@ the same (RMS residuals within 1e-9 of each other, relative), or which is lower.
 Problems: experiment 20's (a sphere, plane-and-sphere or cylinder at 64², a random pinhole
 camera, 16 images with one directional light each, Ia and IL[0] known, materials in
 experiment 10's ranges; every pixel is in the start's subsample, about 40000 pixel-images,
-so the coarse one holds a tenth of them), with Gaussian noise of standard deviation `NOISE`
-added to each image. Float64. Each fit is timed once, after a first fit of the same problem
-that compiles it; `compare` is off (the Phong yardstick is not timed).
+so the coarse one holds a tenth of them; the first run, with every k-th pixel alone, lost
+seed 13 of GGX, a sharp highlight, which the brightest pixels now keep), with Gaussian
+noise of standard deviation `NOISE` added to each image. Float64. Each fit is timed once,
+after a first fit of the same problem that compiles it; `compare` is off (the Phong
+yardstick is not timed).
 
 Writes experiments/results/22_coarse_race.md.
 Run: `python experiments/22_coarse_race.py [PROBLEMS]` (default 30 per model; about 40
