@@ -9,13 +9,17 @@ are not refined: on noise-free images a closed-form start (GGX's Fresnel start) 
 where the grid's starts each crawl hundreds of steps into poorer basins. On data with noise no
 start is exact and every one is refined.
 
-That race runs on a coarse subsample: every `k`-th pixel of the start's subsample (its
-highlight pixels and its even sample alike), at most `COARSE_VALUES` pixel-images. Each start
-needs as many steps there as on the full subsample (a step moves along the same landscape,
-sampled more thinly), and each step costs the pixels it reads: on 8 noisy 128² images a GGX
-fit took 8.6 s with its five starts refined on 65536 pixel-images and 0.8 s with them refined
-on 4096 (experiment 22 counts which optimum each way reaches). The winner is then refined on
-the whole start's subsample, from a point that is near its optimum there, in a few steps.
+That race runs on a coarse subsample of the start's (`coarse`): at most `COARSE_VALUES`
+pixel-images, a quarter of them its brightest by the model's highlight score (a sharp
+highlight shows in few pixels) and every `k`-th of the rest. Each start needs about as many
+steps there as on the whole subsample (a step moves along the same landscape, sampled more
+thinly), and each step costs the pixels it reads. The winner is then refined on the whole
+start's subsample, from near its optimum there. On experiment 22's 30 noisy 16-image problems
+GGX's fits took 56.4 s in all against 233.5 s with the starts raced on the whole subsample,
+each to the same optimum; Strauss's 12.1 s against 35.9 s, 27 of 30 to the same optimum.
+Where a fit has many lights, each step's dense algebra over the parameters (an eigen- and a
+QR decomposition, p^3) outweighs the pixels of the coarse subsample, and the race costs
+about what it did.
 """
 
 from __future__ import annotations
