@@ -23,8 +23,10 @@ GOLDEN_STEPS = 8
 _INV_PHI = (np.sqrt(5.0) - 1) / 2
 
 
-def linear_fit(data: ModelData, u0, blocks):
-    """`(x, ssr)`: the least-squares solution per channel of a model linear in the features
+def linear_fit(data: ModelData, u0, blocks, *, with_gram: bool = False):
+    """`(x, ssr)` (`with_gram`: `(x, ssr, G)`, G the features' `(3, 1 + BM, 1 + BM)` Gram
+    matrices per channel): the least-squares solution per channel of a model linear in the
+    features
     `[u0, block_1k, ..., block_Bk]` per pixel (`u0` `(pixels, 1)`, each block `(pixels, M)`),
     where image i sees only the lights of its slots; and its residual, from the normal
     equations (accurate enough to compare trial values of a shape parameter). The Gram
@@ -47,7 +49,7 @@ def linear_fit(data: ModelData, u0, blocks):
         jnp.moveaxis(select[:, None, :] * rhs, 1, 0))
     x = jnp.einsum("cab,cb->ca", psd_pinv(total), total_rhs)
     ssr = jnp.sum(weighted * data.observed) - jnp.sum(x * total_rhs)
-    return x, ssr
+    return (x, ssr, total) if with_gram else (x, ssr)
 
 
 def _linear_solve(data: ModelData, h):

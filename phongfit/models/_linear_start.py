@@ -180,14 +180,24 @@ def _lights_given_colour(data, u, colour, ambient, free_lights, known_lights):
     return jnp.where(free_lights, jnp.maximum(solved, floor), fixed).T
 
 
-def lights_and_colour(x, data, free_lights, known_lights):
+def lights_and_colour(x, data, free_lights, known_lights, gram=None):
     """`(IL, colour)` from the linear solution `x` (3, 1 + 2M) = [ambient, IL_k colour,
     IL_k]: the colour from the lights whose IL is known (else from the IL the white part
     gives), then each free IL from both parts, least squares per channel:
     IL_k = (tinted_k colour + white_k) / (colour^2 + 1), or tinted_k / colour where the
     white part is negative. The white part alone is the highlight's, which a light with no
     highlight in view leaves near 0 or negative; the tinted part is its diffuse term, which
-    every lit pixel shows."""
+    every lit pixel shows.
+
+    With `gram`, the features' Gram matrices (`linear_fit`'s), each part is read through
+    what it predicts rather than through its coefficient: where a light's two features are
+    nearly proportional (a metal's lobe is in both), noise splits the prediction between
+    them arbitrarily (on a noisy 16-image metal the colour fell to its floor and IL rose
+    ten-fold), but the prediction itself is well determined. The colour is then the least
+    squares fit of `IL_k (colour tinted_feature + white_feature)` to light k's prediction
+    over the reference lights, and each free IL the least squares fit to its own."""
+    if gram is not None:
+        return _lights_and_colour_by_prediction(x, data, free_lights, known_lights, gram)
     num_lights = data.lights_on.shape[1]
     floor = 1e-3 * jnp.max(jnp.abs(x))
     tinted, white = x[:, 1: 1 + num_lights].T, x[:, 1 + num_lights:].T
@@ -204,6 +214,37 @@ def lights_and_colour(x, data, free_lights, known_lights):
     combined = jnp.where(white > 0, (tinted * colour + white) / (colour**2 + 1),
                          tinted / colour)
     lights = jnp.where(free_lights, jnp.maximum(combined, floor), known_lights)
+    return lights, colour
+
+
+def _lights_and_colour_by_prediction(x, data, free_lights, known_lights, gram):
+    """`lights_and_colour` from the predictions of each light's two features (see there)."""
+    num_lights = data.lights_on.shape[1]
+    floor = 1e-3 * jnp.max(jnp.abs(x))  # for the guess from the white part alone
+    tinted, white = x[:, 1: 1 + num_lights].T, x[:, 1 + num_lights:].T
+    k = np.arange(num_lights)
+    tt, ww = gram[:, 1 + k, 1 + k].T, gram[:, 1 + num_lights + k, 1 + num_lights + k].T
+    tw = gram[:, 1 + k, 1 + num_lights + k].T  # each (lights, 3)
+    # <tinted feature, prediction> and <white feature, prediction> per light and channel
+    on_tinted, on_white = tinted * tt + white * tw, tinted * tw + white * ww
+    used = jnp.any(data.lights_on > 0, axis=0)[:, None].astype(x.dtype)
+    free_lights = jnp.asarray(free_lights)
+    reference = used * jnp.where(free_lights, 0.0, 1.0)
+    has_known = jnp.sum(reference, axis=0) > 0
+    from_white = jnp.where(free_lights, jnp.maximum(white, floor), known_lights)
+    guess = jnp.where(has_known, known_lights, from_white)
+    weight = jnp.where(has_known, reference, used)
+    colour = (jnp.sum(weight * guess * (on_tinted - guess * tw), 0)
+              / jnp.maximum(jnp.sum(weight * guess**2 * tt, 0), jnp.finfo(x.dtype).tiny))
+    colour = jnp.clip(colour, 0.02, 1.0)
+    norm = colour**2 * tt + 2 * colour * tw + ww
+    fitted = jnp.where(norm > 0, (colour * on_tinted + on_white) / jnp.where(norm > 0, norm, 1),
+                       0)
+    # a floor from the lights themselves: noise that splits a prediction between two nearly
+    # proportional features makes the coefficients, and so `floor`, large
+    least = 1e-3 * jnp.maximum(jnp.max(jnp.where(free_lights, fitted, known_lights)),
+                               jnp.finfo(x.dtype).tiny)
+    lights = jnp.where(free_lights, jnp.maximum(fitted, least), known_lights)
     return lights, colour
 
 

@@ -83,27 +83,31 @@ class Strauss(AbstractReflectanceModel):
                 s = _smoothness(golden_section(cost, low, high, GOLDEN_S_STEPS)[0])
             else:
                 s = known["s"]
-            return self._factor(_linear_fit(data, s, m, t)[0], s, m, t, data, free, known)
+            x, _, gram = _linear_fit(data, s, m, t, with_gram=True)
+            return self._factor(x, gram, s, m, t, data, free, known)
 
         metalness = GRID_M if free["m"] else (known["m"],)
         return jax.lax.map(for_metalness, jnp.asarray(metalness, data.known.dtype))
 
-    def _factor(self, x, s, m, t, data: ModelData, free: dict, known: dict):
-        """The physical vector from the linear solution `x` (3, 1 + 2M) at (s, m, t)."""
-        floor = 1e-3 * jnp.max(jnp.abs(x))
-        lights, colour = lights_and_colour(x, data, free["IL"], known["IL"])
+    def _factor(self, x, gram, s, m, t, data: ModelData, free: dict, known: dict):
+        """The physical vector from the linear solution `x` (3, 1 + 2M) at (s, m, t), whose
+        features have the Gram matrices `gram`."""
+        # a floor on Ia from the ambient term, not from every coefficient: noise can make a
+        # light's two nearly proportional ones large
+        floor = 1e-3 * jnp.maximum(jnp.max(jnp.abs(x[:, 0])), jnp.max(jnp.abs(data.observed)))
+        lights, colour = lights_and_colour(x, data, free["IL"], known["IL"], gram)
         colour = jnp.where(jnp.asarray(free["c"]), jnp.clip(colour, 0.02, 0.98), known["c"])
         ambient = jnp.where(jnp.asarray(free["Ia"]), jnp.maximum(x[:, 0] / colour, floor),
                             known["Ia"])
         return jnp.concatenate([colour, jnp.stack([s, m, t]), ambient, lights.reshape(-1)])
 
 
-def _linear_fit(data: ModelData, s, m, t):
+def _linear_fit(data: ModelData, s, m, t, *, with_gram: bool = False):
     rd, d, fresnel, lobe = reflectivity(data.terms, s, m, t)
     metal = m * (1 - fresnel)
     tinted = data.terms.n_dot_l * d * rd + lobe * metal
     return linear_fit(data, jnp.broadcast_to(rd, tinted[:, :1].shape),
-                      [tinted, lobe * (1 - metal)])
+                      [tinted, lobe * (1 - metal)], with_gram=with_gram)
 
 
 def _log_exponent(s):
