@@ -200,3 +200,40 @@ def test_a_fit_pinned_by_known_intensities_says_a_simpler_model_fits_far_better(
     assert any("simpler phong model" in w and "known value" in w for w in result.warnings)
     quiet = pf.fit(sc, image, model="strauss", known=known, compare=False)
     assert not any("simpler" in w for w in quiet.warnings)
+
+
+def test_the_start_reads_each_light_through_its_prediction_not_its_coefficients():
+    """Two lights, each with a tinted and a white feature that are nearly proportional (a
+    metal's lobe is in both): noise moves their coefficients far along the direction that
+    leaves the prediction almost as it is. The colour and the free intensity read through
+    the predictions stay at the truth; read from the coefficients, the colour does not."""
+    from types import SimpleNamespace
+
+    from phongfit.models._linear_start import lights_and_colour
+
+    rng = np.random.default_rng(0)
+    tinted_feature = rng.uniform(0.1, 1.0, 200)
+    white_feature = 0.3 * tinted_feature + 1e-3 * rng.standard_normal(200)
+    colour = np.array([0.8, 0.2, 0.7])
+    lights = np.array([[1.0, 1.0, 1.0], [0.5, 1.5, 0.25]])  # the first known
+    gram = np.zeros((3, 5, 5))
+    block = np.array([[tinted_feature @ tinted_feature, tinted_feature @ white_feature],
+                      [tinted_feature @ white_feature, white_feature @ white_feature]])
+    for k in range(2):
+        pair = np.array([1 + k, 3 + k])
+        gram[:, pair[:, None], pair[None, :]] = block
+    gram[:, 0, 0] = 200.0
+    # (tinted, white) moved by s (0.3, -1): the prediction moves by s 1e-3 noise only
+    step = np.array([[0.9, -0.6, 0.4], [-0.7, 0.8, 0.5]])
+    x = np.zeros((3, 5))
+    x[:, 0] = 0.1
+    x[:, 1:3] = (lights * colour + 0.3 * step).T
+    x[:, 3:5] = (lights - step).T
+    data = SimpleNamespace(lights_on=np.eye(2))
+    free, known = np.array([[False] * 3, [True] * 3]), lights * np.array([[1], [0]])
+    got_lights, got_colour = lights_and_colour(jnp.asarray(x), data, free, jnp.asarray(known),
+                                               jnp.asarray(gram))
+    np.testing.assert_allclose(got_colour, colour, atol=2e-2)
+    np.testing.assert_allclose(got_lights[1], lights[1], rtol=2e-2)
+    _, by_coefficients = lights_and_colour(jnp.asarray(x), data, free, jnp.asarray(known))
+    assert np.max(np.abs(np.asarray(by_coefficients) - colour)) > 0.1
