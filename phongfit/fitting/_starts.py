@@ -15,8 +15,8 @@ highlight shows in few pixels) and every `k`-th of the rest. Each start needs ab
 steps there as on the whole subsample (a step moves along the same landscape, sampled more
 thinly), and each step costs the pixels it reads. The winner is then refined on the whole
 start's subsample, from near its optimum there. On experiment 22's 30 noisy 16-image problems
-GGX's fits took 56.4 s in all against 233.5 s with the starts raced on the whole subsample,
-each to the same optimum; Strauss's 12.1 s against 35.9 s, 27 of 30 to the same optimum.
+GGX's fits took 55.3 s in all against 241.5 s with the starts raced on the whole subsample,
+Strauss's 17.6 s against 46.6 s, every one to the same optimum both ways.
 Where a fit has many lights, each step's dense algebra over the parameters (an eigen- and a
 QR decomposition, p^3) outweighs the pixels of the coarse subsample, and the race costs
 about what it did.
