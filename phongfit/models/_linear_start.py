@@ -198,6 +198,22 @@ def lights_and_colour(x, data, free_lights, known_lights, gram=None):
     over the reference lights, and each free IL the least squares fit to its own."""
     if gram is not None:
         return _lights_and_colour_by_prediction(x, data, free_lights, known_lights, gram)
+    tinted, white, floor, free_lights, guess, weight = _parts(x, data, free_lights,
+                                                              known_lights)
+    colour = (jnp.sum(weight * tinted * guess, 0)
+              / jnp.maximum(jnp.sum(weight * guess**2, 0), floor**2))
+    colour = jnp.clip(colour, 0.02, 1.0)
+    combined = jnp.where(white > 0, (tinted * colour + white) / (colour**2 + 1),
+                         tinted / colour)
+    lights = jnp.where(free_lights, jnp.maximum(combined, floor), known_lights)
+    return lights, colour
+
+
+def _parts(x, data, free_lights, known_lights):
+    """`(tinted, white, floor, free_lights, guess, weight)` of `lights_and_colour`: each
+    light's two coefficients `(lights, 3)`, the floor on a coefficient, the lights whose IL
+    the colour is read against and their IL (the known ones where any is known, else the
+    white part), and their weights."""
     num_lights = data.lights_on.shape[1]
     floor = 1e-3 * jnp.max(jnp.abs(x))
     tinted, white = x[:, 1: 1 + num_lights].T, x[:, 1 + num_lights:].T
@@ -208,32 +224,18 @@ def lights_and_colour(x, data, free_lights, known_lights, gram=None):
     from_white = jnp.where(free_lights, jnp.maximum(white, floor), known_lights)
     guess = jnp.where(has_known, known_lights, from_white)
     weight = jnp.where(has_known, reference, used)
-    colour = (jnp.sum(weight * tinted * guess, 0)
-              / jnp.maximum(jnp.sum(weight * guess**2, 0), floor**2))
-    colour = jnp.clip(colour, 0.02, 1.0)
-    combined = jnp.where(white > 0, (tinted * colour + white) / (colour**2 + 1),
-                         tinted / colour)
-    lights = jnp.where(free_lights, jnp.maximum(combined, floor), known_lights)
-    return lights, colour
+    return tinted, white, floor, free_lights, guess, weight
 
 
 def _lights_and_colour_by_prediction(x, data, free_lights, known_lights, gram):
     """`lights_and_colour` from the predictions of each light's two features (see there)."""
     num_lights = data.lights_on.shape[1]
-    floor = 1e-3 * jnp.max(jnp.abs(x))  # for the guess from the white part alone
-    tinted, white = x[:, 1: 1 + num_lights].T, x[:, 1 + num_lights:].T
+    tinted, white, _, free_lights, guess, weight = _parts(x, data, free_lights, known_lights)
     k = np.arange(num_lights)
     tt, ww = gram[:, 1 + k, 1 + k].T, gram[:, 1 + num_lights + k, 1 + num_lights + k].T
     tw = gram[:, 1 + k, 1 + num_lights + k].T  # each (lights, 3)
     # <tinted feature, prediction> and <white feature, prediction> per light and channel
     on_tinted, on_white = tinted * tt + white * tw, tinted * tw + white * ww
-    used = jnp.any(data.lights_on > 0, axis=0)[:, None].astype(x.dtype)
-    free_lights = jnp.asarray(free_lights)
-    reference = used * jnp.where(free_lights, 0.0, 1.0)
-    has_known = jnp.sum(reference, axis=0) > 0
-    from_white = jnp.where(free_lights, jnp.maximum(white, floor), known_lights)
-    guess = jnp.where(has_known, known_lights, from_white)
-    weight = jnp.where(has_known, reference, used)
     colour = (jnp.sum(weight * guess * (on_tinted - guess * tw), 0)
               / jnp.maximum(jnp.sum(weight * guess**2 * tt, 0), jnp.finfo(x.dtype).tiny))
     colour = jnp.clip(colour, 0.02, 1.0)
