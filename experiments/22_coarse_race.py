@@ -21,7 +21,7 @@ after a first fit of the same problem that compiles it; `compare` is off (the Ph
 yardstick is not timed).
 
 Writes experiments/results/22_coarse_race.md.
-Run: `python experiments/22_coarse_race.py [PROBLEMS]` (default 30 per model; about 40
+Run: `python experiments/22_coarse_race.py [PROBLEMS]` (default 30 per model; about 20
 minutes on 2 cores).
 """
 
