@@ -5,9 +5,11 @@ Gauss-Newton-type solvers use the residual r and Jacobian J only through J^T J, 
 |r|^2, all of which `normal_equations` gets in one pass. So optimistix is handed an
 equivalent residual of length p + 1,
 
-    r~ = [ S^(-1/2) V^T J^T r ,  sqrt(|r|^2 - |S^(-1/2) V^T J^T r|^2) ],   J~ = S^(1/2) V^T,
+    r~ = [ L^-1 J^T r ,  sqrt(|r|^2 - |L^-1 J^T r|^2) ],   J~ = L^T,
 
-with `J^T J = V S V^T`, for which J~^T J~ = J^T J, J~^T r~ = J^T r and |r~|^2 = |r|^2: every
+with `J^T J = L L^T` (its Cholesky factor; where J^T J is near singular, from its
+eigen-decomposition `V S V^T` instead, L = V S^(1/2), without the directions it cannot
+resolve), for which J~^T J~ = J^T J, J~^T r~ = J^T r and |r~|^2 = |r|^2: every
 Levenberg-Marquardt, Gauss-Newton or dogleg step, and every gradient a minimiser takes, is
 the one it would take on the full residual, without ever forming the pixels x params Jacobian.
 """
@@ -26,7 +28,7 @@ import optimistix as optx
 
 from ._data import ModelData, tie_up
 from ._errors import InputError
-from ._linalg import eigh
+from ._linalg import cholesky, eigh, lower_solve
 from ._params import H_INDEX
 from ._start import start
 from ._stats import normal_equations
@@ -93,14 +95,60 @@ def _compress(theta, data: ModelData, normal_fn, bounds):
     slope = _slope(theta, data, bounds)
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
     jtr = jtr[free] * slope
-    # Jacobi scaling D before the eigen-decomposition keeps directions that few pixels
-    # constrain (a small highlight) above the cut-off, in float32 too. With
-    # D^-1 J^T J D^-1 = V S V^T: J~ = S^(1/2) V^T D and r~ = S^(-1/2) V^T D^-1 J^T r.
+    # Jacobi scaling D before the factorisation keeps directions that few pixels constrain
+    # (a small highlight) above the cut-off, in float32 too.
     diag = jnp.diagonal(jtj)
     diag = jnp.maximum(diag, 1e-10 * jnp.max(diag))
     norm = jnp.sqrt(jnp.where(diag > 0, diag, 1))
-    values, vectors = eigh(jtj / norm[:, None] / norm[None, :])
-    keep = values > values[-1] * 100 * jnp.finfo(values.dtype).eps
+    reduced, jac = _factor(jtj / norm[:, None] / norm[None, :], jtr, ssr, norm)
+    rest = ssr - jnp.sum(reduced**2)
+    positive = rest > 0
+    rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
+    return jnp.concatenate([reduced, rest[None]]), jac, ssr
+
+
+def _factor(scaled, jtr, ssr, norm):
+    """`(r~ without its last entry, J~)` from `scaled = D^-1 J^T J D^-1 = C` (`norm` = D).
+
+    Where C is well conditioned, its Cholesky factor C = L L^T gives J~ = L^T D and
+    r~ = L^-1 D^-1 J^T r, at a fifteenth of an eigen-decomposition's cost with hundreds of
+    parameters (p = 395: 1.0 ms against 15.8 ms). Where it is not, the eigen-decomposition
+    cuts the directions the data cannot resolve (`_by_eigh`)."""
+    lower, reduced, live, well = _cholesky(scaled, jtr / norm, ssr)
+    return jax.lax.cond(
+        well, lambda: (reduced, jnp.where(live[:, None], lower.T, 0) * norm[None, :]),
+        lambda: _by_eigh(scaled, jtr, ssr, norm))
+
+
+def _cholesky(scaled, rhs, ssr):
+    """`(L, L^-1 rhs, live, well)`: the Cholesky factor of the scaled J^T J without the
+    parameters whose column is below the cut-off even after the Jacobi scaling (not `live`:
+    a light's intensity that a start put at its bound, where the softplus is flat, as the
+    eigen-decomposition would leave its direction out), and whether it holds: finite, every
+    pivot above the cut-off, and |L^-1 rhs|^2 at most the residual's |r|^2."""
+    cut = _cut(jnp.trace(scaled))  # at least eigh's, as the trace bounds the largest value
+    live = jnp.diagonal(scaled) >= cut
+    both = live[:, None] & live[None, :]
+    lower = cholesky(jnp.where(both, scaled, jnp.eye(len(live), dtype=scaled.dtype)))
+    reduced = jnp.where(live, lower_solve(lower, jnp.where(live, rhs, 0)), 0)
+    pivot = jnp.where(live, jnp.diagonal(lower), 1)
+    well = (jnp.all(jnp.isfinite(lower)) & jnp.all(jnp.isfinite(reduced))
+            & (jnp.min(pivot) ** 2 >= cut) & (jnp.sum(reduced**2) <= ssr))
+    return lower, reduced, live, well
+
+
+def _cut(largest):
+    """The least eigenvalue (or squared Cholesky pivot) of the scaled J^T J kept, for
+    `largest` its largest (or a bound on it)."""
+    return largest * 100 * jnp.finfo(largest.dtype).eps
+
+
+def _by_eigh(scaled, jtr, ssr, norm):
+    """`(r~, J~)` from `scaled = D^-1 J^T J D^-1 = V S V^T`: J~ = S^(1/2) V^T D and
+    r~ = S^(-1/2) V^T D^-1 J^T r, without the directions of least S that rounding leaves
+    unresolved."""
+    values, vectors = eigh(scaled)
+    keep = values > _cut(values[-1])
     root = jnp.sqrt(jnp.where(keep, values, 1))
     reduced = jnp.where(keep, (vectors.T @ (jtr / norm)) / root, 0)
     # |r~|^2 must equal |r|^2, which the solver uses to accept steps. In exact arithmetic
@@ -108,11 +156,7 @@ def _compress(theta, data: ModelData, normal_fn, bounds):
     explained = jnp.sum(reduced**2)
     over = explained > ssr
     reduced = reduced * jnp.where(over, jnp.sqrt(ssr / jnp.where(over, explained, 1)), 1)
-    rest = ssr - jnp.sum(reduced**2)
-    positive = rest > 0
-    rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
-    jac = jnp.where(keep, root, 0)[:, None] * vectors.T * norm[None, :]
-    return jnp.concatenate([reduced, rest[None]]), jac, ssr
+    return reduced, jnp.where(keep, root, 0)[:, None] * vectors.T * norm[None, :]
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))

@@ -49,10 +49,11 @@ _LIMIT_FILE = Path("/proc/sys/vm/max_map_count")
 _MAP_LIMIT = int(_LIMIT_FILE.read_text()) if _LIMIT_FILE.exists() else 65530
 
 
-# Every model of the protocol fitted in float32 in a fresh process, with every bind of
-# eigh recorded: a fresh process, so that no cache of traced functions hides a bind from
-# the recorder. Each fit path is compiled once here for the two tests that read it
-# (test_protocol's float32 recovery, test_many_images' no batched eigh).
+# Every model of the protocol fitted in float32 in a fresh process, with every bind of a
+# LAPACK decomposition or triangular solve recorded: a fresh process, so that no cache of
+# traced functions hides a bind from the recorder. Each fit path is compiled once here for
+# the two tests that read it (test_protocol's float32 recovery, test_many_images' no batched
+# decomposition).
 _FLOAT32_FITS = textwrap.dedent("""
     import jax
     import numpy as np
@@ -60,15 +61,24 @@ _FLOAT32_FITS = textwrap.dedent("""
     import phongfit as pf
     from phongfit import _linalg
 
-    primitive = jax._src.lax.linalg.eigh_p
-    shapes, bind = [], primitive.bind
-    def recording_bind(operand, **params):
-        shapes.append(tuple(operand.shape))
-        return bind(operand, **params)
-    primitive.bind = recording_bind
+    shapes = []
+    def recording(primitive):
+        bind = primitive.bind
+        def recording_bind(operand, *rest, **params):
+            shapes.append((primitive.name, tuple(operand.shape)))
+            return bind(operand, *rest, **params)
+        primitive.bind = recording_bind
+    for name in ("eigh_p", "cholesky_p", "triangular_solve_p"):
+        recording(getattr(jax._src.lax.linalg, name))
     a = np.random.default_rng(0).normal(size=(2, 3, 5, 5)).astype(np.float32)
-    _linalg.eigh(a + np.swapaxes(a, -1, -2))
-    jax.vmap(jax.vmap(_linalg.eigh))(a + np.swapaxes(a, -1, -2))
+    a = a @ np.swapaxes(a, -1, -2) + np.eye(5, dtype=np.float32)
+    b = a[..., 0]
+    for helper in (_linalg.eigh, _linalg.cholesky):
+        helper(a)
+        jax.vmap(jax.vmap(helper))(a)
+    _linalg.lower_solve(a, b)
+    jax.vmap(jax.vmap(_linalg.lower_solve))(a, b)
+    jax.vmap(_linalg.lower_solve, in_axes=(None, 0))(a[0, 0], b[0])
     print("helper", sorted(set(shapes)))
     shapes.clear()
     sc = scene(size=20)
@@ -113,8 +123,9 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.fixture(scope="session")
 def float32_fits() -> dict:
-    """`{"helper": eigh shapes, "fits": eigh shapes, "rows": [(model, dtype, ok, error)]}`
-    from `_FLOAT32_FITS` (started in the background once the tests were collected)."""
+    """`{"helper": (primitive, shape) of each bind, "fits": the same, "rows": [(model,
+    dtype, ok, error)]}` from `_FLOAT32_FITS` (started in the background once the tests
+    were collected)."""
     process, out, err = _BACKGROUND.pop("float32_fits", None) or _start_float32_fits()
     try:
         process.wait(timeout=600)

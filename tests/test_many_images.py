@@ -26,13 +26,16 @@ def test_eigh_helper_matches_numpy():
                                a, atol=1e-10)
 
 
-def test_no_fit_binds_a_batched_eigh(float32_fits):
-    """The helper, alone and under nested vmap, and then every fit path (every model, and
+def test_no_fit_binds_a_batched_decomposition(float32_fits):
+    """The helpers, alone and under nested vmap, and then every fit path (every model, and
     the textured fit), traced in a fresh process (`conftest.float32_fits`: nothing comes
-    from a cache of traced functions, which would leave the recorder nothing to see)."""
-    for shapes in (float32_fits["helper"], float32_fits["fits"]):
-        assert shapes, "no eigh was traced: the recorder is not hooked in"
-        assert all(len(s) == 2 for s in shapes), f"batched eigh bound: {shapes}"
+    from a cache of traced functions, which would leave the recorder nothing to see): every
+    eigen-decomposition, Cholesky factorisation and triangular solve is of one matrix."""
+    for binds in (float32_fits["helper"], float32_fits["fits"]):
+        names = {name for name, _ in binds}
+        assert names == {"eigh", "cholesky", "triangular_solve"}, (
+            f"the recorder saw only {names}: it is not hooked in")
+        assert all(len(shape) == 2 for _, shape in binds), f"batched bind: {binds}"
 
 
 _MANY_IMAGES = textwrap.dedent("""

@@ -1,0 +1,80 @@
+"""The compressed residual: for any normal equations, J~^T J~ = J^T J, J~^T r~ = J^T r and
+|r~|^2 = |r|^2 over the free parameters, by its Cholesky factor where J^T J is well
+conditioned and by its eigen-decomposition where it is not."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from phongfit import _data
+from phongfit._solve import Bounds, _compress
+
+P = 6  # parameters; the last is known
+
+
+def _data_with(p=P):
+    free = (True,) * (p - 1) + (False,)
+    return _data.ModelData(None, jnp.zeros((1, 1, 3)), jnp.ones((1, 1, 1)), jnp.ones((1, 1)),
+                           jnp.zeros((1, 1), jnp.int32), jnp.ones((1, 1)), jnp.zeros(p), free)
+
+
+def _compressed(jacobian, residual, theta):
+    """`(r~, J~, the free J^T J, the free J^T r, |r|^2)` for the dense residual
+    `residual + jacobian @ (phi - phi0)`, as `_compress` sees it in the solver's coordinate
+    `theta` (softplus onto [0, inf))."""
+    data = _data_with(jacobian.shape[1])
+    bounds = Bounds((0.0,) * jacobian.shape[1], (False,) * jacobian.shape[1])
+
+    def normal_fn(phi, data):
+        return jacobian.T @ jacobian, jacobian.T @ residual, residual @ residual
+
+    out, jac, ssr = jax.jit(lambda t: _compress(t, data, normal_fn, bounds))(theta)
+    slope = jax.nn.sigmoid(theta)
+    free = slice(0, jacobian.shape[1] - 1)
+    jtj = (jacobian.T @ jacobian)[free, free] * np.outer(slope, slope)
+    return (np.asarray(out), np.asarray(jac), jtj, (jacobian.T @ residual)[free] * slope,
+            float(ssr))
+
+
+def _check(out, jac, jtj, jtr, ssr, rtol):
+    scale = np.max(np.abs(jtj))
+    np.testing.assert_allclose(jac.T @ jac, jtj, atol=rtol * scale)
+    np.testing.assert_allclose(jac.T @ out[:-1], jtr, atol=rtol * np.max(np.abs(jtr)))
+    np.testing.assert_allclose(out @ out, ssr, rtol=rtol)
+
+
+def test_a_well_conditioned_problem_is_compressed_by_its_cholesky_factor():
+    rng = np.random.default_rng(0)
+    jacobian, residual = rng.normal(size=(40, P)), rng.normal(size=40)
+    theta = jnp.asarray(rng.normal(size=P - 1))
+    out, jac, jtj, jtr, ssr = _compressed(jacobian, residual, theta)
+    _check(out, jac, jtj, jtr, ssr, 1e-12)
+    assert np.all(np.tril(jac, -1) == 0), "not the Cholesky path: J~ is not triangular"
+
+
+def test_a_parameter_flat_at_its_bound_is_left_out_and_the_rest_still_factored():
+    """A start that puts a parameter deep in the softplus's flat end: its column of J is
+    ~1e-90 of the others, below the cut-off even after the Jacobi scaling."""
+    rng = np.random.default_rng(1)
+    jacobian, residual = rng.normal(size=(40, P)), rng.normal(size=40)
+    theta = jnp.asarray(rng.normal(size=P - 1)).at[2].set(-210.0)
+    out, jac, jtj, jtr, ssr = _compressed(jacobian, residual, theta)
+    assert np.all(jac[2] == 0) and out[2] == 0, "the flat parameter is not left out"
+    live = np.arange(P - 1) != 2
+    _check(np.concatenate([out[:-1][live], out[-1:]]), jac[np.ix_(live, live)],
+           jtj[np.ix_(live, live)], jtr[live], ssr, 1e-12)
+    assert np.all(np.tril(jac, -1) == 0), "not the Cholesky path: J~ is not triangular"
+
+
+@pytest.mark.parametrize("kind", ["collinear", "singular"])
+def test_an_ill_conditioned_problem_falls_back_to_the_eigen_decomposition(kind):
+    """Two columns that are (nearly) the same: the Cholesky factor has a pivot below the
+    cut-off (or none), and the eigen-decomposition keeps what the data resolve."""
+    rng = np.random.default_rng(2)
+    jacobian, residual = rng.normal(size=(40, P)), rng.normal(size=40)
+    jacobian[:, 1] = jacobian[:, 0] * (1 + (1e-9 if kind == "collinear" else 0))
+    theta = jnp.zeros(P - 1)
+    out, jac, jtj, jtr, ssr = _compressed(jacobian, residual, theta)
+    assert np.any(np.tril(jac, -1) != 0), "the Cholesky factor was kept"
+    _check(out, jac, jtj, jtr, ssr, 1e-9)
