@@ -111,9 +111,11 @@ def _factor(scaled, jtr, ssr, norm):
     """`(r~ without its last entry, J~)` from `scaled = D^-1 J^T J D^-1 = C` (`norm` = D).
 
     Where C is well conditioned, its Cholesky factor C = L L^T gives J~ = L^T D and
-    r~ = L^-1 D^-1 J^T r, at a fifteenth of an eigen-decomposition's cost with hundreds of
-    parameters (p = 395: 1.0 ms against 15.8 ms). Where it is not, the eigen-decomposition
-    cuts the directions the data cannot resolve (`_by_eigh`)."""
+    r~ = L^-1 D^-1 J^T r, at a fraction of an eigen-decomposition's cost with hundreds of
+    parameters (experiment 23, GGX, 128 images, p = 389: a whole evaluation of the
+    compressed residual in 4.36 ms against 8.48 ms, the fit in 29.11 s against 48.51 s).
+    Where it is not, the eigen-decomposition cuts the directions the data cannot resolve
+    (`_by_eigh`); in that fit 95.7% of the evaluations kept the Cholesky factor."""
     lower, reduced, live, well = _cholesky(scaled, jtr / norm, ssr)
     return jax.lax.cond(
         well, lambda: (reduced, jnp.where(live[:, None], lower.T, 0) * norm[None, :]),

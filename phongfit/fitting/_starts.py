@@ -17,9 +17,10 @@ thinly), and each step costs the pixels it reads. The winner is then refined on 
 start's subsample, from near its optimum there. On experiment 22's 30 noisy 16-image problems
 GGX's fits took 55.3 s in all against 241.5 s with the starts raced on the whole subsample,
 Strauss's 17.6 s against 46.6 s, every one to the same optimum both ways.
-Where a fit has many lights, each step's dense algebra over the parameters (an eigen- and a
-QR decomposition, p^3) outweighs the pixels of the coarse subsample, and the race costs
-about what it did.
+Where a fit has many lights, each step's dense algebra over the parameters (a Cholesky
+factor, or an eigen-decomposition where that does not hold, and optimistix's QR
+decomposition of the damped step, p^3) outweighs the pixels of the coarse subsample, and the
+race costs about what it did.
 """
 
 from __future__ import annotations
