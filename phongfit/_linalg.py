@@ -51,6 +51,11 @@ def _lower_solve_one(lower, vector):
     return jax.scipy.linalg.solve_triangular(lower, vector, lower=True)
 
 
+@_one_at_a_time
+def _lower_transpose_solve_one(lower, vector):
+    return jax.scipy.linalg.solve_triangular(lower, vector, lower=True, trans="T")
+
+
 def _each(one, matrices, *rest):
     """`one` over the leading batch axes of `matrices` (`(..., n, n)`) and of `rest`."""
     batch = matrices.shape[:-2]
@@ -74,6 +79,12 @@ def cholesky(matrices):
 
 
 def lower_solve(lower, vectors):
-    """`L^-1 b` for lower triangular `(..., n, n)` `lower` and `(..., n)` `vectors`, one
-    call per matrix."""
+    """`L^-1 b` for lower triangular `(..., n, n)` `lower` and `(..., n)` (or `(..., n, k)`)
+    `vectors`, one call per matrix."""
     return _each(_lower_solve_one, lower, vectors)
+
+
+def lower_transpose_solve(lower, vectors):
+    """`L^-T b` for lower triangular `(..., n, n)` `lower` and `(..., n)` (or `(..., n, k)`)
+    `vectors`, one call per matrix."""
+    return _each(_lower_transpose_solve_one, lower, vectors)

@@ -18,6 +18,7 @@ from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
 from .._memory import array_bytes, release
+from .._project import projection
 from .._scene import Scene
 from .._solve import Solved, default_tolerances, make_solver, solve_from
 from ..models import ModelData, NormalEquations, get_model
@@ -273,7 +274,7 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     starts = model.starts(flat_views(start_data))
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
         starts, start_data, loose_solver, max_steps, normal_fn, bounds,
-        highlight=model.highlight)[0]
+        highlight=model.highlight, project=projection(model, start_data, normal_fn))[0]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)

@@ -17,10 +17,14 @@ thinly), and each step costs the pixels it reads. The winner is then refined on 
 start's subsample, from near its optimum there. On experiment 22's 30 noisy 16-image problems
 GGX's fits took 55.3 s in all against 241.5 s with the starts raced on the whole subsample,
 Strauss's 17.6 s against 46.6 s, every one to the same optimum both ways.
-Where a fit has many lights, each step's dense algebra over the parameters (a Cholesky
-factor, or an eigen-decomposition where that does not hold, and optimistix's QR
-decomposition of the damped step, p^3) outweighs the pixels of the coarse subsample, and the
-race costs about what it did.
+
+For a model linear in its lights (GGX, Strauss) the race solves for the material alone, the
+intensities that fit best at each of its points found by a linear solve (`project`:
+`phongfit._project`). Over every parameter, a fit of many lights paid for each step's dense
+algebra (the compressed residual's factor and optimistix's QR decomposition of the damped
+step, p^3 with three parameters per light) far more than for the coarse subsample's pixels,
+and GGX's starts crawled for hundreds of steps along the ridge of the intensities against
+the base colour, which the projection removes.
 """
 
 from __future__ import annotations
@@ -105,24 +109,27 @@ def coarse(data: ModelData, most: int = COARSE_VALUES, highlight=None) -> ModelD
 
 
 def best_start(starts, start_data, solver, max_steps: int, normal_fn, bounds,
-               coarse_values: int = COARSE_VALUES, highlight=None):
+               coarse_values: int = COARSE_VALUES, highlight=None, project=None):
     """`(phi, refined)`: of `starts` `(S, p)`, the one whose refinement has the least loss on
     the coarse subsample of `start_data` (`coarse`: at most `coarse_values` pixel-images,
     the brightest by the model's `highlight` among them), refined on `start_data`; and how
     many starts were refined. Each refinement is by `solver`, for at most
-    `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted solve)."""
+    `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted solve).
+    `project`: a `phongfit._project.Projected` of the intensities, with which the race
+    solves for the material alone."""
     thin = coarse(start_data, coarse_values, highlight)
     steps = refine_steps(start_data, max_steps)
-    phi, refined = _race(starts, thin, solver, steps, normal_fn, bounds)
+    phi, refined = _race(starts, thin, solver, steps, normal_fn, bounds, project)
     if thin is not start_data:
         phi, _, _ = solve_from(phi, start_data, solver, max_steps=steps, normal_fn=normal_fn,
                                bounds=bounds)
     return phi, refined
 
 
-def _race(starts, data, solver, max_steps: int, normal_fn, bounds):
+def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None):
     """`(phi, refined)`: the refined start with the least loss on `data`, and how many were
-    refined (the rest are not, once one is exact)."""
+    refined (the rest are not, once one is exact). With `project`, each start's material
+    is refined with the intensities that fit best at each of its points."""
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     exact = EXACT**2 * weighted_energy(data)[0]
     first = jnp.argsort(jax.lax.map(loss, starts))
@@ -130,8 +137,13 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds):
 
     def refine(best, start):
         def run(start):
-            phi, _, _ = solve_from(start, data, solver, max_steps=max_steps,
-                                   normal_fn=normal_fn, bounds=bounds)
+            if project is None:
+                phi, _, _ = solve_from(start, data, solver, max_steps=max_steps,
+                                       normal_fn=normal_fn, bounds=bounds)
+            else:
+                phi, _, _ = solve_from(start, project.reduced(data, start), solver,
+                                       max_steps=max_steps, normal_fn=project, bounds=bounds)
+                phi = project.best(phi, data)[0]
             return phi, loss(phi).astype(none.dtype)
 
         skip = best <= exact

@@ -70,11 +70,13 @@ def tangent_groups(model, num_lights: int, width: int) -> np.ndarray:
 LINEAR_SHARE = 4
 
 
-def blockwise_normal_equations(model, phi, data: ModelData):
+def blockwise_normal_equations(model, phi, data: ModelData, *, lights_only: bool = False):
     """`(J^T J, J^T r, |r|^2)` over the physical parameters (rows and columns of known
     entries 0). A block of pixels at a time, and in each block image by image, over the
     image's local parameters (the IL of its own lights only); each image's sums are added
-    into the block's, and the blocks' are summed.
+    into the block's, and the blocks' are summed. `lights_only` (a `lights_linear` model's):
+    the rows and columns of the material are 0 too, and no tangent goes through the
+    shading, which leaves about a third of the pass's cost (GGX, Strauss).
 
     The blocks are the outer loop and the images the inner one: with the images outer, the
     cutting of the terms into blocks does not depend on the image, and differentiating the
@@ -90,6 +92,8 @@ def blockwise_normal_equations(model, phi, data: ModelData):
         seeds[g, entries] = 1
     seeds = jnp.asarray(seeds, phi.dtype)
     parts = _local_parts(model, groups, width, data) if model.lights_linear else None
+    if lights_only:
+        parts = ([], *parts[1:])
     groups = jnp.asarray(groups)
     free = jnp.asarray(np.asarray(data.free))
 
@@ -208,4 +212,12 @@ class NormalEquations(eqx.Module):
 
     def __call__(self, phi, data: ModelData):
         jtj, jtr, ssr = sum_views(lambda view: self.model.normal_equations(phi, view), data)
+        return (*fold_ties(jtj, jtr, data), ssr)
+
+    def lights_only(self, phi, data: ModelData):
+        """As a call, but with the rows and columns of every parameter other than Ia and IL
+        0, without carrying the material's tangents through the shading (a `lights_linear`
+        model's; `phongfit._project`)."""
+        jtj, jtr, ssr = sum_views(lambda view: blockwise_normal_equations(
+            self.model, phi, view, lights_only=True), data)
         return (*fold_ties(jtj, jtr, data), ssr)

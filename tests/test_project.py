@@ -1,0 +1,143 @@
+"""Variable projection of the intensities (`phongfit._project`): at each material the
+intensities that fit best (at or above 0), the reduced problem's normal equations (the Schur
+complement of the intensities' block, whose J^T r is half the derivative of the best fit's
+|r|^2), and a race of starts on it that ends where the race on the whole problem does."""
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import scene
+
+import phongfit as pf
+from phongfit._data import flat_views
+from phongfit._project import projection
+from phongfit._solve import make_solver
+from phongfit.fitting import _observe, _starts
+from phongfit.models import NormalEquations
+
+LIGHTS = [[0], [1], [2], [0, 1, 2]]  # the last image ties the lights' intensities together
+TRUTHS = {
+    "ggx": pf.GGXParams([0.8, 0.5, 0.3], 0.3, 0.4, [0.2, 0.15, 0.1], [0.3] * 3,
+                        [[0.7, 0.7, 0.7], [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]]),
+    "strauss": pf.StraussParams([0.8, 0.5, 0.3], 0.8, 0.4, 0.0, [0.3] * 3,
+                                [[0.7, 0.7, 0.7], [0.4, 0.5, 0.6], [0.5, 0.45, 0.4]]),
+}
+
+
+def _problem(name, known, dark=False):
+    """`(model, data)`: 4 images of a 32² sphere with noise 1e-3 (`LIGHTS`); with `dark`,
+    image 2 (light 2 alone, which the last image then leaves out) is 0.05 below its ambient
+    term, so that the best IL[2] is at its bound 0."""
+    spec, truth, sc = pf.get_model(name), TRUTHS[name], scene(light_kind="directional")
+    rng = np.random.default_rng(0)
+    lights = LIGHTS[:-1] + [[0, 1]] if dark else LIGHTS
+    images = [np.asarray(pf.render(truth, sc, lights=on)) for on in lights]
+    if dark:
+        unlit = eqx.tree_at(lambda t: t.IL, truth, truth.IL.at[2].set(0))
+        images[2] = np.asarray(pf.render(unlit, sc, lights=[2])) - 0.05
+    images = [image + 1e-3 * rng.standard_normal(image.shape) for image in images]
+    lights_on = np.zeros((len(lights), 3))
+    for i, on in enumerate(lights):
+        lights_on[i, on] = 1
+    values, free = spec.parse_known(known, 3)
+    data = _observe.model_data(spec, sc, images, lights_on, values, free, None, None)[0]
+    return spec, data
+
+
+def _away(spec, data):
+    """A material away from the truth, with intensities of 1/2."""
+    truth = TRUTHS[spec.name]
+    vector = np.asarray(spec.to_vector(truth)) * 1.1
+    vector[spec.index("IL", 3).ravel()] = 0.5
+    vector[spec.index("Ia", 3)] = np.where(np.asarray(data.free)[spec.index("Ia", 3)], 0.5,
+                                           0.3)
+    return jnp.asarray(np.where(np.asarray(data.free), vector, data.known))
+
+
+CASES = [("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]}, False),
+         ("ggx", {"IL": [[0.7, 0.7, 0.7], None, None]}, True),
+         ("strauss", {"Ia": 0.3, "t": 0.0, "IL": [[0.7, 0.7, 0.7], None, None]}, True)]
+
+
+@pytest.mark.parametrize("name, known, dark", CASES)
+def test_the_projected_intensities_fit_best(name, known, dark):
+    """Where the projection moves the intensities, |r|^2 is stationary in each free one above
+    0 and grows into the range from each at 0 (the optimality conditions of least squares
+    with x >= 0, which are convex): J^T r = 0 and >= 0 there."""
+    spec, data = _problem(name, known, dark)
+    normal_fn = NormalEquations(spec)
+    project = projection(spec, data, normal_fn)
+    phi, _ = eqx.filter_jit(project.best)(_away(spec, data), data)
+    _, jtr, _ = normal_fn(phi, data)
+    linear = project.linear()
+    at_zero = linear & (np.asarray(phi) == 0)
+    assert at_zero.any() == dark
+    scale = np.max(np.abs(np.asarray(normal_fn(_away(spec, data), data)[1])[linear]))
+    np.testing.assert_allclose(np.asarray(jtr)[linear & ~at_zero], 0, atol=1e-9 * scale)
+    assert np.all(np.asarray(jtr)[at_zero] > 0)
+
+
+@pytest.mark.parametrize("name, known, dark", CASES)
+def test_the_reduced_normal_equations_are_the_schur_complement_and_the_best_fits_slope(
+        name, known, dark):
+    """Over the material: J^T J is the Schur complement of the block of the intensities
+    above 0 in the whole problem's J^T J at the best intensities, and J^T r is half the
+    derivative of |r|^2 at the best intensities, as the material moves (by central
+    differences)."""
+    spec, data = _problem(name, known, dark)
+    normal_fn = NormalEquations(spec)
+    project = projection(spec, data, normal_fn)
+    phi0 = _away(spec, data)
+    reduced = project.reduced(data, phi0)
+    jtj, jtr, ssr = eqx.filter_jit(project)(phi0, reduced)
+    best, _ = eqx.filter_jit(project.best)(phi0, data)
+    whole_jtj, whole_jtr, whole_ssr = normal_fn(best, data)
+    material = np.flatnonzero(reduced.free)
+    kept = np.flatnonzero(project.linear() & (np.asarray(best) > 0))
+    a, b = np.asarray(whole_jtj)[np.ix_(material, material)], np.asarray(whole_jtj)[
+        np.ix_(material, kept)]
+    c = np.asarray(whole_jtj)[np.ix_(kept, kept)]
+    schur = a - b @ np.linalg.solve(c, b.T)
+    np.testing.assert_allclose(np.asarray(jtj)[np.ix_(material, material)], schur,
+                               rtol=1e-7, atol=1e-9 * np.max(np.abs(a)))
+    assert float(ssr) == pytest.approx(float(whole_ssr), rel=1e-12)
+
+    best_ssr = eqx.filter_jit(lambda p, d: normal_fn(project.best(p, d)[0], d)[2])
+    for j in material:
+        h = 1e-6 * max(abs(float(phi0[j])), 1)
+        slope = (float(best_ssr(phi0.at[j].add(h), data))
+                 - float(best_ssr(phi0.at[j].add(-h), data))) / (2 * h)
+        assert slope == pytest.approx(2 * float(jtr[j]), rel=1e-4, abs=1e-7 * float(ssr))
+
+
+def test_the_race_on_the_material_ends_where_the_race_on_every_parameter_does():
+    """GGX's starts raced on a coarse subsample with the intensities projected out, then
+    refined on the whole one, reach the optimum of the race without the projection (whose
+    starts each crawl along the ridge of the intensities against the base colour)."""
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
+    normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
+    solver = make_solver("lm", 1e-6, 1e-8)
+    starts = spec.starts(flat_views(data))
+    race = eqx.filter_jit(_starts.best_start)
+    most = _starts.values(data) // 4
+    plain, _ = race(starts, data, solver, 64, normal_fn, bounds, coarse_values=most)
+    projected, refined = race(starts, data, solver, 64, normal_fn, bounds, coarse_values=most,
+                              project=projection(spec, data, normal_fn))
+    assert int(refined) == starts.shape[0]
+    loss = eqx.filter_jit(lambda phi: normal_fn(phi, data)[2])
+    assert float(loss(projected)) == pytest.approx(float(loss(plain)), rel=1e-8)
+    np.testing.assert_allclose(projected, plain, rtol=1e-4, atol=1e-6)
+
+
+def test_there_is_nothing_to_project_without_free_intensities_or_free_material():
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": np.asarray(TRUTHS["ggx"].IL).tolist()})
+    assert projection(spec, data, NormalEquations(spec)) is None
+    phong = pf.get_model("phong")
+    assert projection(phong, data, NormalEquations(phong)) is None
+    _, known = spec.parse_known({"base_color": 0.5, "roughness": 0.3, "metallic": 0.1,
+                                 "ra": 0.1}, 3)
+    material_known = dataclasses.replace(data, free=tuple(bool(f) for f in known))
+    assert projection(spec, material_known, NormalEquations(spec)) is None
