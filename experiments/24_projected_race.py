@@ -1,0 +1,220 @@
+"""The race of starts on the material alone, the intensities projected out: the same optimum,
+and at what cost?
+
+GGX's and Strauss's colours are linear in the light intensities, so at each material the
+intensities that fit best solve a linear problem (`phongfit._project`). Since that module,
+the race of starts solves for the material alone (5 parameters for GGX), each evaluation
+finding the best intensities for it, where it had solved for the material and three
+intensities per light (p = 389 at 128 images). This experiment fits both ways: with the
+projection (as `fit` does now) and without (as before, `projection` made to return None).
+
+- **Same optimum.** Experiment 22's 30 random problems per model (64² shapes, 16 images of
+  one directional light each, Ia and IL[0] known, noise 0.001, float64): the RMS residuals
+  within 1e-9 of each other (relative), or which is lower.
+- **Scale.** Experiment 11's problems (128² sphere, one directional light per image, noise
+  0.001, Ia and IL[0] known) at 1, 8, 32 and 128 images, float64 and float32: one warm fit each
+  way, after a fit that compiles it, against the time to render every image (median of 3),
+  as experiment 11 measures it. Each (model, precision) runs in its own process.
+
+`compare` is off (the Phong yardstick fit is not timed).
+
+Writes experiments/results/24_projected_race.md.
+Run: `python experiments/24_projected_race.py [PROBLEMS]` (default 30 per model; about 30
+minutes on 2 cores).
+"""
+
+import importlib.util
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import median_time, publish  # noqa: E402
+
+NOISE = 1e-3
+SAME = 1e-9
+COUNTS = (1, 8, 32, 128)
+MODES = ("projected (as fit does)", "whole (before)")
+
+
+def _module(name: str, file: str):
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent / file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def use(mode: str) -> None:
+    """`fit` races its starts with the projection or without (compiled fits dropped, so that
+    none made the other way is reused)."""
+    import jax
+
+    import phongfit._project as project_module
+    import phongfit.fitting._fit as fit_module
+
+    fit_module.projection = (project_module.projection if mode == MODES[0]
+                             else lambda *args: None)
+    jax.clear_caches()
+
+
+def same_optimum(count: int) -> list:
+    """Rows for the table of experiment 22's problems, and rows of those whose optima
+    differ."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import phongfit as pf
+
+    many = _module("many", "20_start_subsample.py")
+    rows, differ = [], []
+    for model in ("ggx", "strauss"):
+        out = {}
+        for mode in MODES:
+            use(mode)
+            out[mode] = {}
+            for seed in range(count):
+                scene, images, known, _ = many.problem(model, seed)
+                rng = np.random.default_rng(20_000 + seed)
+                images = [image + NOISE * rng.standard_normal(image.shape) for image in images]
+                options = dict(model=model, known=known, saturation=None, compare=False,
+                               lights=[[k] for k in range(len(images))])
+                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
+                begin = time.perf_counter()
+                result = pf.fit(scene, images, **options)
+                seconds = time.perf_counter() - begin
+                out[mode][seed] = (result.rmse, seconds,
+                                   np.asarray(pf.get_model(model).to_vector(result.params)))
+                print(f"{model} {mode} {seed}: rmse/noise {result.rmse / NOISE:.6f}, "
+                      f"{seconds:.2f} s", flush=True)
+        same = lower = higher = 0
+        for seed in range(count):
+            a, b = out[MODES[0]][seed], out[MODES[1]][seed]
+            gap = (a[0] - b[0]) / b[0]
+            if abs(gap) <= SAME:
+                same += 1
+                continue
+            lower, higher = lower + (gap < 0), higher + (gap > 0)
+            differ.append(f"| {model} | {seed} | {a[0] / NOISE:.6f} | {b[0] / NOISE:.6f} | "
+                          f"{gap:+.2e} | {float(np.max(np.abs(a[2] - b[2]))):.2e} |")
+        for mode in MODES:
+            times = [out[mode][s][1] for s in range(count)]
+            rows.append(f"| {model} | {mode} | {statistics.median(times):.2f} | "
+                        f"{min(times):.2f} | {max(times):.2f} | {sum(times):.1f} |")
+        largest = max(float(np.max(np.abs(out[MODES[0]][s][2] - out[MODES[1]][s][2])))
+                      for s in range(count))
+        rows.append(f"| {model} | same optimum in {same} of {count}; the projected race's "
+                    f"lower in {lower}, higher in {higher}; largest parameter difference "
+                    f"{largest:.1e} | | | | |")
+    return rows, differ
+
+
+def scale_worker(model: str, precision: str) -> list:
+    """Per image count: render time, and per mode the warm fit's time and its RMS."""
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import data_synth as ds
+    import phongfit as pf
+
+    many = _module("many_images", "11_many_images.py")
+    rows = []
+    for count in COUNTS:
+        synth = ds.make_scene("sphere", size=many.SIZE, num_lights=count, seed=1,
+                              light_kind="directional")
+        scene = synth.phongfit_scene()
+        truth = many._truth(pf, model, count, np.random.default_rng(0))
+        lights = [[i] for i in range(count)]
+        images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
+        noisy = np.random.default_rng(1)
+        images = [(image + NOISE * noisy.standard_normal(image.shape)).astype(image.dtype)
+                  for image in images]
+        known = {"Ia": [0.3] * 3,
+                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (count - 1)}
+        spec = pf.get_model(model)
+        parts = spec.split(np.asarray(spec.to_vector(truth)), count)
+
+        def render_all():
+            for on in lights:
+                own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
+                params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
+                pf.render(params, own).block_until_ready()
+
+        render_all()
+        row = {"count": count, "render_s": median_time(render_all, 3)}
+        for mode in MODES:
+            use(mode)
+            options = dict(model=model, lights=lights, known=known, saturation=None,
+                           compare=False)
+            pf.fit(scene, images, **options)
+            begin = time.perf_counter()
+            result = pf.fit(scene, images, **options)
+            row[mode] = (time.perf_counter() - begin, result.rmse,
+                         np.asarray(spec.to_vector(result.params)).tolist())
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
+
+
+def scale_rows() -> list:
+    rows = []
+    for model in ("ggx", "strauss"):
+        for precision in ("float64", "float32"):
+            done = subprocess.run([sys.executable, __file__, "--scale", model, precision],
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                rows.append(f"| {model} | {precision} | failed: "
+                            f"{done.stderr.strip().splitlines()[-1][:120]} |")
+                continue
+            for row in json.loads(done.stdout):
+                (new, new_rmse, a), (old, old_rmse, b) = row[MODES[0]], row[MODES[1]]
+                render = row["render_s"]
+                gap = (new_rmse - old_rmse) / old_rmse
+                difference = max(abs(x - y) for x, y in zip(a, b))
+                rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
+                            f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
+                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |")
+    return rows
+
+
+def main(count: int) -> None:
+    commit = results_commit()
+    scale = scale_rows()
+    rows, differ = same_optimum(count)
+    lines = [f"# The race of starts with the intensities projected out (commit {commit})", "",
+             f"## Same optimum: {count} random problems per model", "",
+             "Experiment 22's problems (64² shapes, 16 images of one directional light each, "
+             f"Ia and IL[0] known), Gaussian noise {NOISE:g}, float64. The same optimum: RMS "
+             f"residuals within {SAME:g} of each other (relative). Warm fit times (one each, "
+             "after a fit that compiled it).", "",
+             "| model | race | median s | min s | max s | total s |",
+             "|---|---|---|---|---|---|", *rows, ""]
+    if differ:
+        lines += ["Problems whose optima differ (RMS residual over the noise):", "",
+                  "| model | seed | projected | whole | relative gap | largest parameter "
+                  "difference |", "|---|---|---|---|---|---|", *differ, ""]
+    else:
+        lines += ["Every problem reached the same optimum both ways.", ""]
+    lines += ["## Scale: experiment 11's problems", "",
+              f"128² sphere, one directional light per image, noise {NOISE:g}, Ia and IL[0] "
+              "known. Render = median of 3 of rendering every image with only its own light; "
+              "one warm fit each way (s, and over the render). RMS gap: (projected - whole) / "
+              "whole; parameter difference: the largest of any entry.", "",
+              "| model | precision | images | render (ms) | fit, projected | fit, whole "
+              "(before) | speed-up | RMS gap | parameter difference |",
+              "|---|---|---|---|---|---|---|---|---|", *scale]
+    publish("24_projected_race", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--scale":
+        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3])))
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 30)
