@@ -17,6 +17,7 @@ import optimistix as optx
 from .._data import flat_views, per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
+from .._mappings import make_room
 from .._memory import array_bytes, release
 from .._project import projection
 from .._scene import Scene
@@ -111,6 +112,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     **Returns:** a `FitResult`. Non-convergence, undetermined parameters and parameters at a
     bound of their range are reported in it, not raised; bad input raises `InputError`.
     """
+    make_room()  # for this fit's compiled solves, in a process that has compiled many
     if holdout is not None:  # the held-out images are judged on the scene: nothing donated
         options = dict(model=model, known=known, solver=solver, gauge=gauge,
                        saturation=saturation, loss=loss, loss_scale=loss_scale,
