@@ -20,7 +20,10 @@ from pathlib import Path
 
 import jax
 
-SHARE = 0.5
+# A compiled GGX fit holds about a thousand mappings (experiment 10's GGX run passed half
+# the default limit after 28 problems), and one `fit` compiles a few: a quarter of the
+# limit is left for them.
+SHARE = 0.75
 
 
 def mappings() -> tuple[int, int] | None:
