@@ -62,7 +62,9 @@ class Projected(eqx.Module):
 
     def best(self, phi, data: ModelData):
         """`(phi with the intensities that fit best at its material, which of each channel's
-        are above their bound)`."""
+        are above their bound)`. Tied intensities (`"IL_scale": "free"`) follow their anchor
+        in `phi` first, as each solve's points do: the solve moves them with it."""
+        phi = tie_up(phi, data)
         whole = dataclasses.replace(data, free=self.free)
         jtj, jtr, _ = self.inner.lights_only(phi, whole)
         index = np.asarray(self.channels)

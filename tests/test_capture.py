@@ -200,6 +200,43 @@ def test_relative_intensities_free_the_bounded_strauss_colour():
     np.testing.assert_allclose(freed.IL_scale, 5.0, rtol=1e-6)
 
 
+@pytest.mark.parametrize("name", ["strauss", "ggx"])
+def test_a_noisy_fit_with_relative_intensities_ends_at_the_least_squares_optimum(name):
+    """Noisy images, the ratios of the intensities known and their common scale fitted: at
+    the fit's answer the squared residual, computed here from renders, does not change to
+    first order as the scale moves (each channel's, every light with it), nor as the colour
+    moves; a fit whose normal equations left the tied lights out of the scale's row
+    stopped where the scale's slope was not 0."""
+    case = next(c for c in MODEL_CASES if c[0] == name)
+    spec, params = pf.get_model(name), case[1]
+    sc = scene(size=20, light_kind="directional")
+    lights = [[0], [1], [2], [0, 1, 2]]
+    rng = np.random.default_rng(3)
+    images = [np.asarray(pf.render(params, sc, lights=on, model=name))
+              + 0.01 * rng.standard_normal((20, 20, 3)) for on in lights]
+    ratios = np.asarray(params.IL, float).reshape(3, -1) * np.ones((1, 3)) / 2
+    known = {**case[2], "IL": ratios.tolist(), "IL_scale": "free"}
+    result = pf.fit(sc, images, model=name, lights=lights, known=known, compare=False,
+                    saturation=None)
+    mask = np.asarray(sc.gbuffer.mask)
+    fitted = spec.to_vector(result.params)
+
+    def loss(vector):
+        at = spec.from_vector(vector, 3)
+        return sum(float(np.sum((np.asarray(pf.render(at, sc, lights=on, model=name))
+                                 - image)[mask] ** 2)) for on, image in zip(lights, images))
+
+    base = loss(fitted)
+    colour = spec.index({"strauss": "c", "ggx": "base_color"}[name], 3)
+    for c in range(3):
+        for where in (spec.index("IL", 3)[:, c], colour[c]):
+            up, down = (fitted.at[where].multiply(1 + sign * 1e-5) for sign in (1, -1))
+            # d loss / d log(value): 0 at an optimum inside the range (1e-10 of the loss
+            # here; 1e-2 when the scale's row left the tied lights out)
+            slope = (loss(up) - loss(down)) / 2e-5
+            assert abs(slope) <= 1e-6 * base, (c, where, slope / base)
+
+
 def test_a_tied_intensity_has_its_ratio_times_the_scale_error():
     sc = scene(size=20)
     params = pf.StraussParams([0.9, 0.6, 0.2], 0.8, 0.6, 0.0, 0.2,

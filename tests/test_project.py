@@ -43,7 +43,8 @@ def _problem(name, known, dark=False):
     for i, on in enumerate(lights):
         lights_on[i, on] = 1
     values, free = spec.parse_known(known, 3)
-    data = _observe.model_data(spec, sc, images, lights_on, values, free, None, None)[0]
+    data = _observe.model_data(spec, sc, images, lights_on, values, free, None, None,
+                               spec.ties(known, 3))[0]
     return spec, data
 
 
@@ -57,8 +58,13 @@ def _away(spec, data):
     return jnp.asarray(np.where(np.asarray(data.free), vector, data.known))
 
 
+# intensities known relative to one another: one free scale per channel (light 0's entry),
+# the others tied to it by the ratios, at half the true intensities
+RATIOS = (np.asarray(TRUTHS["ggx"].IL) / 2).tolist()
 CASES = [("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]}, False),
          ("ggx", {"IL": [[0.7, 0.7, 0.7], None, None]}, True),
+         ("ggx", {"Ia": 0.3, "IL": RATIOS, "IL_scale": "free"}, False),
+         ("strauss", {"Ia": 0.3, "t": 0.0, "IL": RATIOS, "IL_scale": "free"}, False),
          ("strauss", {"Ia": 0.3, "t": 0.0, "IL": [[0.7, 0.7, 0.7], None, None]}, True)]
 
 

@@ -144,6 +144,48 @@ def test_normal_equations_match_the_dense_jacobian(case, monkeypatch):
 
 
 @pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
+def test_tied_intensities_move_with_their_anchor_in_the_normal_equations(case):
+    """Intensities known relative to one another (`"IL_scale": "free"`): the fitted vector
+    is each channel's anchor (light 0's entry) and the material, every other intensity its
+    ratio times the anchor (`tie_up`). `NormalEquations` over those entries against
+    `jax.jacfwd` of the weighted residual through the ties, away from the solution: a tied
+    light's pixels count in its anchor's row."""
+    from phongfit.models import NormalEquations
+
+    name, params, known = case
+    spec = pf.get_model(name)
+    sc = scene(size=16)
+    rng = np.random.default_rng(0)
+    images = [im + rng.normal(0, 0.01, im.shape) for im in _images(name, params, sc)]
+    intensities = np.asarray(params.IL, float).reshape(3, -1) * np.ones((1, 3))
+    tied = {**known, "IL": (intensities / 2).tolist(), "IL_scale": "free"}
+    values, free = spec.parse_known(tied, 3)
+    lights_on = np.array([[1, 0, 0], [0, 1, 1], [1, 1, 1]], float)
+    data = _observe.model_data(spec, sc, images, lights_on, values, free, None, None,
+                               spec.ties(tied, 3))[0]
+    assert data.tie
+    truth = np.asarray(spec.to_vector(params))
+    moving = np.flatnonzero(free)
+    start = jnp.asarray(np.where(free, truth * np.where(spec.bounds(3).unit, 0.9, 1.1),
+                                 data.known))[moving]
+
+    def vector(v):
+        return _data.tie_up(data.known.at[moving].set(v), data)
+
+    def residual(v):
+        shaded = spec.shade(spec.from_vector(vector(v), 3), data.terms, data.lights_on)
+        return ((shaded - data.observed) * jnp.sqrt(data.weight)).ravel()
+
+    jac, r = np.asarray(jax.jacfwd(residual)(start)), np.asarray(residual(start))
+    jtj, jtr, ssr = map(np.asarray, NormalEquations(spec)(vector(start), data))
+    np.testing.assert_allclose(jtj[np.ix_(moving, moving)], jac.T @ jac, rtol=1e-9,
+                               atol=1e-12 * np.abs(jac.T @ jac).max())
+    np.testing.assert_allclose(jtr[moving], jac.T @ r, rtol=1e-9,
+                               atol=1e-12 * np.abs(jac.T @ r).max())
+    np.testing.assert_allclose(float(ssr), float(r @ r), rtol=1e-12)
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=IDS)
 def test_noise_free_recovery_from_the_default_start(case):
     name, params, known = case
     sc = scene(size=SIZE)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _data
-from .._data import ModelData, fold_ties, sum_blocks, sum_views
+from .._data import ModelData, fold_ties, moving, sum_blocks, sum_views
 
 
 def local_index(model, data: ModelData):
@@ -95,7 +95,9 @@ def blockwise_normal_equations(model, phi, data: ModelData, *, lights_only: bool
     if lights_only:
         parts = ([], *parts[1:])
     groups = jnp.asarray(groups)
-    free = jnp.asarray(np.asarray(data.free))
+    # tied entries (`"IL_scale": "free"`) move with their anchor: they get tangents too,
+    # which `NormalEquations` folds into the anchor's row (`fold_ties`)
+    free = jnp.asarray(moving(data))
 
     def block(terms, observed, weight):
         def image(totals, inputs):
