@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._data import flat_views, per_view, weighted_energy
+from .._data import per_view, weighted_energy
 from .._errors import InputError
 from .._known import merge_known
 from .._mappings import make_room
@@ -42,7 +42,7 @@ from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
 from ._simpler import comparison_inputs, is_exact, sample_rmse, simpler_fit, simpler_warning
-from ._starts import best_start
+from ._starts import best_start, start_lights, starts_of
 from ._views import fit_data
 
 
@@ -174,12 +174,14 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     rtol, atol = rtol or default_rtol, atol or default_atol
     optimiser = make_solver(solver, rtol, atol)
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
+    few = start_lights(spec, lights_on, free, ties, views)
     solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
-                                   callback), SOLVED)
+                                   callback, few), SOLVED)
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
-                                        loss_scale, max_steps=max_steps, callback=callback)
+                                        loss_scale, max_steps=max_steps, callback=callback,
+                                        few=few)
     solved, data, sentences, bound = _settle_bounds(spec, solved, data, optimiser, rtol,
                                                     max_steps)
     # After the settle step, which waits for the solve's result (JAX dispatches it
@@ -268,15 +270,17 @@ SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 
 
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
-           max_steps: int, callback=None) -> Solved:
+           max_steps: int, callback=None, few=None) -> Solved:
     """From the model's start (several: `best_start`), solved on every pixel; the normal
-    equations there."""
+    equations there. `few`: the images and lights the starts are made from
+    (`start_lights`; None: every one)."""
     normal_fn = NormalEquations(model)
     bounds = model.bounds(data.num_lights)
-    starts = model.starts(flat_views(start_data))
+    project = projection(model, start_data, normal_fn)
+    starts = starts_of(model, start_data, few, project)
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
         starts, start_data, loose_solver, max_steps, normal_fn, bounds,
-        highlight=model.highlight, project=projection(model, start_data, normal_fn))[0]
+        highlight=model.highlight, project=project)[0]
     phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
                                     normal_fn=normal_fn, bounds=bounds)
     jtj, _, ssr = normal_fn(phi, data)
@@ -293,7 +297,7 @@ ROBUST_ROUNDS = 20
 
 
 def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scale, *,
-              max_steps, callback):
+              max_steps, callback, few=None):
     """Iteratively reweighted least squares from the plain least-squares solution."""
     base = np.broadcast_to(to_host(data.weight), data.observed.shape) > 0
     weights = base.astype(float)
@@ -304,7 +308,7 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
         data = eqx.tree_at(lambda d: d.weight, data,
                            put_like(np.asarray(new, data.observed.dtype), data.observed))
         solved = _stored.call(_solve, (model, data, start_data, optimiser, loose, max_steps,
-                                       callback), SOLVED)
+                                       callback, few), SOLVED)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:
             break

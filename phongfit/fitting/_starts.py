@@ -25,16 +25,23 @@ algebra (the compressed residual's factor and optimistix's QR decomposition of t
 step, p^3 with three parameters per light) far more than for the coarse subsample's pixels,
 and GGX's starts crawled for hundreds of steps along the ridge of the intensities against
 the base colour, which the projection removes.
+
+Since the race finds the best intensities at each of its points, a start's own intensities
+do not matter there; with more than `START_LIGHTS` lights on, the starts are made from the
+images of a few lights (`start_lights`, `starts_of`), whose linear fits are small, and each
+start's intensities are then the best ones for its material over every image.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._data import ModelData, weighted_energy
+from .._data import ModelData, flat_views, weighted_energy
 from .._solve import solve_from
 from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
@@ -152,3 +159,105 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 
     _, (phis, ssr, ran) = jax.lax.scan(refine, none, starts[first])
     return phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))], jnp.sum(ran)
+
+
+# The most lights a start's linear fits see. GGX's and Strauss's starts solve linear
+# least-squares problems over every light (1 + 3M unknowns per channel for GGX), each by the
+# eigen-decomposition of a (1 + 3M)^2 Gram matrix: at 128 lights, 54 ms for a fit and about
+# 4 s for the hundred fits of GGX's starts, half of a 128-image fit. Where the race solves
+# for the material alone (`phongfit._project`), a start's intensities do not matter (each
+# point of the race has the best ones for its material), so with more lights than this the
+# starts are made from the images of a few lights only (`start_lights`), and each start's
+# intensities are then the best ones for its material over every image (`starts_of`).
+START_LIGHTS = 16
+
+
+def start_lights(model, lights_on, free, ties, views) -> tuple | None:
+    """`(images, lights)` (tuples of indices, static) whose data the starts are made from,
+    or None for every image: where the race projects the intensities out (a `lights_linear`
+    model with free intensities and a free material; images of one view, no tied
+    intensities) and more than `START_LIGHTS` lights are on in the images. First the images
+    of lights whose intensity is known (they set the scale of the others), then images
+    spread evenly over the list, each with all its lights, while at most `START_LIGHTS` are
+    on in them."""
+    on = np.asarray(lights_on) != 0
+    num_lights = on.shape[1]
+    il = np.asarray(free)[model.index("IL", num_lights)]
+    material = np.asarray(free).copy()
+    material[model.index("IL", num_lights)] = False
+    material[model.index("Ia", num_lights)] = False
+    if (not model.lights_linear or views is not None or np.any(np.asarray(ties[0]) >= 0)
+            or not il.any() or not material.any()
+            or np.count_nonzero(on.any(axis=0)) <= START_LIGHTS):
+        return None
+    count = on.shape[0]
+    known_light = on & ~il.all(axis=1)[None, :]
+    order = [i for i in range(count) if known_light[i].any()] + _spread(count)
+    images, lights = [], np.zeros(num_lights, bool)
+    for i in order:
+        if i in images or not on[i].any():
+            continue
+        union = lights | on[i]
+        if np.count_nonzero(union) <= START_LIGHTS:
+            images.append(i)
+            lights = union
+    if not images:
+        return None
+    return tuple(sorted(int(i) for i in images)), tuple(int(k) for k in np.flatnonzero(lights))
+
+
+def _spread(count: int) -> list[int]:
+    """0..count-1 in the order that halves the gaps (0, the last, the middle, the quarters,
+    ...): any first n of them spread evenly over the list."""
+    order, parts = [0, count - 1] if count > 1 else [0], [(0, count - 1)]
+    while parts:
+        low, high = parts.pop(0)
+        if high - low >= 2:
+            middle = (low + high) // 2
+            order.append(middle)
+            parts += [(low, middle), (middle, high)]
+    return order
+
+
+def starts_of(model, data: ModelData, few, project):
+    """The model's starts `(S, p)` on `data` (its start's subsample): from every image
+    (`few` None), or from the images and lights `few` (`start_lights`), each start's
+    material with the intensities that fit it best over every image (`project.best`)."""
+    if few is None:
+        return model.starts(flat_views(data))
+    images, lights = (np.asarray(part) for part in few)
+    layout = _layout(model, lights, data.num_lights)
+    inverse = np.zeros(data.num_lights, np.int32)
+    inverse[lights] = np.arange(lights.size)
+    slots = data.slots[images]
+    some = dataclasses.replace(
+        data, terms=model.light_terms(data.terms, jnp.asarray(lights)),
+        observed=data.observed[images], weight=data.weight[images],
+        lights_on=data.lights_on[images][:, lights], slots=jnp.asarray(inverse)[slots],
+        slot_weight=data.slot_weight[images], known=data.known[layout],
+        free=tuple(bool(f) for f in np.asarray(data.free)[layout]))
+    starts = model.starts(some)
+    il = model.index("IL", data.num_lights)
+    rest = np.setdiff1d(il[np.setdiff1d(np.arange(data.num_lights), lights)].ravel(),
+                        np.flatnonzero(~np.asarray(data.free)))
+
+    def widen(start):
+        phi = data.known.at[layout].set(start)
+        # the other lights' intensities at the mean of those fitted, from which the
+        # projection's linear solve finds the best ones
+        phi = phi.at[rest].set(jnp.mean(start[model.index("IL", lights.size)]))
+        return project.best(phi, data)[0]
+
+    return jax.lax.map(widen, starts)
+
+
+def _layout(model, lights: np.ndarray, num_lights: int) -> np.ndarray:
+    """Per entry of the flat vector over the lights `lights` only, the entry of the flat
+    vector over all `num_lights` that it is."""
+    out = np.zeros(model.size(lights.size), int)
+    for field in model.fields():
+        where = model.index(field, num_lights)
+        if field == "IL":
+            where = where[lights]
+        out[model.index(field, lights.size).ravel()] = np.asarray(where).ravel()
+    return out

@@ -1,0 +1,225 @@
+"""Starts from the images of a few lights: the same optimum, and at what cost?
+
+GGX's and Strauss's starts solve linear least-squares problems over every light, each by the
+eigen-decomposition of a (1 + 3M)^2 (GGX) Gram matrix; at 128 images that was about half of
+a GGX fit. Since the race of starts solves for the material alone (experiment 24), a start's
+intensities do not matter, so with more than `START_LIGHTS` (16) lights on, the starts are
+made from the images of 16 lights (`phongfit.fitting._starts.start_lights`) and each start's
+intensities are then the best ones for its material over every image. This experiment fits
+both ways: from the few lights' images (as `fit` does now) and from every image (as before,
+`START_LIGHTS` made larger than any count).
+
+- **Global convergence.** Experiment 20's random problems (64² sphere, plane-and-sphere or
+  cylinder, a random pinhole camera, materials in experiment 10's ranges, Ia and IL[0]
+  known), with 48 images of one directional light each, noise-free, float64: the problems
+  each way solves (RMS residual below 1e-6 of the data's), and whether both reach the same
+  optimum.
+- **Scale.** Experiment 11's problems (128² sphere, one directional light per image, noise
+  0.001, Ia and IL[0] known) at 32, 64 and 128 images (at 16 or fewer the two ways are the
+  same code), float64 and float32: one warm fit each way, after a fit that compiles it,
+  against the time to render every image (median of 3), as experiment 11 measures it. Each
+  (model, precision) runs in its own process.
+
+`compare` is off (the Phong yardstick fit is not timed).
+
+Writes experiments/results/25_few_light_starts.md.
+Run: `python experiments/25_few_light_starts.py [PROBLEMS]` (default 10 per model; about 40
+minutes on 2 cores).
+"""
+
+import importlib.util
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import median_time, publish  # noqa: E402
+
+NOISE = 1e-3
+SOLVED = 1e-6
+IMAGES = 48
+COUNTS = (32, 64, 128)
+MODES = ("few lights (as fit does)", "every light (before)")
+
+
+def _module(name: str, file: str):
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent / file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def use(mode: str) -> None:
+    """`fit` makes its starts from a few lights' images or from every image (compiled fits
+    dropped, so that none made the other way is reused)."""
+    import jax
+
+    import phongfit.fitting._starts as starts_module
+
+    starts_module.START_LIGHTS = 16 if mode == MODES[0] else 10**9
+    jax.clear_caches()
+
+
+def convergence(count: int) -> tuple[list, list]:
+    """Rows of the table of experiment 20's problems at `IMAGES` images, and rows of those
+    that one way solves and the other does not, or whose optima differ."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import phongfit as pf
+
+    many = _module("many", "20_start_subsample.py")
+    many.IMAGES = IMAGES
+    rows, differ = [], []
+    for model in ("ggx", "strauss"):
+        out = {}
+        for mode in MODES:
+            use(mode)
+            out[mode] = {}
+            for seed in range(count):
+                scene, images, known, _ = many.problem(model, seed)
+                options = dict(model=model, known=known, saturation=None, compare=False,
+                               lights=[[k] for k in range(len(images))])
+                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
+                begin = time.perf_counter()
+                result = pf.fit(scene, images, **options)
+                seconds = time.perf_counter() - begin
+                scale = float(np.sqrt(np.mean(np.concatenate(
+                    [np.asarray(image)[np.asarray(scene.gbuffer.mask)] for image in images])
+                    ** 2)))
+                out[mode][seed] = (result.rmse / scale, seconds,
+                                   np.asarray(pf.get_model(model).to_vector(result.params)))
+                print(f"{model} {mode} {seed}: rmse/data {result.rmse / scale:.1e}, "
+                      f"{seconds:.2f} s", flush=True)
+        for mode in MODES:
+            times = [out[mode][s][1] for s in range(count)]
+            solved = sum(out[mode][s][0] < SOLVED for s in range(count))
+            rows.append(f"| {model} | {mode} | {solved} of {count} | "
+                        f"{statistics.median(times):.2f} | {min(times):.2f} | "
+                        f"{max(times):.2f} | {sum(times):.1f} |")
+        largest = 0.0
+        for seed in range(count):
+            a, b = out[MODES[0]][seed], out[MODES[1]][seed]
+            both = a[0] < SOLVED and b[0] < SOLVED
+            difference = float(np.max(np.abs(a[2] - b[2])))
+            if both:
+                largest = max(largest, difference)
+            else:
+                differ.append(f"| {model} | {seed} | {a[0]:.2e} | {b[0]:.2e} | "
+                              f"{difference:.2e} |")
+        rows.append(f"| {model} | largest parameter difference where both solve: "
+                    f"{largest:.1e} | | | | | |")
+    return rows, differ
+
+
+def scale_worker(model: str, precision: str) -> list:
+    """Per image count: render time, and per mode the warm fit's time and its RMS."""
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import data_synth as ds
+    import phongfit as pf
+
+    many = _module("many_images", "11_many_images.py")
+    rows = []
+    for count in COUNTS:
+        synth = ds.make_scene("sphere", size=many.SIZE, num_lights=count, seed=1,
+                              light_kind="directional")
+        scene = synth.phongfit_scene()
+        truth = many._truth(pf, model, count, np.random.default_rng(0))
+        lights = [[i] for i in range(count)]
+        images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
+        noisy = np.random.default_rng(1)
+        images = [(image + NOISE * noisy.standard_normal(image.shape)).astype(image.dtype)
+                  for image in images]
+        known = {"Ia": [0.3] * 3,
+                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (count - 1)}
+        spec = pf.get_model(model)
+        parts = spec.split(np.asarray(spec.to_vector(truth)), count)
+
+        def render_all():
+            for on in lights:
+                own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
+                params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
+                pf.render(params, own).block_until_ready()
+
+        render_all()
+        row = {"count": count, "render_s": median_time(render_all, 3)}
+        for mode in MODES:
+            use(mode)
+            options = dict(model=model, lights=lights, known=known, saturation=None,
+                           compare=False)
+            pf.fit(scene, images, **options)
+            begin = time.perf_counter()
+            result = pf.fit(scene, images, **options)
+            row[mode] = (time.perf_counter() - begin, result.rmse,
+                         np.asarray(spec.to_vector(result.params)).tolist())
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
+
+
+def scale_rows() -> list:
+    rows = []
+    for model in ("ggx", "strauss"):
+        for precision in ("float64", "float32"):
+            done = subprocess.run([sys.executable, __file__, "--scale", model, precision],
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                rows.append(f"| {model} | {precision} | failed: "
+                            f"{done.stderr.strip().splitlines()[-1][:120]} |")
+                continue
+            for row in json.loads(done.stdout):
+                (new, new_rmse, a), (old, old_rmse, b) = row[MODES[0]], row[MODES[1]]
+                render = row["render_s"]
+                gap = (new_rmse - old_rmse) / old_rmse
+                difference = max(abs(x - y) for x, y in zip(a, b))
+                rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
+                            f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
+                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |")
+    return rows
+
+
+def main(count: int) -> None:
+    commit = results_commit()
+    scale = scale_rows()
+    rows, differ = convergence(count)
+    lines = [f"# Starts from the images of a few lights (commit {commit})", "",
+             f"## Global convergence: {count} random problems per model", "",
+             f"Experiment 20's problems (64² shapes, a random pinhole camera) with {IMAGES} "
+             "images of one directional light each, Ia and IL[0] known, noise-free, float64. "
+             f"Solved: RMS residual below {SOLVED:g} of the data's RMS. Warm fit times (one "
+             "each, after a fit that compiled it).", "",
+             "| model | starts from | solved | median s | min s | max s | total s |",
+             "|---|---|---|---|---|---|---|", *rows, ""]
+    if differ:
+        lines += ["Problems that one way solves and the other does not (RMS residual over "
+                  "the data's):", "",
+                  "| model | seed | few lights | every light | largest parameter difference |",
+                  "|---|---|---|---|---|", *differ, ""]
+    else:
+        lines += ["Every problem was solved both ways.", ""]
+    lines += ["## Scale: experiment 11's problems", "",
+              f"128² sphere, one directional light per image, noise {NOISE:g}, Ia and IL[0] "
+              "known. Render = median of 3 of rendering every image with only its own light; "
+              "one warm fit each way (s, and over the render). RMS gap: (few - every) / "
+              "every; parameter difference: the largest of any entry.", "",
+              "| model | precision | images | render (ms) | fit, few lights | fit, every "
+              "light (before) | speed-up | RMS gap | parameter difference |",
+              "|---|---|---|---|---|---|---|---|---|", *scale]
+    publish("25_few_light_starts", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--scale":
+        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3])))
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 10)
