@@ -16,14 +16,16 @@ both ways: from the few lights' images (as `fit` does now) and from every image 
   optimum.
 - **Scale.** Experiment 11's problems (128² sphere, one directional light per image, noise
   0.001, Ia and IL[0] known) at 32, 64 and 128 images (at 16 or fewer the two ways are the
-  same code), float64 and float32: one warm fit each way, after a fit that compiles it,
-  against the time to render every image (median of 3), as experiment 11 measures it. Each
-  (model, precision) runs in its own process.
+  same code), float64 and float32: the median of 3 warm fits each way, after a fit that
+  compiles it (one warm fit of GGX at 128 images in float64 took 7.42 s in the first run,
+  against 3.5-4.0 s in three by hand: this machine's spread), against the time to render
+  every image (median of 3), as experiment 11 measures it. Each (model, precision) runs in
+  its own process.
 
 `compare` is off (the Phong yardstick fit is not timed).
 
 Writes experiments/results/25_few_light_starts.md.
-Run: `python experiments/25_few_light_starts.py [PROBLEMS]` (default 10 per model; about 40
+Run: `python experiments/25_few_light_starts.py [PROBLEMS]` (default 10 per model; about 35
 minutes on 2 cores).
 """
 
@@ -157,10 +159,9 @@ def scale_worker(model: str, precision: str) -> list:
             use(mode)
             options = dict(model=model, lights=lights, known=known, saturation=None,
                            compare=False)
-            pf.fit(scene, images, **options)
-            begin = time.perf_counter()
             result = pf.fit(scene, images, **options)
-            row[mode] = (time.perf_counter() - begin, result.rmse,
+            seconds = median_time(lambda: pf.fit(scene, images, **options), 3)
+            row[mode] = (seconds, result.rmse,
                          np.asarray(spec.to_vector(result.params)).tolist())
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
@@ -210,8 +211,8 @@ def main(count: int) -> None:
     lines += ["## Scale: experiment 11's problems", "",
               f"128² sphere, one directional light per image, noise {NOISE:g}, Ia and IL[0] "
               "known. Render = median of 3 of rendering every image with only its own light; "
-              "one warm fit each way (s, and over the render). RMS gap: (few - every) / "
-              "every; parameter difference: the largest of any entry.", "",
+              "fit = median of 3 warm fits each way (s, and over the render). RMS gap: "
+              "(few - every) / every; parameter difference: the largest of any entry.", "",
               "| model | precision | images | render (ms) | fit, few lights | fit, every "
               "light (before) | speed-up | RMS gap | parameter difference |",
               "|---|---|---|---|---|---|---|---|---|", *scale]
