@@ -46,39 +46,52 @@ def _truth(pf, model, num_lights, rng):
                           *intensities)
 
 
-def worker(model: str, precision: str, per_image: int, noise: float = 0.0) -> list:
-    import jax
-
-    jax.config.update("jax_enable_x64", precision == "float64")
+def problem(model: str, count: int, per_image: int = 1, noise: float = 0.0):
+    """`(scene, images, lights, known, render_all)`: `count` images of the 128² sphere with
+    `per_image` directional lights on in each (max(count, per_image) lights in the scene),
+    Gaussian `noise` added in the images' own precision, Ia and IL[0] known; `render_all()`
+    renders every image with only its own lights. Call it after choosing the precision."""
     import numpy as np
 
     import data_synth as ds
     import phongfit as pf
 
+    num_lights = max(count, per_image)
+    synth = ds.make_scene("sphere", size=SIZE, num_lights=num_lights, seed=1,
+                          light_kind="directional")
+    scene = synth.phongfit_scene()
+    truth = _truth(pf, model, num_lights, np.random.default_rng(0))
+    lights = [[(i + j) % num_lights for j in range(per_image)] for i in range(count)]
+    images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
+    if noise:  # in the images' own precision, as the fit's are
+        noisy = np.random.default_rng(1)
+        images = [(image + noise * noisy.standard_normal(image.shape)).astype(image.dtype)
+                  for image in images]
+    known = {"Ia": [0.3] * 3,
+             "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
+    spec = pf.get_model(model)
+    parts = spec.split(np.asarray(spec.to_vector(truth)), num_lights)
+
+    def render_all():
+        for on in lights:  # each image with only its own lights
+            own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
+            params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
+            pf.render(params, own).block_until_ready()
+
+    return scene, images, lights, known, render_all
+
+
+def worker(model: str, precision: str, per_image: int, noise: float = 0.0) -> list:
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+
+    import phongfit as pf
+
     rows = []
     for count in COUNTS:
-        num_lights = max(count, per_image)
-        synth = ds.make_scene("sphere", size=SIZE, num_lights=num_lights, seed=1,
-                              light_kind="directional")
-        scene = synth.phongfit_scene()
-        truth = _truth(pf, model, num_lights, np.random.default_rng(0))
-        lights = [[(i + j) % num_lights for j in range(per_image)] for i in range(count)]
-        images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
-        if noise:  # in the images' own precision, as the fit's are
-            noisy = np.random.default_rng(1)
-            images = [(image + noise * noisy.standard_normal(image.shape)).astype(image.dtype)
-                      for image in images]
-        known = {"Ia": [0.3] * 3,
-                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (num_lights - 1)}
-        spec = pf.get_model(model)
-        parts = spec.split(np.asarray(spec.to_vector(truth)), num_lights)
-
-        def render_all():
-            for on in lights:  # each image with only its own lights
-                own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
-                params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
-                pf.render(params, own).block_until_ready()
-
+        scene, images, lights, known, render_all = problem(model, count, per_image, noise)
+        num_lights = scene.num_lights
         render_all()
         render_s = median_time(render_all, 5)
         baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

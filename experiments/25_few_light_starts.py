@@ -127,32 +127,13 @@ def scale_worker(model: str, precision: str) -> list:
     jax.config.update("jax_enable_x64", precision == "float64")
     import numpy as np
 
-    import data_synth as ds
     import phongfit as pf
 
     many = _module("many_images", "11_many_images.py")
     rows = []
     for count in COUNTS:
-        synth = ds.make_scene("sphere", size=many.SIZE, num_lights=count, seed=1,
-                              light_kind="directional")
-        scene = synth.phongfit_scene()
-        truth = many._truth(pf, model, count, np.random.default_rng(0))
-        lights = [[i] for i in range(count)]
-        images = [np.asarray(pf.render(truth, scene, lights=on)) for on in lights]
-        noisy = np.random.default_rng(1)
-        images = [(image + NOISE * noisy.standard_normal(image.shape)).astype(image.dtype)
-                  for image in images]
-        known = {"Ia": [0.3] * 3,
-                 "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (count - 1)}
+        scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
         spec = pf.get_model(model)
-        parts = spec.split(np.asarray(spec.to_vector(truth)), count)
-
-        def render_all():
-            for on in lights:
-                own = pf.Scene(scene.camera, [scene.lights[k] for k in on], scene.gbuffer)
-                params = spec.params_type(**{**parts, "IL": parts["IL"][on]})
-                pf.render(params, own).block_until_ready()
-
         render_all()
         row = {"count": count, "render_s": median_time(render_all, 3)}
         for mode in MODES:

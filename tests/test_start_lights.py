@@ -66,6 +66,19 @@ def _data(sc, images, lights_on, known, num_lights):
     return _observe.model_data(GGX, sc, images, lights_on, values, free, None, None)[0]
 
 
+def _twelve(seed, base_color, roughness, metallic):
+    """`(scene, truth, images, known)`: 12 images of one directional light each on a 16²
+    sphere, GGX with random intensities and noise 1e-3, Ia and IL[0] known."""
+    sc = scene(size=16, num_lights=12, light_kind="directional")
+    rng = np.random.default_rng(seed)
+    truth = pf.GGXParams(base_color, roughness, metallic, [0.2, 0.15, 0.1], [0.3] * 3,
+                         rng.uniform(0.3, 0.8, (12, 3)))
+    images = [np.asarray(pf.render(truth, sc, lights=[k])) + 1e-3 * rng.standard_normal(
+        (16, 16, 3)) for k in range(12)]
+    known = {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * 11}
+    return sc, truth, images, known
+
+
 def test_the_starts_are_those_of_the_chosen_images_with_the_best_intensities(monkeypatch):
     """GGX, 12 images of one directional light each on a 16² sphere (every pixel in the
     start's subsample), starts from 4 lights: each start's material is what the model's
@@ -73,13 +86,7 @@ def test_the_starts_are_those_of_the_chosen_images_with_the_best_intensities(mon
     those lights), and its intensities are the best ones for it over all 12 images."""
     monkeypatch.setattr(_starts, "START_LIGHTS", 4)
     count = 12
-    sc = scene(size=16, num_lights=count, light_kind="directional")
-    rng = np.random.default_rng(0)
-    truth = pf.GGXParams([0.8, 0.5, 0.3], 0.3, 0.4, [0.2, 0.15, 0.1], [0.3] * 3,
-                         rng.uniform(0.3, 0.8, (count, 3)))
-    images = [np.asarray(pf.render(truth, sc, lights=[k])) + 1e-3 * rng.standard_normal(
-        (16, 16, 3)) for k in range(count)]
-    known = {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (count - 1)}
+    sc, truth, images, known = _twelve(0, [0.8, 0.5, 0.3], 0.3, 0.4)
     data = _data(sc, images, _one_each(count), known, count)
     images_used, lights = _starts.start_lights(GGX, _one_each(count),
                                                _free(GGX, known, count), NO_TIES, None)
@@ -125,13 +132,7 @@ def test_a_fit_from_the_few_lights_starts_ends_where_one_from_every_light_does(m
     its refinement, the same both ways here)."""
     name = "ggx"
     count = 12
-    sc = scene(size=16, num_lights=count, light_kind="directional")
-    rng = np.random.default_rng(1)
-    truth = pf.GGXParams([0.7, 0.5, 0.4], 0.25, 0.2, [0.2, 0.15, 0.1], [0.3] * 3,
-                         rng.uniform(0.3, 0.8, (count, 3)))
-    images = [np.asarray(pf.render(truth, sc, lights=[k])) + 1e-3 * rng.standard_normal(
-        (16, 16, 3)) for k in range(count)]
-    known = {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (count - 1)}
+    sc, _, images, known = _twelve(1, [0.7, 0.5, 0.4], 0.25, 0.2)
     out = {}
     free = _free(pf.get_model(name), known, count)
     for limit in (4, count):
