@@ -32,14 +32,13 @@ minutes on 2 cores).
 import importlib.util
 import json
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish  # noqa: E402
+from _results import median_time, publish, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 SOLVED = 1e-6
@@ -149,30 +148,9 @@ def scale_worker(model: str, precision: str) -> list:
     return rows
 
 
-def scale_rows() -> list:
-    rows = []
-    for model in ("ggx", "strauss"):
-        for precision in ("float64", "float32"):
-            done = subprocess.run([sys.executable, __file__, "--scale", model, precision],
-                                  capture_output=True, text=True)
-            if done.returncode != 0:
-                rows.append(f"| {model} | {precision} | failed: "
-                            f"{done.stderr.strip().splitlines()[-1][:120]} |")
-                continue
-            for row in json.loads(done.stdout):
-                (new, new_rmse, a), (old, old_rmse, b) = row[MODES[0]], row[MODES[1]]
-                render = row["render_s"]
-                gap = (new_rmse - old_rmse) / old_rmse
-                difference = max(abs(x - y) for x, y in zip(a, b))
-                rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
-                            f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
-                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |")
-    return rows
-
-
 def main(count: int) -> None:
     commit = results_commit()
-    scale = scale_rows()
+    scale = scale_rows(__file__, MODES)
     rows, differ = convergence(count)
     lines = [f"# Starts from the images of a few lights (commit {commit})", "",
              f"## Global convergence: {count} random problems per model", "",

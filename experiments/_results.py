@@ -83,3 +83,32 @@ def commit() -> str:
 
 
 STARTED = commit()  # read when the experiment imports this module, before it runs
+
+
+def scale_rows(script: str, modes) -> list:
+    """Table rows of a two-way scale comparison: per model (GGX, Strauss) and precision,
+    `script --scale MODEL PRECISION` run in its own process prints a JSON list of rows, each
+    with `count`, `render_s` and per mode `(seconds, rmse, parameters)`; `modes` = (new,
+    before). A failed run gives one row with its last line of stderr."""
+    import json
+    import subprocess
+    import sys
+
+    rows = []
+    for model in ("ggx", "strauss"):
+        for precision in ("float64", "float32"):
+            done = subprocess.run([sys.executable, script, "--scale", model, precision],
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                rows.append(f"| {model} | {precision} | failed: "
+                            f"{done.stderr.strip().splitlines()[-1][:120]} |")
+                continue
+            for row in json.loads(done.stdout):
+                (new, new_rmse, a), (old, old_rmse, b) = row[modes[0]], row[modes[1]]
+                render = row["render_s"]
+                gap = (new_rmse - old_rmse) / old_rmse
+                difference = max(abs(x - y) for x, y in zip(a, b))
+                rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
+                            f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
+                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |")
+    return rows
