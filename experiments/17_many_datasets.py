@@ -70,7 +70,7 @@ def datasets(model: str, count: int):
 def measure(model: str, count: int) -> dict:
     spec, pairs = datasets(model, count)
     rtol, atol = default_tolerances(jnp.float64)
-    solver = make_solver("lm", rtol, atol)
+    solver = make_solver("lm", rtol, atol, polish=True)
     loose = make_solver("lm", max(rtol, 1e-6), max(atol, 1e-8))
 
     def one(data, start):

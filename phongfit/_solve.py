@@ -29,6 +29,7 @@ import optimistix as optx
 from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import cholesky, eigh, lower_solve
+from ._lookahead import LookAheadLM
 from ._params import H_INDEX
 from ._start import start
 from ._stats import normal_equations
@@ -184,11 +185,15 @@ def _compressed_jvp(normal_fn, bounds, primals, tangents):
 # (Moré's value) cut GGX's refinement steps 3-8x, but the crawl also lets the other
 # parameters turn a path back into the range, and without it experiment 10 lost optima:
 # Strauss seeds 276 and 473 (m 0.14 and 0.08 fitted as 0) and GGX seed 481.
-def make_solver(name: str, rtol: float, atol: float):
+def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
     """An optimistix solver by name: `lm` (Levenberg-Marquardt), `gauss-newton`, `dogleg`
-    or `bfgs`."""
+    or `bfgs`. `polish`: for the solves whose every evaluation is a pass over every pixel
+    (the fit there, and its polishes at and off a bound), where `lm` also stops one
+    evaluation earlier (`LookAheadLM`); the race's and the refinement's, on a subsample,
+    are optimistix's own."""
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+        solver = LookAheadLM if polish else optx.LevenbergMarquardt
+        return solver(rtol=rtol, atol=atol, linear_solver=lx.QR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
     if name == "dogleg":

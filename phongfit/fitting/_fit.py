@@ -172,7 +172,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     start_data, _ = shard_pixels(start_data, count)
     default_rtol, default_atol = default_tolerances(data.observed.dtype)
     rtol, atol = rtol or default_rtol, atol or default_atol
-    optimiser = make_solver(solver, rtol, atol)
+    optimiser = make_solver(solver, rtol, atol, polish=True)
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
     few = start_lights(spec, lights_on, free, ties, views)
     solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,

@@ -1,0 +1,58 @@
+"""Levenberg-Marquardt that stops where its next step could only confirm the answer, for
+the fit on every pixel.
+
+optimistix's Cauchy test looks at the step just taken: it stops once an accepted step was
+within the tolerances (`rtol`, `atol`, in `y` and in the change of the residual). So the
+last evaluation of every solve only confirms that the point before it was already the
+answer (and near the optimum, where rounding gets steps rejected, several do), and in the
+fit on every pixel each evaluation is a pass over every pixel (on
+experiment 11's 128 noisy images, GGX, float64: 173 ms of a 200 ms step). `LookAheadLM`
+is optimistix's `LevenbergMarquardt` (the same descent, trust region and test) that also
+stops where the Gauss-Newton step from a point just accepted is itself within those
+tolerances, in `y` and in the residual's predicted change: the step it would evaluate next
+could only confirm it. That test costs one least-squares solve of the compressed residual's
+(p + 1) x p Jacobian per step, no pass over the pixels.
+
+Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
+`lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
+128-image fit it took 4 evaluations for 6, but `fit`'s start on every pixel is not always
+good. On the noisy 64-image Phong fit of `tests/test_many_images.py` (16x16 images) the
+start's sum of squares on every pixel is 1e9 times the optimum's; there it took 115
+evaluations for 60 when started at `lambda = 1e-3`, and when started at `1e-9`, `0.1` or
+`1` it ended at points whose sums of squares are 24 to 580 times the optimum's, which
+optimistix's damping finds (all measured by hand).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import optimistix as optx
+
+
+class LookAheadLM(optx.LevenbergMarquardt):
+    """optimistix's Levenberg-Marquardt with the look-ahead stop (module docstring)."""
+
+    def step(self, fn, y, args, options, state, tags):
+        y, state, aux = super().step(fn, y, args, options, state, tags)
+        f_info = state.f_info  # at the last point accepted, y
+        ahead, _ = self.descent.step(_undamped(f_info.jac.as_matrix()), state.descent_state)
+        small = (_within(ahead, y, self.rtol, self.atol)
+                 & _within(f_info.jac.mv(ahead), f_info.residual, self.rtol, self.atol))
+        # (After a rejected step y, f_info and the descent's state are those of the last point
+        # accepted, on which this test has run already.)
+        return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | small), aux
+
+
+def _undamped(jac):
+    """The step size (optimistix's `1 / lambda`) of a Gauss-Newton step damped by rounding's
+    share only: `lambda = (eps |J|)^2`, |J| its largest column norm, so that a direction the
+    compressed residual cut (a zero column) stays at 0 and every other is left as it is."""
+    eps = jnp.finfo(jac.dtype).eps
+    largest = jnp.sqrt(jnp.max(jnp.sum(jac**2, axis=0)))
+    return 1 / jnp.maximum(eps * largest, jnp.finfo(jac.dtype).tiny) ** 2
+
+
+def _within(diff, scale, rtol, atol):
+    """optimistix's Cauchy test on one side: max |diff| / (atol + rtol |scale|) < 1."""
+    return jnp.max(jnp.abs(diff) / (atol + rtol * jnp.abs(scale))) < 1
