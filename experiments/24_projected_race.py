@@ -23,7 +23,6 @@ Run: `python experiments/24_projected_race.py [PROBLEMS]` (default 30 per model;
 minutes on 2 cores).
 """
 
-import importlib.util
 import json
 import statistics
 import sys
@@ -32,19 +31,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_rows  # noqa: E402
+from _results import median_time, module, publish, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 SAME = 1e-9
 COUNTS = (1, 8, 32, 128)
 MODES = ("projected (as fit does)", "whole (before)")
-
-
-def _module(name: str, file: str):
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent / file)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def use(mode: str) -> None:
@@ -70,7 +62,7 @@ def same_optimum(count: int) -> list:
 
     import phongfit as pf
 
-    many = _module("many", "20_start_subsample.py")
+    many = module("many", "20_start_subsample.py")
     rows, differ = [], []
     for model in ("ggx", "strauss"):
         out = {}
@@ -122,7 +114,7 @@ def scale_worker(model: str, precision: str) -> list:
 
     import phongfit as pf
 
-    many = _module("many_images", "11_many_images.py")
+    many = module("many_images", "11_many_images.py")
     rows = []
     for count in COUNTS:
         scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)

@@ -29,7 +29,6 @@ Run: `python experiments/25_few_light_starts.py [PROBLEMS]` (default 10 per mode
 minutes on 2 cores).
 """
 
-import importlib.util
 import json
 import statistics
 import sys
@@ -38,20 +37,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_rows  # noqa: E402
+from _results import median_time, module, publish, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 SOLVED = 1e-6
 IMAGES = 48
 COUNTS = (32, 64, 128)
 MODES = ("few lights (as fit does)", "every light (before)")
-
-
-def _module(name: str, file: str):
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent / file)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def use(mode: str) -> None:
@@ -75,7 +67,7 @@ def convergence(count: int) -> tuple[list, list]:
 
     import phongfit as pf
 
-    many = _module("many", "20_start_subsample.py")
+    many = module("many", "20_start_subsample.py")
     many.IMAGES = IMAGES
     rows, differ = [], []
     for model in ("ggx", "strauss"):
@@ -128,7 +120,7 @@ def scale_worker(model: str, precision: str) -> list:
 
     import phongfit as pf
 
-    many = _module("many_images", "11_many_images.py")
+    many = module("many_images", "11_many_images.py")
     rows = []
     for count in COUNTS:
         scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)

@@ -55,6 +55,17 @@ def publish(stem: str, lines, figure=None) -> Path:
     return RESULTS / f"{stem}.md"
 
 
+def module(name: str, file: str):
+    """The experiment script `file` (beside this one) imported as `name`: experiments'
+    names start with digits, which `import` does not take."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent / file)
+    loaded = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(loaded)
+    return loaded
+
+
 def median_time(f, repeats: int) -> float:
     """The median wall time of `repeats` calls of `f`, in seconds."""
     import statistics
@@ -85,17 +96,18 @@ def commit() -> str:
 STARTED = commit()  # read when the experiment imports this module, before it runs
 
 
-def scale_rows(script: str, modes) -> list:
-    """Table rows of a two-way scale comparison: per model (GGX, Strauss) and precision,
-    `script --scale MODEL PRECISION` run in its own process prints a JSON list of rows, each
-    with `count`, `render_s` and per mode `(seconds, rmse, parameters)`; `modes` = (new,
-    before). A failed run gives one row with its last line of stderr."""
+def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
+    """Table rows of a two-way scale comparison: per model and precision, `script --scale
+    MODEL PRECISION` run in its own process prints a JSON list of rows, each with `count`,
+    `render_s` and per mode `(seconds, rmse, parameters)`, or `(seconds, rmse, parameters,
+    steps)`, whose steps then get a column; `modes` = (new, before). A failed run gives one
+    row with its last line of stderr."""
     import json
     import subprocess
     import sys
 
     rows = []
-    for model in ("ggx", "strauss"):
+    for model in models:
         for precision in ("float64", "float32"):
             done = subprocess.run([sys.executable, script, "--scale", model, precision],
                                   capture_output=True, text=True)
@@ -104,11 +116,13 @@ def scale_rows(script: str, modes) -> list:
                             f"{done.stderr.strip().splitlines()[-1][:120]} |")
                 continue
             for row in json.loads(done.stdout):
-                (new, new_rmse, a), (old, old_rmse, b) = row[modes[0]], row[modes[1]]
+                (new, new_rmse, a, *more), (old, old_rmse, b, *was) = row[modes[0]], \
+                    row[modes[1]]
                 render = row["render_s"]
                 gap = (new_rmse - old_rmse) / old_rmse
                 difference = max(abs(x - y) for x, y in zip(a, b))
+                steps = f" {more[0]} / {was[0]} |" if more else ""
                 rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
                             f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
-                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |")
+                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |{steps}")
     return rows

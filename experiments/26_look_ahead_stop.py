@@ -1,0 +1,101 @@
+"""The look-ahead stop: what stopping where the next step could only confirm the answer
+saves, and that it ends where optimistix's own test does.
+
+The fit on every pixel (and its polishes at and off a bound) runs `LookAheadLM`
+(`phongfit/_lookahead.py`): optimistix's Levenberg-Marquardt that also stops where the
+Gauss-Newton step from the point just accepted is within the tolerances, instead of
+evaluating that step (a pass over every pixel) to find it small. This experiment fits both
+ways, with it (as `fit` does) and with optimistix's `LevenbergMarquardt` in its place
+(before), on experiment 11's problems: the 128² sphere, one directional light per image,
+noise 0.001, Ia and IL[0] known, at 1, 8, 32 and 128 images, each model, float64 and
+float32; the median of 3 warm fits each way after a fit that compiles it, against the time
+to render every image (median of 3), as experiment 11 measures it. Each (model, precision)
+runs in its own process. `steps`: the solve on every pixel's evaluations (`FitResult.steps`,
+with the bound polish's where one ran), with / before.
+
+`compare` is off (the Phong yardstick fit is not timed).
+
+Writes experiments/results/26_look_ahead_stop.md.
+Run: `python experiments/26_look_ahead_stop.py` (about 25 minutes on 2 cores).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import median_time, module, publish, scale_rows  # noqa: E402
+
+NOISE = 1e-3
+COUNTS = (1, 8, 32, 128)
+MODES = ("look-ahead (as fit does)", "optimistix's test (before)")
+
+
+def use(mode: str) -> None:
+    """`fit`'s solve on every pixel with the look-ahead or without it (compiled fits
+    dropped, so that none made the other way is reused)."""
+    import jax
+
+    import phongfit._solve as solve_module
+    import phongfit.fitting._fit as fit_module
+
+    if mode == MODES[0]:
+        fit_module.make_solver = solve_module.make_solver
+    else:
+        fit_module.make_solver = lambda name, rtol, atol, polish=False: \
+            solve_module.make_solver(name, rtol, atol)
+    jax.clear_caches()
+
+
+def scale_worker(model: str, precision: str) -> list:
+    """Per image count: render time, and per mode the warm fit's time, RMS, parameters and
+    steps."""
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import phongfit as pf
+
+    many = module("many_images", "11_many_images.py")
+    rows = []
+    for count in COUNTS:
+        scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
+        spec = pf.get_model(model)
+        render_all()
+        row = {"count": count, "render_s": median_time(render_all, 3)}
+        for mode in MODES:
+            use(mode)
+            options = dict(model=model, lights=lights, known=known, saturation=None,
+                           compare=False)
+            result = pf.fit(scene, images, **options)
+            seconds = median_time(lambda: pf.fit(scene, images, **options), 3)
+            row[mode] = (seconds, result.rmse,
+                         np.asarray(spec.to_vector(result.params)).tolist(), result.steps)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    commit = results_commit()
+    scale = scale_rows(__file__, MODES, models=("phong", "ggx", "strauss"))
+    lines = [f"# The look-ahead stop (commit {commit})", "",
+             f"Experiment 11's problems: 128² sphere, one directional light per image, noise "
+             f"{NOISE:g}, Ia and IL[0] known. Render = median of 3 of rendering every image "
+             "with only its own light; fit = median of 3 warm fits each way (s, and over the "
+             "render). RMS gap: (look-ahead - before) / before; parameter difference: the "
+             "largest of any entry; steps: the solve on every pixel's evaluations, with / "
+             "before.", "",
+             "| model | precision | images | render (ms) | fit, look-ahead | fit, before | "
+             "speed-up | RMS gap | parameter difference | steps |",
+             "|---|---|---|---|---|---|---|---|---|---|", *scale]
+    publish("26_look_ahead_stop", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--scale":
+        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3])))
+    else:
+        main()
