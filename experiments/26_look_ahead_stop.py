@@ -8,8 +8,10 @@ evaluating that step (a pass over every pixel) to find it small. This experiment
 ways, with it (as `fit` does) and with optimistix's `LevenbergMarquardt` in its place
 (before), on experiment 11's problems: the 128² sphere, one directional light per image,
 noise 0.001, Ia and IL[0] known, at 1, 8, 32 and 128 images, each model, float64 and
-float32; the median of 3 warm fits each way after a fit that compiles it, against the time
-to render every image (median of 3), as experiment 11 measures it. Each (model, precision)
+float32; the median of 5 warm fits each way, the two ways in turn after a fit that compiles
+each (the first run, at eac6768, timed 3 of one way and then 3 of the other: its times
+spread more than the two ways differ, `26_look_ahead_stop_first.md`), against the time to
+render every image (median of 3), as experiment 11 measures it. Each (model, precision)
 runs in its own process. `steps`: the solve on every pixel's evaluations (`FitResult.steps`,
 with the bound polish's where one ran), with / before.
 
@@ -20,7 +22,9 @@ Run: `python experiments/26_look_ahead_stop.py` (about 25 minutes on 2 cores).
 """
 
 import json
+import statistics
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -29,14 +33,14 @@ from _results import median_time, module, publish, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 COUNTS = (1, 8, 32, 128)
+REPEATS = 5
 MODES = ("look-ahead (as fit does)", "optimistix's test (before)")
 
 
 def use(mode: str) -> None:
-    """`fit`'s solve on every pixel with the look-ahead or without it (compiled fits
-    dropped, so that none made the other way is reused)."""
-    import jax
-
+    """`fit`'s solve on every pixel with the look-ahead or without it. The two ways' solvers
+    are static arguments of the compiled solve, so each way keeps its own compiled fit and
+    the two can be timed in turn."""
     import phongfit._solve as solve_module
     import phongfit.fitting._fit as fit_module
 
@@ -45,7 +49,6 @@ def use(mode: str) -> None:
     else:
         fit_module.make_solver = lambda name, rtol, atol, polish=False: \
             solve_module.make_solver(name, rtol, atol)
-    jax.clear_caches()
 
 
 def scale_worker(model: str, precision: str) -> list:
@@ -65,13 +68,21 @@ def scale_worker(model: str, precision: str) -> list:
         spec = pf.get_model(model)
         render_all()
         row = {"count": count, "render_s": median_time(render_all, 3)}
-        for mode in MODES:
+        options = dict(model=model, lights=lights, known=known, saturation=None,
+                       compare=False)
+        first, times = {}, {mode: [] for mode in MODES}
+        for mode in MODES:  # compiles each way
             use(mode)
-            options = dict(model=model, lights=lights, known=known, saturation=None,
-                           compare=False)
-            result = pf.fit(scene, images, **options)
-            seconds = median_time(lambda: pf.fit(scene, images, **options), 3)
-            row[mode] = (seconds, result.rmse,
+            first[mode] = pf.fit(scene, images, **options)
+        for _ in range(REPEATS):  # in turn, so that the machine's drift falls on both
+            for mode in MODES:
+                use(mode)
+                begin = time.perf_counter()
+                pf.fit(scene, images, **options)
+                times[mode].append(time.perf_counter() - begin)
+        for mode in MODES:
+            result = first[mode]
+            row[mode] = (statistics.median(times[mode]), result.rmse,
                          np.asarray(spec.to_vector(result.params)).tolist(), result.steps)
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
@@ -84,8 +95,8 @@ def main() -> None:
     lines = [f"# The look-ahead stop (commit {commit})", "",
              f"Experiment 11's problems: 128² sphere, one directional light per image, noise "
              f"{NOISE:g}, Ia and IL[0] known. Render = median of 3 of rendering every image "
-             "with only its own light; fit = median of 3 warm fits each way (s, and over the "
-             "render). RMS gap: (look-ahead - before) / before; parameter difference: the "
+             "with only its own light; fit = median of 5 warm fits each way, in turn (s, and over "
+             "the render). RMS gap: (look-ahead - before) / before; parameter difference: the "
              "largest of any entry; steps: the solve on every pixel's evaluations, with / "
              "before.", "",
              "| model | precision | images | render (ms) | fit, look-ahead | fit, before | "
