@@ -52,13 +52,11 @@ def linear_fit(data: ModelData, u0, blocks, *, with_gram: bool = False):
     return (x, ssr, total) if with_gram else (x, ssr)
 
 
-def _linear_solve(data: ModelData, h, *, with_gram: bool = False):
-    """`(x, ssr)` at `h` (`with_gram`: and the Gram matrices, `linear_fit`'s): x[c] =
-    [Ia ra, IL_k rd, IL_k rs] for channel c."""
+def _linear_solve(data: ModelData, h):
+    """`(x, ssr)` at `h`: x[c] = [Ia ra, IL_k rd, IL_k rs] for channel c."""
     geometry = data.geometry
     diffuse = geometry.diffuse
-    return linear_fit(data, jnp.ones_like(diffuse[:, :1]), [diffuse, geometry.specular(h)],
-                      with_gram=with_gram)
+    return linear_fit(data, jnp.ones_like(diffuse[:, :1]), [diffuse, geometry.specular(h)])
 
 
 def psd_pinv(gram):
@@ -75,29 +73,6 @@ def psd_pinv(gram):
     inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
     pinv = jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)
     return pinv * inv_root[:, :, None] * inv_root[:, None, :]
-
-
-def _lights_by_prediction(diffuse, specular, rd, rs, gram):
-    """Each light's intensity `(lights, 3)` from its two coefficients `IL_k rd` and `IL_k rs`
-    (`diffuse`, `specular`), read through what they predict: the least-squares fit of
-    `IL_k (rd diffuse_feature + rs specular_feature)` to the light's prediction `diffuse_k
-    diffuse_feature + specular_k specular_feature`, from the features' Gram matrices. Where a
-    light's two features are nearly proportional (a highlight as wide as its lit area), noise
-    splits the prediction between their coefficients arbitrarily, but the prediction itself is
-    well determined: read through the coefficients, one such light of a noisy 64-image 16x16
-    capture started at 5224 for a true 0.754, and the floor at 1/20 of the brightest light
-    then lifted the others to 261 (as Strauss's start reads its lights,
-    `phongfit.models._linear_start.lights_and_colour`)."""
-    num_lights = diffuse.shape[0]
-    k = np.arange(num_lights)
-    dd, ss = gram[:, 1 + k, 1 + k].T, gram[:, 1 + num_lights + k, 1 + num_lights + k].T
-    ds = gram[:, 1 + k, 1 + num_lights + k].T  # each (lights, 3)
-    on_diffuse, on_specular = diffuse * dd + specular * ds, diffuse * ds + specular * ss
-    norm = rd**2 * dd + 2 * rd * rs * ds + rs**2 * ss
-    # a light no pixel sees (norm 0) keeps the coefficients' reading
-    fallback = (diffuse * rd + specular * rs) / (rd**2 + rs**2)
-    return jnp.where(norm > 0, (rd * on_diffuse + rs * on_specular)
-                     / jnp.where(norm > 0, norm, 1), fallback)
 
 
 def best_h(data: ModelData):
@@ -147,15 +122,14 @@ def start(data: ModelData) -> jax.Array:
     free = np.asarray(data.free)
     known = data.known
     h = best_h(data) if free[H_INDEX] else known[H_INDEX]
-    x, _, gram = _linear_solve(data, h, with_gram=True)
-    phi = _factor(x, data, h, gram)
+    x, _ = _linear_solve(data, h)
+    phi = _factor(x, data, h)
     phi = jnp.where(jnp.asarray(free), phi, known)
     return phi
 
 
-def _factor(x, data: ModelData, h, gram):
-    """Physical parameters from the per-channel linear solution `x` (3, 1 + 2M), whose
-    features have the Gram matrices `gram` (3, 1 + 2M, 1 + 2M)."""
+def _factor(x, data: ModelData, h):
+    """Physical parameters from the per-channel linear solution `x` (3, 1 + 2M)."""
     free = np.asarray(data.free)
     num_lights = data.num_lights
     known = data.known
@@ -200,7 +174,7 @@ def _factor(x, data: ModelData, h, gram):
     rd = scale(diffuse) if rd_free else known[3:6]
     rs = scale(specular) if rs_free else known[6:9]
     rd, rs = positive(rd), positive(rs)
-    il = _lights_by_prediction(diffuse, specular, rd, rs, gram)
+    il = (diffuse * rd + specular * rs) / (rd**2 + rs**2)
     il = jnp.maximum(il, 0.05 * jnp.max(il, axis=0, keepdims=True))
     il = jnp.where(jnp.asarray(light_free)[:, None], il, known[13:].reshape(-1, 3))
     h = jnp.maximum(h, 1 + 1e-6)

@@ -64,11 +64,17 @@ def test_a_128_image_fit_ends():
     assert words[0] == "rmse" and float(words[1]) < 1e-8 and words[3] == "True", done.stdout
 
 
-def _sixty_four():
-    """`(scene, truth, images, lights, known)`: 64 noisy 16² images of one directional light
-    each, Ia and IL[0] known."""
+def test_a_64_image_fit_equals_the_one_from_before_the_light_slots():
+    """The same noisy 64-image problem fitted by the code before per-image light slots
+    (commit 3470db9, the whole-scene Gram matrices; its result is in tests/data) and now: the
+    same parameters to 1e-10 relative in float64."""
+    import json
+    from pathlib import Path
+
     import data_synth as ds
 
+    before = json.loads((Path(__file__).parent / "data" / "sixty_four_images_before.json")
+                        .read_text())
     n = 64
     sc = ds.make_scene("sphere", size=16, num_lights=n, light_kind="directional", seed=1)
     truth = ds.make_params(ds.MATERIALS["satin"], n)
@@ -77,42 +83,10 @@ def _sixty_four():
                               seed=7)
     known = {"Ia": np.asarray(truth.Ia).tolist(),
              "IL": [np.asarray(truth.IL[0]).tolist()] + [None] * (n - 1)}
-    return sc.phongfit_scene(), truth, images, lights, known
-
-
-def test_a_64_image_fit_equals_the_one_from_before_the_light_slots():
-    """The same noisy 64-image problem fitted by the code before per-image light slots
-    (commit 3470db9, the whole-scene Gram matrices; its result is in tests/data) and now: the
-    same parameters to 1e-10 relative in float64."""
-    import json
-    from pathlib import Path
-
-    before = json.loads((Path(__file__).parent / "data" / "sixty_four_images_before.json")
-                        .read_text())
-    scene, _, images, lights, known = _sixty_four()
-    result = pf.fit(scene, images, lights=lights, known=known)
+    result = pf.fit(sc.phongfit_scene(), images, lights=lights, known=known)
     assert result.converged and before["converged"]
     now = np.asarray(pf.get_model("phong").to_vector(result.params))
     np.testing.assert_allclose(now, before["params"], rtol=1e-10)
-
-
-def test_the_phong_start_reads_each_light_through_what_it_predicts():
-    """On that problem one light's diffuse and specular features are nearly proportional
-    (its highlight spans its lit pixels), and read through their coefficients its start
-    intensity was 5224 for a true 0.754, which the floor at 1/20 of the brightest then passed
-    on to every other light (261). Read through its prediction, every light starts within a
-    factor of 2 of its truth."""
-    from phongfit._start import start
-    from phongfit.fitting import _observe
-
-    scene, truth, images, lights, known = _sixty_four()
-    spec = pf.get_model("phong")
-    values, free = spec.parse_known(known, len(lights))
-    lights_on = _observe.lights_per_image(lights, len(images), len(lights))
-    data = _observe.model_data(spec, scene, _observe.as_images(images, scene.gbuffer.shape),
-                               lights_on, values, free, None, 1.0)[0]
-    ratio = np.asarray(spec.from_vector(start(data), len(lights)).IL) / np.asarray(truth.IL)
-    assert np.all((ratio > 0.5) & (ratio < 2)), (ratio.min(), ratio.max())
 
 
 _COMPILE_COUNTS = textwrap.dedent("""
