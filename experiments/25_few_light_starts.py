@@ -37,7 +37,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, module, publish, scale_rows  # noqa: E402
+from _results import median_time, module, publish, scale_cases, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 SOLVED = 1e-6
@@ -113,28 +113,12 @@ def convergence(count: int) -> tuple[list, list]:
 
 def scale_worker(model: str, precision: str) -> list:
     """Per image count: render time, and per mode the warm fit's time and its RMS."""
-    import jax
-
-    jax.config.update("jax_enable_x64", precision == "float64")
-    import numpy as np
-
-    import phongfit as pf
-
-    many = module("many_images", "11_many_images.py")
     rows = []
-    for count in COUNTS:
-        scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
-        spec = pf.get_model(model)
-        render_all()
-        row = {"count": count, "render_s": median_time(render_all, 3)}
+    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
         for mode in MODES:
             use(mode)
-            options = dict(model=model, lights=lights, known=known, saturation=None,
-                           compare=False)
-            result = pf.fit(scene, images, **options)
-            seconds = median_time(lambda: pf.fit(scene, images, **options), 3)
-            row[mode] = (seconds, result.rmse,
-                         np.asarray(spec.to_vector(result.params)).tolist())
+            result = fit()
+            row[mode] = (median_time(fit, 3), result.rmse, vector(result))
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return rows

@@ -29,7 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, module, publish, scale_rows  # noqa: E402
+from _results import publish, scale_cases, scale_rows  # noqa: E402
 
 NOISE = 1e-3
 COUNTS = (1, 8, 32, 128)
@@ -54,36 +54,22 @@ def use(mode: str) -> None:
 def scale_worker(model: str, precision: str) -> list:
     """Per image count: render time, and per mode the warm fit's time, RMS, parameters and
     steps."""
-    import jax
-
-    jax.config.update("jax_enable_x64", precision == "float64")
-    import numpy as np
-
-    import phongfit as pf
-
-    many = module("many_images", "11_many_images.py")
     rows = []
-    for count in COUNTS:
-        scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
-        spec = pf.get_model(model)
-        render_all()
-        row = {"count": count, "render_s": median_time(render_all, 3)}
-        options = dict(model=model, lights=lights, known=known, saturation=None,
-                       compare=False)
+    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
         first, times = {}, {mode: [] for mode in MODES}
         for mode in MODES:  # compiles each way
             use(mode)
-            first[mode] = pf.fit(scene, images, **options)
+            first[mode] = fit()
         for _ in range(REPEATS):  # in turn, so that the machine's drift falls on both
             for mode in MODES:
                 use(mode)
                 begin = time.perf_counter()
-                pf.fit(scene, images, **options)
+                fit()
                 times[mode].append(time.perf_counter() - begin)
         for mode in MODES:
             result = first[mode]
-            row[mode] = (statistics.median(times[mode]), result.rmse,
-                         np.asarray(spec.to_vector(result.params)).tolist(), result.steps)
+            row[mode] = (statistics.median(times[mode]), result.rmse, vector(result),
+                         result.steps)
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return rows

@@ -66,6 +66,32 @@ def module(name: str, file: str):
     return loaded
 
 
+def scale_cases(model: str, precision: str, counts, noise: float):
+    """Experiment 11's problems for a two-way scale comparison, in this process at
+    `precision` (call it before JAX computes anything): per image count (one directional
+    light per image), `(row, fit, vector)`: `row` = {"count", "render_s"}, the median of 3
+    renders of every image; `fit()` fits them (`compare` off) and returns the FitResult;
+    `vector(result)` its parameters as a list."""
+    import functools
+
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    import phongfit as pf
+
+    many = module("many_images", "11_many_images.py")
+    spec = pf.get_model(model)
+    for count in counts:
+        scene, images, lights, known, render_all = many.problem(model, count, 1, noise)
+        render_all()
+        row = {"count": count, "render_s": median_time(render_all, 3)}
+        yield row, functools.partial(pf.fit, scene, images, model=model, lights=lights,
+                                     known=known, saturation=None, compare=False), \
+            lambda result: np.asarray(spec.to_vector(result.params)).tolist()
+
+
 def median_time(f, repeats: int) -> float:
     """The median wall time of `repeats` calls of `f`, in seconds."""
     import statistics
