@@ -4,7 +4,10 @@ Shows the first run (empty caches), warm runs (JAX's persistent compilation cach
 stored solves that `phongfit` keeps under ~/.cache/phongfit/jax, or $PHONGFIT_CACHE), with
 progress on and with `--quiet`, in float64 and float32, and a warm run whose stored solves were
 removed (XLA's compiled programs still cached: what tracing and lowering cost), beside the time
-of `python -c "import jax, optimistix, phongfit"` on the same machine. The Phong fit in both
+of `python -c "import jax, optimistix, phongfit"` on the same machine. `phongfit` ends its
+process at once after the command (no interpreter teardown, a third of a second or more after
+importing JAX); the import is timed both as it is and ending the same way, and the fit's time
+over each is printed. The Phong fit in both
 precisions; GGX and Strauss in float64, whose fits of these Phong images are not exact, so
 each is compared with the simpler Phong fit (of its own copy of the masked pixels), as every
 `phongfit fit --model ggx` or `--model strauss` of a real capture is. Warm figures and the
@@ -12,7 +15,7 @@ import are medians of 7 rounds (min and max beside), each round running the impo
 warm fit once, so that the machine's drift falls on all alike. Writes
 experiments/results/cli_wall_time.md.
 
-Run: `python experiments/05_cli_wall_time.py` (about five minutes).
+Run: `python experiments/05_cli_wall_time.py` (about twelve minutes).
 """
 
 import os
@@ -50,6 +53,7 @@ def main() -> None:
                         "--size", "256", "--seed", "0", "--out", str(dataset)], check=True,
                        env=env, capture_output=True)
         imports = [sys.executable, "-c", "import jax, optimistix, phongfit"]
+        at_once = [sys.executable, "-c", "import jax, optimistix, phongfit, os; os._exit(0)"]
         fits = {name: [sys.executable, "-m", "phongfit", *precision, "fit", str(dataset),
                        "--out", str(Path(tmp) / "result.json")]
                 for name, precision in (("float64", []), ("float32", ["--float32"]))}
@@ -64,14 +68,15 @@ def main() -> None:
         # The warm runs and the imports take turns, round after round, so that the machine's
         # drift over the minutes of the run (this VM's timings wander by up to 2x) falls on
         # each alike.
-        runs = {"import": imports}
+        runs = {"import": imports, "at once": at_once}
         for name, fit in fits.items():
             runs[f"{name} progress"], runs[f"{name} quiet"] = fit, [*fit, "--quiet"]
         times = {key: [] for key in runs}
         for _ in range(REPEATS):
             for key, command in runs.items():
                 times[key].append(timed(command, env))
-        rows = [("`python -c \"import jax, optimistix, phongfit\"`", spread(times["import"]))]
+        rows = [("`python -c \"import jax, optimistix, phongfit\"`", spread(times["import"])),
+                ("the same, ending with `os._exit(0)` (no teardown)", spread(times["at once"]))]
         for name, fit in fits.items():
             shutil.rmtree(cache / "phongfit-solves")
             rows += [(f"{name}: first run (empty caches), progress on",
@@ -80,15 +85,17 @@ def main() -> None:
                      (f"{name}: warm, `--quiet`", spread(times[f"{name} quiet"])),
                      (f"{name}: XLA cache warm, stored solves removed, progress on",
                       f"{timed(fit, env):.2f} | - | -")]
-        over = {name: statistics.median(times[f"{name} progress"])
-                - statistics.median(times["import"]) for name in fits}
+        over = {(name, base): statistics.median(times[f"{name} progress"])
+                - statistics.median(times[base]) for name in fits for base in ("import",
+                                                                                "at once")}
     machine = f"{platform.machine()}, {platform.system()}, {os.cpu_count()} cores, CPU only"
     publish("cli_wall_time", [
         f"# `phongfit fit` wall time, 256x256, 3 lights ({machine})", "",
         "| run | median s | min s | max s |", "|---|---|---|---|",
         *[f"| {name} | {times} |" for name, times in rows], "",
-        "Warm, progress on, over the import's median: "
-        + ", ".join(f"{name} {seconds:+.2f} s" for name, seconds in over.items())
+        "Warm, progress on, over the import's median (the import as it is; ending at once): "
+        + ", ".join(f"{name} {over[name, 'import']:+.2f} s; {over[name, 'at once']:+.2f} s"
+                    for name in fits)
         + f" (medians of {REPEATS} rounds, each running the import and every warm fit once)."])
 
 

@@ -271,6 +271,15 @@ def test_cli_as_a_subprocess(dataset_dir, tmp_path):
     assert "rmse" in proc.stdout and json.loads(out.read_text())["converged"]
 
 
+def test_the_program_ends_with_what_it_printed_flushed():
+    """`phongfit` ends its process at once after the command (no interpreter teardown): what
+    it printed to a pipe, block-buffered, still arrives, and its exit code."""
+    buffered = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    proc = subprocess.run([sys.executable, "-m", "phongfit", "--version"], env=buffered,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == pf.__version__, proc
+
+
 def test_cli_plot_writes_a_figure(dataset_dir, tmp_path):
     figure = tmp_path / "fit.png"
     assert main(["fit", str(dataset_dir), "--out", str(tmp_path / "r.json"), "--quiet",

@@ -5,6 +5,7 @@ data_synth's `synth` and `demo`)."""
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from importlib.metadata import entry_points
@@ -53,3 +54,20 @@ def main(argv=None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
+
+
+def run() -> None:
+    """The `phongfit` program: `main`, then the process ends at once with its exit code.
+
+    An interpreter that has imported JAX takes a third of a second or more to tear itself
+    down (freeing every module and object), after the result is already written. The run
+    ends once what JAX still owes is done (ordered effects, the distributed service), and
+    every stream is flushed."""
+    code = main()
+    import jax
+
+    jax.effects_barrier()
+    jax.distributed.shutdown()  # a no-op unless --distributed started it
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
