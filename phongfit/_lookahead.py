@@ -11,7 +11,10 @@ is optimistix's `LevenbergMarquardt` (the same descent, trust region and test) t
 stops where the Gauss-Newton step from a point just accepted is itself within those
 tolerances, in `y` and in the residual's predicted change: the step it would evaluate next
 could only confirm it. That test costs one least-squares solve of the compressed residual's
-(p + 1) x p Jacobian per step, no pass over the pixels.
+(p + 1) x p Jacobian, no pass over the pixels, and only at the points where the step
+Levenberg-Marquardt proposes is short enough that it could pass (`_may_stop`); its first
+version solved at every step, and at p = 389 that cost about the pass it saved (experiment
+26).
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
@@ -26,6 +29,7 @@ optimistix's damping finds (all measured by hand).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import optimistix as optx
 
@@ -35,13 +39,40 @@ class LookAheadLM(optx.LevenbergMarquardt):
 
     def step(self, fn, y, args, options, state, tags):
         y, state, aux = super().step(fn, y, args, options, state, tags)
-        f_info = state.f_info  # at the last point accepted, y
-        ahead, _ = self.descent.step(_undamped(f_info.jac.as_matrix()), state.descent_state)
-        small = (_within(ahead, y, self.rtol, self.atol)
-                 & _within(f_info.jac.mv(ahead), f_info.residual, self.rtol, self.atol))
         # (After a rejected step y, f_info and the descent's state are those of the last point
         # accepted, on which this test has run already.)
+        accepted = state.num_steps_since_acceptance == 0
+        small = jax.lax.cond(
+            accepted & ~state.terminate & _may_stop(state.y_eval - y, y, self.rtol, self.atol),
+            lambda: _ahead_within(state.f_info, y, self.rtol, self.atol),
+            lambda: jnp.array(False))
         return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | small), aux
+
+
+def _may_stop(proposed, y, rtol, atol):
+    """Whether the Gauss-Newton step from `y` can be within the tolerances, judged from the
+    step Levenberg-Marquardt proposes there, without solving for it: a damped step is no
+    longer than the undamped one (in the 2-norm), and a step within `w = atol + rtol |y|` in
+    every entry is no longer than |w|. So where this is False the look-ahead could not stop,
+    and its solve is skipped (on most steps: those still far from the answer). (The damped
+    step is the longer only where optimistix's damping falls below the look-ahead's own,
+    rounding's share; there the two steps are the same to rounding.)"""
+    scale = atol + rtol * jnp.abs(y)
+    return jnp.max(jnp.abs(proposed)) < jnp.sqrt(jnp.sum(scale**2))
+
+
+def _ahead_within(f_info, y, rtol, atol):
+    """Whether the Gauss-Newton step from `y` is within the tolerances, in `y` and in the
+    residual's predicted change: the least-squares solve of `[J; sqrt(lambda) I] d = [r; 0]`
+    by QR (what optimistix's damped step solves, with lineax's QR), J materialised once."""
+    jac = f_info.jac.as_matrix()
+    root = 1 / jnp.sqrt(_undamped(jac))
+    stacked = jnp.concatenate([jac, root * jnp.eye(jac.shape[1], dtype=jac.dtype)])
+    q, r = jnp.linalg.qr(stacked, mode="reduced")
+    rhs = q.T @ jnp.concatenate([f_info.residual, jnp.zeros(jac.shape[1], jac.dtype)])
+    ahead = jax.scipy.linalg.solve_triangular(r, rhs)
+    return (_within(ahead, y, rtol, atol)
+            & _within(jac @ ahead, f_info.residual, rtol, atol))
 
 
 def _undamped(jac):

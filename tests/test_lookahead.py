@@ -2,6 +2,7 @@
 step from the point just accepted is within the tolerances (in y and in the residual's
 change), which optimistix's own test only sees after evaluating that step."""
 
+import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
@@ -90,6 +91,86 @@ def test_it_never_stops_where_optimistix_would_go_on(off):
     plain, _ = _solve(_plain(), OPTIMUM + np.asarray(off))
     ahead, _ = _solve(_look_ahead(), OPTIMUM + np.asarray(off))
     np.testing.assert_array_equal(ahead, plain)
+
+
+def test_it_solves_for_the_look_ahead_only_where_it_could_stop(monkeypatch):
+    """The look-ahead's solve runs only at the few points whose proposed step is short
+    enough (`_may_stop`), and skipping it elsewhere changes nothing: the solve is the one
+    that looks ahead at every point. (Each solve has its own residual function, so that
+    each is traced with what is patched.)"""
+    import phongfit._lookahead as module
+
+    solves = []
+    ahead_within = module._ahead_within
+
+    def counted(*args):
+        jax.debug.callback(lambda: solves.append(1))
+        return ahead_within(*args)
+
+    def run():
+        def residual(y, args):
+            return _model(y) - OBSERVED
+
+        out = optx.least_squares(residual, _look_ahead(), jnp.asarray((1.0, 0.5, 0.0, 1.0)),
+                                 max_steps=256, throw=False)
+        jax.effects_barrier()
+        return np.asarray(out.value), int(out.stats["num_steps"])
+
+    monkeypatch.setattr(module, "_ahead_within", counted)
+    gated, gated_steps = run()
+    gated_solves, solves[:] = len(solves), []
+    monkeypatch.setattr(module, "_may_stop", lambda *args: jnp.array(True))
+    every, every_steps = run()
+    assert 1 <= gated_solves <= 3 < len(solves), (gated_solves, len(solves), every_steps)
+    assert gated_steps == every_steps
+    np.testing.assert_array_equal(gated, every)
+
+
+@pytest.mark.parametrize("factor, stops", [(0.9, True), (1.1, False)])
+def test_the_look_ahead_judges_the_gauss_newton_step_and_the_gate_lets_it(factor, stops):
+    """A residual whose Gauss-Newton step is `factor` times the tolerance in y in every
+    entry (the rest of it orthogonal to J's columns, and large, so that the residual's side
+    holds): the look-ahead stops below 1 and not above, and wherever it would stop the gate
+    lets it, for the step Levenberg-Marquardt proposes at any damping from rounding's up."""
+    from phongfit._lookahead import _ahead_within, _may_stop, _undamped
+
+    rng = np.random.default_rng(5)
+    jac = rng.standard_normal((12, 6))
+    y = rng.uniform(0.5, 2.0, 6)
+    step = factor * (ATOL + RTOL * np.abs(y)) * rng.choice([-1.0, 1.0], 6)
+    across = rng.standard_normal(12)
+    across -= jac @ np.linalg.lstsq(jac, across, rcond=None)[0]
+    residual = jac @ step + 1e3 * across
+    info = optx.FunctionInfo.ResidualJac(jnp.asarray(residual),
+                                         lx.MatrixLinearOperator(jnp.asarray(jac)))
+    assert bool(_ahead_within(info, jnp.asarray(y), RTOL, ATOL)) == stops
+    lowest = 1 / float(_undamped(jnp.asarray(jac)))
+    for damping in lowest * np.logspace(0, 30, 7):
+        proposed = np.linalg.solve(jac.T @ jac + damping * np.eye(6), jac.T @ residual)
+        assert bool(_may_stop(jnp.asarray(proposed), jnp.asarray(y), RTOL, ATOL)) or not stops
+
+
+def test_the_gate_holds_where_damping_turns_the_step_toward_one_entry():
+    """A damped step is no longer than the Gauss-Newton step, but can be longer in one entry:
+    here the Gauss-Newton step is 0.9 of the tolerance in both entries, and damping its
+    weak direction (a thousandth of the other) away leaves more than it in the first. The gate,
+    bounded by the tolerances' 2-norm, still lets the look-ahead stop."""
+    from phongfit._lookahead import _ahead_within, _may_stop
+
+    turn = np.pi / 8
+    right = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    turned, _ = np.linalg.qr(np.random.default_rng(5).standard_normal((3, 3)))
+    # (Small singular values, so that the step's change of the residual is within atol.)
+    jac = turned @ np.vstack([np.diag([1e-3, 1e-6]) @ right.T, np.zeros((1, 2))])
+    y = np.ones(2)
+    step = 0.9 * (ATOL + RTOL * y)
+    residual = jac @ step
+    info = optx.FunctionInfo.ResidualJac(jnp.asarray(residual),
+                                         lx.MatrixLinearOperator(jnp.asarray(jac)))
+    assert bool(_ahead_within(info, jnp.asarray(y), RTOL, ATOL))
+    proposed = np.linalg.solve(jac.T @ jac + 1e-8 * np.eye(2), jac.T @ residual)
+    assert np.max(np.abs(proposed)) > np.max(ATOL + RTOL * y)  # longer in its first entry
+    assert bool(_may_stop(jnp.asarray(proposed), jnp.asarray(y), RTOL, ATOL))
 
 
 def test_the_look_ahead_step_is_damped_by_rounding_alone_at_any_scale():
