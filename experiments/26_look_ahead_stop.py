@@ -4,7 +4,9 @@ saves, and that it ends where optimistix's own test does.
 The fit on every pixel (and its polishes at and off a bound) runs `LookAheadLM`
 (`phongfit/_lookahead.py`): optimistix's Levenberg-Marquardt that also stops where the
 Gauss-Newton step from the point just accepted is within the tolerances, instead of
-evaluating that step (a pass over every pixel) to find it small. This experiment fits both
+evaluating that step (a pass over every pixel) to find it small; it solves for that step
+only where the step it proposes could let it stop (`_may_stop`, since ab5a514; the runs at
+eac6768 and 30ef615 solved for it at every step). This experiment fits both
 ways, with it (as `fit` does) and with optimistix's `LevenbergMarquardt` in its place
 (before), on experiment 11's problems: the 128² sphere, one directional light per image,
 noise 0.001, Ia and IL[0] known, at 1, 8, 32 and 128 images, each model, float64 and
@@ -13,14 +15,17 @@ each (the first run, at eac6768, timed 3 of one way and then 3 of the other: its
 spread more than the two ways differ, `26_look_ahead_stop_first.md`), against the time to
 render every image (median of 3), as experiment 11 measures it. Each (model, precision)
 runs in its own process. `steps`: the solve on every pixel's evaluations (`FitResult.steps`,
-with the bound polish's where one ran), with / before.
+with the bound polish's where one ran), with / before. A third way, timed in the same turns:
+the look-ahead solved at every accepted step (its gate off), which measures what the gate
+saves.
 
 `compare` is off (the Phong yardstick fit is not timed).
 
 Writes experiments/results/26_look_ahead_stop.md.
-Run: `python experiments/26_look_ahead_stop.py` (about 25 minutes on 2 cores).
+Run: `python experiments/26_look_ahead_stop.py` (about 35 minutes on 2 cores).
 """
 
+import functools
 import json
 import statistics
 import sys
@@ -34,21 +39,52 @@ from _results import publish, scale_cases, scale_rows  # noqa: E402
 NOISE = 1e-3
 COUNTS = (1, 8, 32, 128)
 REPEATS = 5
-MODES = ("look-ahead (as fit does)", "optimistix's test (before)")
+MODES = ("look-ahead (as fit does)", "optimistix's test (before)",
+         "look-ahead solved at every step")
+
+
+@functools.cache
+def _every_step():
+    """`LookAheadLM` with its gate off: the look-ahead solved at every accepted step, as
+    before ab5a514 (one class of its own, so that its compiled fit is its own)."""
+    import jax.numpy as jnp
+
+    import phongfit._lookahead as lookahead
+
+    class EveryStep(lookahead.LookAheadLM):
+        def step(self, *args):
+            gate, lookahead._may_stop = lookahead._may_stop, lambda *_: jnp.array(True)
+            try:  # (the gate is read as the step is traced)
+                return super().step(*args)
+            finally:
+                lookahead._may_stop = gate
+
+    return EveryStep
 
 
 def use(mode: str) -> None:
-    """`fit`'s solve on every pixel with the look-ahead or without it. The two ways' solvers
-    are static arguments of the compiled solve, so each way keeps its own compiled fit and
-    the two can be timed in turn."""
+    """`fit`'s solve on every pixel with the look-ahead, without it, or with it solved at
+    every step. The ways' solvers are static arguments of the compiled solve, so each way
+    keeps its own compiled fit and they can be timed in turn."""
+    import lineax as lx
+
     import phongfit._solve as solve_module
     import phongfit.fitting._fit as fit_module
 
     if mode == MODES[0]:
         fit_module.make_solver = solve_module.make_solver
-    else:
+    elif mode == MODES[1]:
         fit_module.make_solver = lambda name, rtol, atol, polish=False: \
             solve_module.make_solver(name, rtol, atol)
+    else:
+        every = _every_step()
+
+        def make(name, rtol, atol, polish=False):
+            if polish and name == "lm":
+                return every(rtol=rtol, atol=atol, linear_solver=lx.QR())
+            return solve_module.make_solver(name, rtol, atol)
+
+        fit_module.make_solver = make
 
 
 def scale_worker(model: str, precision: str) -> list:
@@ -84,10 +120,12 @@ def main() -> None:
              "with only its own light; fit = median of 5 warm fits each way, in turn (s, and over "
              "the render). RMS gap: (look-ahead - before) / before; parameter difference: the "
              "largest of any entry; steps: the solve on every pixel's evaluations, with / "
-             "before.", "",
+             "before. The last column: the look-ahead solved at every accepted step (its gate "
+             "off, as before ab5a514), timed in the same turns.", "",
              "| model | precision | images | render (ms) | fit, look-ahead | fit, before | "
-             "speed-up | RMS gap | parameter difference | steps |",
-             "|---|---|---|---|---|---|---|---|---|---|", *scale]
+             "speed-up | RMS gap | parameter difference | steps | fit, look-ahead solved at "
+             "every step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|", *scale]
     publish("26_look_ahead_stop", lines)
 
 

@@ -126,8 +126,9 @@ def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
     """Table rows of a two-way scale comparison: per model and precision, `script --scale
     MODEL PRECISION` run in its own process prints a JSON list of rows, each with `count`,
     `render_s` and per mode `(seconds, rmse, parameters)`, or `(seconds, rmse, parameters,
-    steps)`, whose steps then get a column; `modes` = (new, before). A failed run gives one
-    row with its last line of stderr."""
+    steps)`, whose steps then get a column; `modes` = (new, before, *more), each further
+    mode's time a column of its own at the end. A failed run gives one row with its last line
+    of stderr."""
     import json
     import subprocess
     import sys
@@ -148,7 +149,10 @@ def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
                 gap = (new_rmse - old_rmse) / old_rmse
                 difference = max(abs(x - y) for x, y in zip(a, b))
                 steps = f" {more[0]} / {was[0]} |" if more else ""
+                others = "".join(f" {row[mode][0]:.2f} ({row[mode][0] / render:.1f}x) |"
+                                 for mode in modes[2:])
                 rows.append(f"| {model} | {precision} | {row['count']} | {1e3 * render:.0f} | "
                             f"{new:.2f} ({new / render:.1f}x) | {old:.2f} ({old / render:.1f}x)"
-                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |{steps}")
+                            f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |{steps}"
+                            f"{others}")
     return rows
