@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._data import ModelData
-from ._linalg import eigh
+from ._linalg import cholesky, eigh, lower_solve
 from ._params import H_INDEX
 from ._stats import channel_grams, local_features
 
@@ -68,11 +68,49 @@ def psd_pinv(gram):
     diag = jnp.maximum(diag, 1e-6 * jnp.max(diag, axis=-1, keepdims=True))
     inv_root = jnp.where(diag > 0, 1 / jnp.sqrt(jnp.where(diag > 0, diag, 1)), 0)
     scaled = gram * inv_root[:, :, None] * inv_root[:, None, :]
-    values, vectors = eigh(scaled)
-    keep = values > values[..., -1:] * 1e3 * jnp.finfo(gram.dtype).eps
-    inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
-    pinv = jnp.einsum("cab,cb,cdb->cad", vectors, inverse, vectors)
+    pinv = jax.lax.map(_scaled_pinv, scaled)
     return pinv * inv_root[:, :, None] * inv_root[:, None, :]
+
+
+def _scaled_pinv(scaled):
+    """The pseudo-inverse of one Jacobi-scaled Gram matrix: without its directions of
+    eigenvalue at most `_cut` of the largest (1e3 rounding units). By the Cholesky factor
+    where that provably cuts nothing, at a fraction of the eigen-decomposition's cost (with
+    128 lights, K = 257, the Phong start's 32 linear solves took most of a fit's time); by
+    the eigen-decomposition where it may.
+
+    The factor's test is `1 / |L^-1|_F^2 >= cut trace`: the least eigenvalue is
+    `1 / |L^-1|_2^2`, no less than the left side, and the trace is no less than the largest
+    eigenvalue, so where it holds every eigenvalue is above the cut and the pseudo-inverse is
+    the inverse. A feature no pixel sees (a zero row) is left out of the factor and gets 0,
+    as the eigen-decomposition gives it."""
+    inverse, well = _by_factor(scaled)
+    return jax.lax.cond(well, lambda: inverse, lambda: _eigh_pinv(scaled))
+
+
+def _by_factor(scaled):
+    """`(inverse, holds)`: the inverse by the Cholesky factor (0 on the rows no pixel sees),
+    and whether it is the pseudo-inverse (`_scaled_pinv`'s test)."""
+    live = jnp.diagonal(scaled) > 0
+    both = live[:, None] & live[None, :]
+    eye = jnp.eye(scaled.shape[0], dtype=scaled.dtype)
+    lower = cholesky(jnp.where(both, scaled, eye))
+    inverse_lower = jnp.where(both, lower_solve(lower, eye), 0)
+    bound = 1 / jnp.sum(inverse_lower**2)
+    cut = _cut(scaled.dtype) * jnp.trace(scaled)
+    holds = jnp.all(jnp.isfinite(inverse_lower)) & (bound >= cut)
+    return inverse_lower.T @ inverse_lower, holds
+
+
+def _cut(dtype):
+    return 1e3 * jnp.finfo(dtype).eps
+
+
+def _eigh_pinv(scaled):
+    values, vectors = eigh(scaled)
+    keep = values > values[-1] * _cut(scaled.dtype)
+    inverse = jnp.where(keep, 1 / jnp.where(keep, values, 1), 0)
+    return (vectors * inverse[None, :]) @ vectors.T
 
 
 def best_h(data: ModelData):
