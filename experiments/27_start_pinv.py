@@ -1,0 +1,96 @@
+"""The starts' pseudo-inverse by the Cholesky factor where it provably cuts nothing, against
+the eigen-decomposition of every Gram matrix (before).
+
+The Phong family's start solves a linear least-squares problem per channel at each of 32
+trial values of h (`phongfit._start`), each by the pseudo-inverse of a (1 + 2M)^2 Gram
+matrix: with 128 lights, K = 257. `psd_pinv` now inverts by the Cholesky factor where
+`1 / |L^-1|_F^2` (no more than the least eigenvalue) is at least the cut-off times the trace
+(no less than the largest), and by the eigen-decomposition, as before, elsewhere; GGX's and
+Strauss's starts use it for their lights' intensities (at most `START_LIGHTS` lights).
+
+On experiment 11's problems (128² sphere, one directional light per image, noise 0.001, Ia
+and IL[0] known): Phong at 1, 8, 32 and 128 images, GGX and Strauss at 128, float64 and
+float32. Each way runs in processes of its own (a compiled fit holds the pseudo-inverse it
+was traced with), the two ways' processes in turn, twice; each process times the median of
+3 warm fits per row, and a row's figure is the median over its processes. Also recorded:
+the fit's parameters both ways (largest difference) and the evaluations on every pixel.
+
+Writes experiments/results/27_start_pinv.md.
+Run: `python experiments/27_start_pinv.py` (about 15 minutes on 2 cores).
+"""
+
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import median_time, publish, scale_cases  # noqa: E402
+
+NOISE = 1e-3
+CASES = (("phong", (1, 8, 32, 128)), ("ggx", (128,)), ("strauss", (128,)))
+MODES = ("Cholesky where it holds (as fit does)", "eigen-decomposition always (before)")
+ROUNDS = 2
+
+
+def worker(mode: str, model: str, precision: str) -> list:
+    """Per image count: render time, warm fit time (median of 3), parameters, steps."""
+    import phongfit._start as start_module
+
+    if mode == MODES[1]:
+        start_module._scaled_pinv = start_module._eigh_pinv
+    counts = dict(CASES)[model]
+    rows = []
+    for row, fit, vector in scale_cases(model, precision, counts, NOISE):
+        result = fit()  # compiles
+        row.update(fit_s=median_time(fit, 3), params=vector(result), steps=result.steps)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    runs = {}
+    for model, _ in CASES:
+        for precision in ("float64", "float32"):
+            for _ in range(ROUNDS):
+                for mode in MODES:
+                    done = subprocess.run([sys.executable, __file__, "--worker", mode, model,
+                                           precision], capture_output=True, text=True)
+                    if done.returncode != 0:
+                        raise SystemExit(f"{model} {precision} {mode}: "
+                                         f"{done.stderr.strip().splitlines()[-1]}")
+                    runs.setdefault((model, precision, mode), []).append(
+                        json.loads(done.stdout))
+    lines = [f"# The starts' pseudo-inverse (commit {results_commit()})", "",
+             f"Experiment 11's problems: 128² sphere, one directional light per image, noise "
+             f"{NOISE:g}, Ia and IL[0] known. Fit: the median over {ROUNDS} processes per way "
+             "(the ways' processes in turn) of each one's median of 3 warm fits, s, and over "
+             "rendering every image (its median of 3). Parameter difference: the largest of "
+             "any entry between the two ways' fits; steps: evaluations on every pixel, "
+             "Cholesky / before.", "",
+             "| model | precision | images | render (ms) | fit, Cholesky where it holds | "
+             "fit, eigen-decomposition (before) | speed-up | parameter difference | steps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for model, counts in CASES:
+        for precision in ("float64", "float32"):
+            new, old = (runs[model, precision, mode] for mode in MODES)
+            for i, count in enumerate(counts):
+                render = statistics.median(r[i]["render_s"] for r in new + old)
+                fast = statistics.median(r[i]["fit_s"] for r in new)
+                slow = statistics.median(r[i]["fit_s"] for r in old)
+                difference = max(abs(a - b) for a, b in zip(new[0][i]["params"],
+                                                            old[0][i]["params"]))
+                lines.append(f"| {model} | {precision} | {count} | {1e3 * render:.0f} | "
+                             f"{fast:.2f} ({fast / render:.1f}x) | {slow:.2f} "
+                             f"({slow / render:.1f}x) | {slow / fast:.1f} | {difference:.1e} | "
+                             f"{new[0][i]['steps']} / {old[0][i]['steps']} |")
+    publish("27_start_pinv", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        print(json.dumps(worker(*sys.argv[2:5])))
+    else:
+        main()
