@@ -84,6 +84,8 @@ def _scaled_pinv(scaled):
     eigenvalue, so where it holds every eigenvalue is above the cut and the pseudo-inverse is
     the inverse. A feature no pixel sees (a zero row) is left out of the factor and gets 0,
     as the eigen-decomposition gives it."""
+    if _cut(scaled.dtype) > _FACTOR_CUT:  # float32: the test fails where the factor would do
+        return _eigh_pinv(scaled)
     inverse, well = _by_factor(scaled)
     return jax.lax.cond(well, lambda: inverse, lambda: _eigh_pinv(scaled))
 
@@ -100,6 +102,14 @@ def _by_factor(scaled):
     cut = _cut(scaled.dtype) * jnp.trace(scaled)
     holds = jnp.all(jnp.isfinite(inverse_lower)) & (bound >= cut)
     return inverse_lower.T @ inverse_lower, holds
+
+
+# The factor is tried only where the cut-off is at most this (float64's: 2.2e-13). Its test
+# bounds the least eigenvalue from below by up to K times too little: on experiment 27's
+# 128-light Phong start, 0.0034 for a least eigenvalue of 0.12, where float32's cut-off times
+# the trace is 0.031, so in float32 the test failed and both decompositions ran (its float32
+# fits 0.7-0.9x as fast as before).
+_FACTOR_CUT = 1e-10
 
 
 def _cut(dtype):

@@ -59,3 +59,14 @@ def test_gram_matrices_per_channel_are_scaled_and_inverted():
     grams = np.stack(grams)
     got = np.asarray(jax.jit(psd_pinv)(jnp.asarray(grams)))
     np.testing.assert_allclose(got, np.linalg.inv(grams), rtol=1e-9)
+
+
+def test_in_float32_too():
+    """(Where the factor's test cannot hold, float32, the eigen-decomposition alone.)"""
+    rng = np.random.default_rng(1)
+    features = rng.standard_normal((3, 40, 5))
+    grams = np.einsum("cpa,cpb->cab", features, features)
+    got = np.asarray(jax.jit(psd_pinv)(jnp.asarray(grams, jnp.float32)))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, np.linalg.inv(grams), rtol=1e-4,
+                               atol=1e-5 * np.abs(np.linalg.inv(grams)).max())
