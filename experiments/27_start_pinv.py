@@ -16,7 +16,9 @@ was traced with), the two ways' processes in turn, twice; each process times the
 the fit's parameters both ways (largest difference) and the evaluations on every pixel.
 
 Writes experiments/results/27_start_pinv.md.
-Run: `python experiments/27_start_pinv.py` (about 15 minutes on 2 cores).
+Run: `python experiments/27_start_pinv.py` (about 25 minutes on 2 cores); `python
+experiments/27_start_pinv.py MODEL PRECISION` runs one model in one precision and writes
+`27_start_pinv_MODEL_PRECISION.md`.
 """
 
 import json
@@ -50,10 +52,14 @@ def worker(mode: str, model: str, precision: str) -> list:
     return rows
 
 
-def main() -> None:
+def main(only=None) -> None:
+    """Every case, or `only` = (model, precision), whose table is written to a file of its
+    own (`27_start_pinv_MODEL_PRECISION.md`)."""
     runs = {}
-    for model, _ in CASES:
-        for precision in ("float64", "float32"):
+    precisions = ("float64", "float32") if only is None else (only[1],)
+    cases = CASES if only is None else tuple(c for c in CASES if c[0] == only[0])
+    for model, _ in cases:
+        for precision in precisions:
             for _ in range(ROUNDS):
                 for mode in MODES:
                     done = subprocess.run([sys.executable, __file__, "--worker", mode, model,
@@ -73,8 +79,8 @@ def main() -> None:
              "| model | precision | images | render (ms) | fit, Cholesky where it holds | "
              "fit, eigen-decomposition (before) | speed-up | parameter difference | steps |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for model, counts in CASES:
-        for precision in ("float64", "float32"):
+    for model, counts in cases:
+        for precision in precisions:
             new, old = (runs[model, precision, mode] for mode in MODES)
             for i, count in enumerate(counts):
                 render = statistics.median(r[i]["render_s"] for r in new + old)
@@ -86,11 +92,11 @@ def main() -> None:
                              f"{fast:.2f} ({fast / render:.1f}x) | {slow:.2f} "
                              f"({slow / render:.1f}x) | {slow / fast:.1f} | {difference:.1e} | "
                              f"{new[0][i]['steps']} / {old[0][i]['steps']} |")
-    publish("27_start_pinv", lines)
+    publish("27_start_pinv" if only is None else f"27_start_pinv_{only[0]}_{only[1]}", lines)
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":
         print(json.dumps(worker(*sys.argv[2:5])))
     else:
-        main()
+        main(tuple(sys.argv[1:3]) if len(sys.argv) == 3 else None)
