@@ -12,9 +12,9 @@ stops where the Gauss-Newton step from a point just accepted is itself within th
 tolerances, in `y` and in the residual's predicted change: the step it would evaluate next
 could only confirm it. That test costs one least-squares solve of the compressed residual's
 (p + 1) x p Jacobian, no pass over the pixels, and only at the points where the step
-Levenberg-Marquardt proposes is short enough that it could pass (`_may_stop`); its first
-version solved at every step, and at p = 389 that cost about the pass it saved (experiment
-26).
+Levenberg-Marquardt proposes is short enough that it could pass (`_may_stop`). (Its first
+version solved at every step; experiment 26 found neither measurably faster than the other,
+nor either than optimistix's own test, though both take fewer evaluations.)
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that

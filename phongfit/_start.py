@@ -75,9 +75,9 @@ def psd_pinv(gram):
 def _scaled_pinv(scaled):
     """The pseudo-inverse of one Jacobi-scaled Gram matrix: without its directions of
     eigenvalue at most `_cut` of the largest (1e3 rounding units). By the Cholesky factor
-    where that provably cuts nothing, at a fraction of the eigen-decomposition's cost (with
-    128 lights, K = 257, the Phong start's 32 linear solves took most of a fit's time); by
-    the eigen-decomposition where it may.
+    where that provably cuts nothing, more cheaply than by the eigen-decomposition (with 128
+    lights, K = 257, the Phong start's 32 linear solves took most of a fit's time;
+    experiment 27); by the eigen-decomposition where it may.
 
     The factor's test is `1 / |L^-1|_F^2 >= cut trace`: the least eigenvalue is
     `1 / |L^-1|_2^2`, no less than the left side, and the trace is no less than the largest
@@ -107,8 +107,7 @@ def _by_factor(scaled):
 # The factor is tried only where the cut-off is at most this (float64's: 2.2e-13). Its test
 # bounds the least eigenvalue from below by up to K times too little: on experiment 27's
 # 128-light Phong start, 0.0034 for a least eigenvalue of 0.12, where float32's cut-off times
-# the trace is 0.031, so in float32 the test failed and both decompositions ran (its float32
-# fits 0.7-0.9x as fast as before).
+# the trace is 0.031, so in float32 the test failed and both decompositions ran.
 _FACTOR_CUT = 1e-10
 
 

@@ -55,7 +55,6 @@ def main(argv=None) -> int:
             signal.signal(sig, handler)
 
 
-
 def run() -> None:
     """The `phongfit` program: `main`, then the process ends at once with its exit code.
 
