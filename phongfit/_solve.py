@@ -89,9 +89,20 @@ def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
                      x + jnp.log(-jnp.expm1(-x)))
 
 
-def _compress(theta, data: ModelData, normal_fn, bounds):
-    phi = to_physical(theta, data, bounds)
-    jtj, jtr, ssr = normal_fn(phi, data)
+def _compress(theta, data: ModelData, normal_fn, bounds, first=None):
+    """`(r~, J~, |r|^2)` at `theta`; where `theta` is `first`'s point, `first`'s (`First`)."""
+    if first is not None:
+        return jax.lax.cond(jnp.all(theta == first.theta),
+                            lambda: (first.reduced, first.jac, first.ssr),
+                            lambda: _compress(theta, data, normal_fn, bounds))
+    return _compress_from(theta, normal_fn(to_physical(theta, data, bounds), data), data,
+                          bounds)
+
+
+def _compress_from(theta, normals, data: ModelData, bounds):
+    """`(r~, J~, |r|^2)` at `theta` from the full residual's `normals` there, `(J^T J, J^T r,
+    |r|^2)` over the physical parameters."""
+    jtj, jtr, ssr = normals
     free = np.flatnonzero(np.asarray(data.free))
     slope = _slope(theta, data, bounds)
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
@@ -106,6 +117,17 @@ def _compress(theta, data: ModelData, normal_fn, bounds):
     positive = rest > 0
     rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
     return jnp.concatenate([reduced, rest[None]]), jac, ssr
+
+
+class First(eqx.Module):
+    """The compressed residual's `(r~, J~, |r|^2)` at the point `theta` a solve starts from,
+    made from the pass over the pixels that the solve's scaling reads (`solve_from`), so that
+    its first evaluation, at that point, is not a second pass."""
+
+    theta: jax.Array
+    reduced: jax.Array
+    jac: jax.Array
+    ssr: jax.Array
 
 
 def _factor(scaled, jtr, ssr, norm):
@@ -163,19 +185,22 @@ def _by_eigh(scaled, jtr, ssr, norm):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
-def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, bounds=None):
+def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, bounds=None,
+                        first: First | None = None):
     """The length p + 1 residual equivalent to the full one (see the module docstring);
     `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)` over the
-    physical parameters `phi = to_physical(theta, data, bounds)`."""
-    return _compress(theta, data, normal_fn, bounds)[0]
+    physical parameters `phi = to_physical(theta, data, bounds)`. `first`: its value at one
+    point, given (`First`)."""
+    return _compress(theta, data, normal_fn, bounds, first)[0]
 
 
 @compressed_residual.defjvp
 def _compressed_jvp(normal_fn, bounds, primals, tangents):
-    # Only the parameters are differentiated; the data's tangents are ignored.
-    theta, data = primals
-    theta_dot, _ = tangents
-    out, jac, _ = _compress(theta, data, normal_fn, bounds)
+    # Only the parameters are differentiated; the data's (and `first`'s) tangents are
+    # ignored.
+    theta, data, first = primals
+    theta_dot = tangents[0]
+    out, jac, _ = _compress(theta, data, normal_fn, bounds, first)
     return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
 
 
@@ -222,29 +247,37 @@ class Solved(eqx.Module):
 
 
 class Scaling(eqx.Module):
-    """Solver coordinates `xi = column * theta` and residual factor `residual`: the residual
-    is relative to the norm of the data, and each column of its Jacobian has norm 100 at the
-    start, so that optimistix's damping `lambda * I` acts like Marquardt's scale-invariant
-    `lambda * diag(J^T J)`, and its tolerances are relative."""
+    """Solver coordinates `xi` and residual factor `residual`: `theta = origin + (xi - at) /
+    column`, with `at = column * origin` the start, so that `theta` is the start's own
+    `origin` at it exactly (`First`); the residual is relative to the norm of the data, and
+    each column of its Jacobian has norm 100 at the start, so that optimistix's damping
+    `lambda * I` acts like Marquardt's scale-invariant `lambda * diag(J^T J)`, and its
+    tolerances are relative."""
 
     column: jax.Array
     residual: jax.Array
+    origin: jax.Array
+    at: jax.Array
+
+    def theta(self, xi):
+        return self.origin + (xi - self.at) / self.column
 
 
-def _scaling(theta0, data: ModelData, normal_fn, bounds) -> Scaling:
-    phi0 = to_physical(theta0, data, bounds)
-    jtj, _, _ = normal_fn(phi0, data)
+def _scaling(theta0, data: ModelData, jtj, bounds) -> Scaling:
+    """From `jtj`, the full residual's J^T J at `theta0` over the physical parameters."""
     free = np.flatnonzero(np.asarray(data.free))
     norm2 = jnp.sum(data.weight * data.observed**2)
     residual = 1 / jnp.sqrt(jnp.where(norm2 > 0, norm2, 1))
     diag = jnp.diag(jtj)[free] * _slope(theta0, data, bounds) ** 2 * residual**2
     diag = jnp.maximum(diag, 1e-12 * jnp.max(diag) + jnp.finfo(diag.dtype).tiny)
-    return Scaling(jnp.sqrt(diag) / 100, residual)
+    column = jnp.sqrt(diag) / 100
+    return Scaling(column, residual, theta0, theta0 * column)
 
 
 def _scaled_residual(xi, args):
-    data, scaling, callback, normal_fn, bounds = args
-    out = scaling.residual * compressed_residual(xi / scaling.column, data, normal_fn, bounds)
+    data, scaling, callback, normal_fn, bounds, first = args
+    out = scaling.residual * compressed_residual(scaling.theta(xi), data, normal_fn, bounds,
+                                                 first)
     if callback is not None:
         jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
     return out
@@ -253,13 +286,16 @@ def _scaled_residual(xi, args):
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
                normal_fn=normal_equations, bounds: Bounds | None = None):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
-    `bounds` default to the Phong family's."""
+    `bounds` default to the Phong family's. One pass over the pixels at the start serves
+    both the solver's scaling and its first evaluation (`First`)."""
     theta0 = to_unconstrained(phi0, data, bounds)
-    scaling = _scaling(theta0, data, normal_fn, bounds)
-    solution = optx.least_squares(_scaled_residual, solver, theta0 * scaling.column,
-                                  args=(data, scaling, callback, normal_fn, bounds),
+    normals = normal_fn(to_physical(theta0, data, bounds), data)
+    scaling = _scaling(theta0, data, normals[0], bounds)
+    first = First(theta0, *_compress_from(theta0, normals, data, bounds))
+    solution = optx.least_squares(_scaled_residual, solver, scaling.at,
+                                  args=(data, scaling, callback, normal_fn, bounds, first),
                                   max_steps=max_steps, throw=False)
-    phi = to_physical(solution.value / scaling.column, data, bounds)
+    phi = to_physical(scaling.theta(solution.value), data, bounds)
     return phi, solution.result, solution.stats["num_steps"]
 
 

@@ -78,3 +78,40 @@ def test_an_ill_conditioned_problem_falls_back_to_the_eigen_decomposition(kind):
     out, jac, jtj, jtr, ssr = _compressed(jacobian, residual, theta)
     assert np.any(np.tril(jac, -1) != 0), "the Cholesky factor was kept"
     _check(out, jac, jtj, jtr, ssr, 1e-9)
+
+
+def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
+    """The pass at the start that the solver's scaling reads serves its first evaluation
+    too (`First`): passes (calls of the normal equations) = evaluations, not one more; and
+    the solve still reaches the optimum."""
+    import lineax as lx
+    import optimistix as optx
+
+    from phongfit._solve import solve_from
+
+    times = jnp.linspace(0, 3, 30)
+    truth = jnp.array([2.0, 1.3, 0.5, 0.7])
+
+    def model(phi):
+        return phi[0] * jnp.exp(-phi[1] * times) + phi[2] + phi[3] * jnp.sin(times)
+
+    observed = model(truth)
+    passes, evaluations = [], []
+
+    def normal_fn(phi, data):
+        jax.debug.callback(lambda: passes.append(1))
+        r, jac = model(phi) - observed, jax.jacfwd(model)(phi)
+        return jac.T @ jac, jac.T @ r, r @ r
+
+    data = _data.ModelData(None, jnp.ones((1, 30, 1)), jnp.ones((1, 30, 1)),
+                           jnp.ones((1, 1)), jnp.zeros((1, 1), jnp.int32), jnp.ones((1, 1)),
+                           jnp.zeros(4), (True,) * 4)
+    solver = optx.LevenbergMarquardt(1e-10, 1e-12, linear_solver=lx.QR())
+    phi, _, steps = jax.jit(lambda p: solve_from(
+        p, data, solver, max_steps=100, normal_fn=normal_fn,
+        callback=lambda ssr: evaluations.append(1),
+        bounds=Bounds((0.0,) * 4, (False,) * 4)))(jnp.array([1.0, 0.5, 0.2, 0.3]))
+    jax.effects_barrier()
+    assert int(steps) > 3 and len(evaluations) > 3, (steps, evaluations)
+    assert len(passes) == len(evaluations), (len(passes), len(evaluations))
+    np.testing.assert_allclose(phi, truth, rtol=1e-8)
