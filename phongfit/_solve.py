@@ -90,19 +90,21 @@ def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
 
 
 def _compress(theta, data: ModelData, normal_fn, bounds, first=None):
-    """`(r~, J~, |r|^2)` at `theta`; where `theta` is `first`'s point, `first`'s (`First`)."""
+    """`(r~, J~, J^T J, |r|^2)` at `theta` (J^T J over the physical parameters); where
+    `theta` is `first`'s point, `first`'s (`First`)."""
     if first is not None:
         return jax.lax.cond(jnp.all(theta == first.theta),
-                            lambda: (first.reduced, first.jac, first.ssr),
+                            lambda: (first.reduced, first.jac, first.jtj, first.ssr),
                             lambda: _compress(theta, data, normal_fn, bounds))
     return _compress_from(theta, normal_fn(to_physical(theta, data, bounds), data), data,
                           bounds)
 
 
 def _compress_from(theta, normals, data: ModelData, bounds):
-    """`(r~, J~, |r|^2)` at `theta` from the full residual's `normals` there, `(J^T J, J^T r,
-    |r|^2)` over the physical parameters."""
-    jtj, jtr, ssr = normals
+    """`(r~, J~, J^T J, |r|^2)` at `theta` from the full residual's `normals` there, `(J^T J,
+    J^T r, |r|^2)` over the physical parameters."""
+    physical, jtr, ssr = normals
+    jtj = physical
     free = np.flatnonzero(np.asarray(data.free))
     slope = _slope(theta, data, bounds)
     jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
@@ -116,17 +118,19 @@ def _compress_from(theta, normals, data: ModelData, bounds):
     rest = ssr - jnp.sum(reduced**2)
     positive = rest > 0
     rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
-    return jnp.concatenate([reduced, rest[None]]), jac, ssr
+    return jnp.concatenate([reduced, rest[None]]), jac, physical, ssr
 
 
 class First(eqx.Module):
-    """The compressed residual's `(r~, J~, |r|^2)` at the point `theta` a solve starts from,
-    made from the pass over the pixels that the solve's scaling reads (`solve_from`), so that
-    its first evaluation, at that point, is not a second pass."""
+    """The compressed residual's `(r~, J~)`, with the full residual's J^T J and |r|^2, at the
+    point `theta` a solve starts from, made from the pass over the pixels that the solve's
+    scaling reads (`solve_from`), so that its first evaluation, at that point, is not a
+    second pass."""
 
     theta: jax.Array
     reduced: jax.Array
     jac: jax.Array
+    jtj: jax.Array
     ssr: jax.Array
 
 
@@ -184,24 +188,33 @@ def _by_eigh(scaled, jtr, ssr, norm):
     return reduced, jnp.where(keep, root, 0)[:, None] * vectors.T * norm[None, :]
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
 def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, bounds=None,
                         first: First | None = None):
     """The length p + 1 residual equivalent to the full one (see the module docstring);
     `normal_fn(phi, data)` gives the full residual's `(J^T J, J^T r, |r|^2)` over the
     physical parameters `phi = to_physical(theta, data, bounds)`. `first`: its value at one
     point, given (`First`)."""
-    return _compress(theta, data, normal_fn, bounds, first)[0]
+    return _compressed(theta, data, normal_fn, bounds, first)[0]
 
 
-@compressed_residual.defjvp
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
+def _compressed(theta, data: ModelData, normal_fn, bounds, first):
+    """`(r~, J^T J, |r|^2)`: the compressed residual, differentiable in `theta`, with the
+    full residual's J^T J over the physical parameters and |r|^2 from the same pass (what a
+    solve's last point reports, `solve_normals`)."""
+    out, _, jtj, ssr = _compress(theta, data, normal_fn, bounds, first)
+    return out, jtj, ssr
+
+
+@_compressed.defjvp
 def _compressed_jvp(normal_fn, bounds, primals, tangents):
     # Only the parameters are differentiated; the data's (and `first`'s) tangents are
-    # ignored.
+    # ignored, and J^T J and |r|^2 are carried along, not differentiated.
     theta, data, first = primals
     theta_dot = tangents[0]
-    out, jac, _ = _compress(theta, data, normal_fn, bounds, first)
-    return out, jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])])
+    out, jac, jtj, ssr = _compress(theta, data, normal_fn, bounds, first)
+    return (out, jtj, ssr), (jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])]),
+                             jnp.zeros_like(jtj), jnp.zeros_like(ssr))
 
 
 # `lm` keeps optimistix's trust region, which grows only after a step that achieves 0.99 of
@@ -275,28 +288,43 @@ def _scaling(theta0, data: ModelData, jtj, bounds) -> Scaling:
 
 
 def _scaled_residual(xi, args):
+    """The scaled compressed residual at `xi`, with `(J^T J, |r|^2)` there as its aux."""
     data, scaling, callback, normal_fn, bounds, first = args
-    out = scaling.residual * compressed_residual(scaling.theta(xi), data, normal_fn, bounds,
-                                                 first)
+    out, jtj, ssr = _compressed(scaling.theta(xi), data, normal_fn, bounds, first)
+    out = scaling.residual * out
     if callback is not None:
         jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
-    return out
+    return out, (jtj, ssr)
 
 
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
                normal_fn=normal_equations, bounds: Bounds | None = None):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
-    `bounds` default to the Phong family's. One pass over the pixels at the start serves
-    both the solver's scaling and its first evaluation (`First`)."""
+    `bounds` default to the Phong family's."""
+    return solve_normals(phi0, data, solver, max_steps=max_steps, callback=callback,
+                         normal_fn=normal_fn, bounds=bounds)[:3]
+
+
+def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
+                  normal_fn=normal_equations, bounds: Bounds | None = None):
+    """`solve_from`'s `(phi, result, steps)` and `(J^T J, |r|^2)` of the full residual at
+    `phi`. Each point the solver evaluates costs one pass over the pixels, and no other
+    does: the pass at the start serves both the solver's scaling and its first evaluation
+    (`First`), and `(J^T J, |r|^2)` are those of the last point accepted, which the solver
+    keeps (its state's aux), not a pass after it."""
     theta0 = to_unconstrained(phi0, data, bounds)
     normals = normal_fn(to_physical(theta0, data, bounds), data)
     scaling = _scaling(theta0, data, normals[0], bounds)
     first = First(theta0, *_compress_from(theta0, normals, data, bounds))
     solution = optx.least_squares(_scaled_residual, solver, scaling.at,
                                   args=(data, scaling, callback, normal_fn, bounds, first),
-                                  max_steps=max_steps, throw=False)
+                                  has_aux=True, max_steps=max_steps, throw=False)
     phi = to_physical(scaling.theta(solution.value), data, bounds)
-    return phi, solution.result, solution.stats["num_steps"]
+    steps = solution.stats["num_steps"]
+    # before a first step the solver's aux is its zeros; phi is then the start, `first`'s
+    jtj, ssr = jax.tree_util.tree_map(lambda at, start: jnp.where(steps > 0, at, start),
+                                      solution.state.aux, (first.jtj, first.ssr))
+    return phi, solution.result, steps, (jtj, ssr)
 
 
 @eqx.filter_jit
@@ -308,7 +336,6 @@ def solve(data: ModelData, start_data: ModelData, solver, *, max_steps: int,
     `callback(ssr)`, if given, is called from inside the solve at each evaluation.
     """
     phi0 = start(start_data)
-    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
-                                    callback=callback)
-    jtj, _, ssr = normal_equations(phi, data)
+    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                   callback=callback)
     return Solved(phi0, phi, result, steps, jtj, ssr)

@@ -29,7 +29,7 @@ def _compressed(jacobian, residual, theta):
     def normal_fn(phi, data):
         return jacobian.T @ jacobian, jacobian.T @ residual, residual @ residual
 
-    out, jac, ssr = jax.jit(lambda t: _compress(t, data, normal_fn, bounds))(theta)
+    out, jac, _, ssr = jax.jit(lambda t: _compress(t, data, normal_fn, bounds))(theta)
     slope = jax.nn.sigmoid(theta)
     free = slice(0, jacobian.shape[1] - 1)
     jtj = (jacobian.T @ jacobian)[free, free] * np.outer(slope, slope)
@@ -82,12 +82,14 @@ def test_an_ill_conditioned_problem_falls_back_to_the_eigen_decomposition(kind):
 
 def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
     """The pass at the start that the solver's scaling reads serves its first evaluation
-    too (`First`): passes (calls of the normal equations) = evaluations, not one more; and
-    the solve still reaches the optimum."""
+    too (`First`), and the J^T J and |r|^2 it reports at its answer are those the solver
+    kept from evaluating it: passes (calls of the normal equations) = evaluations, not one
+    or two more; the solve still reaches the optimum, and what it reports there is what a
+    pass there gives."""
     import lineax as lx
     import optimistix as optx
 
-    from phongfit._solve import solve_from
+    from phongfit._solve import solve_normals
 
     times = jnp.linspace(0, 3, 30)
     truth = jnp.array([2.0, 1.3, 0.5, 0.7])
@@ -107,7 +109,7 @@ def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
                            jnp.ones((1, 1)), jnp.zeros((1, 1), jnp.int32), jnp.ones((1, 1)),
                            jnp.zeros(4), (True,) * 4)
     solver = optx.LevenbergMarquardt(1e-10, 1e-12, linear_solver=lx.QR())
-    phi, _, steps = jax.jit(lambda p: solve_from(
+    phi, _, steps, (jtj, ssr) = jax.jit(lambda p: solve_normals(
         p, data, solver, max_steps=100, normal_fn=normal_fn,
         callback=lambda ssr: evaluations.append(1),
         bounds=Bounds((0.0,) * 4, (False,) * 4)))(jnp.array([1.0, 0.5, 0.2, 0.3]))
@@ -115,3 +117,6 @@ def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
     assert int(steps) > 3 and len(evaluations) > 3, (steps, evaluations)
     assert len(passes) == len(evaluations), (len(passes), len(evaluations))
     np.testing.assert_allclose(phi, truth, rtol=1e-8)
+    there = normal_fn(phi, data)
+    np.testing.assert_allclose(jtj, there[0], rtol=1e-14)
+    np.testing.assert_allclose(ssr, there[2], rtol=1e-14, atol=1e-30)

@@ -21,7 +21,7 @@ from .._mappings import make_room
 from .._memory import array_bytes, release
 from .._project import projection
 from .._scene import Scene
-from .._solve import Solved, default_tolerances, make_solver, solve_from
+from .._solve import Solved, default_tolerances, make_solver, solve_normals
 from ..models import ModelData, NormalEquations, get_model
 from . import _stored
 from ._distributed import processes
@@ -281,9 +281,9 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
         starts, start_data, loose_solver, max_steps, normal_fn, bounds,
         highlight=model.highlight, project=project)[0]
-    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps, callback=callback,
-                                    normal_fn=normal_fn, bounds=bounds)
-    jtj, _, ssr = normal_fn(phi, data)
+    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                   callback=callback, normal_fn=normal_fn,
+                                                   bounds=bounds)
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
@@ -320,9 +320,9 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
 @eqx.filter_jit
 def _polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None) -> Solved:
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
-    phi, result, steps = solve_from(phi0, data, solver, max_steps=max_steps,
-                                    normal_fn=normal_fn, bounds=model.bounds(data.num_lights))
-    jtj, _, ssr = normal_fn(phi, data)
+    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                   normal_fn=normal_fn,
+                                                   bounds=model.bounds(data.num_lights))
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 

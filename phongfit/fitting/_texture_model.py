@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._data import ModelData, map_blocks, sum_blocks
-from .._solve import Solved, solve_from
+from .._solve import Solved, solve_from, solve_normals
 from ..models._base import UNIT
 from ._fit import _solve as untextured
 
@@ -227,9 +227,8 @@ def solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     phi0, _, _ = solve_from(first, textured(model, start_data), loose_solver,
                             max_steps=max_steps, normal_fn=normal_fn, bounds=bounds)
     full = textured(model, data)
-    phi, result, steps = solve_from(phi0, full, solver, max_steps=max_steps,
-                                    normal_fn=normal_fn, bounds=bounds)
-    jtj, _, ssr = normal_fn(phi, full)
+    phi, result, steps, (jtj, ssr) = solve_normals(phi0, full, solver, max_steps=max_steps,
+                                                   normal_fn=normal_fn, bounds=bounds)
     return Solved(first, phi, result, steps, jtj, ssr), full
 
 
