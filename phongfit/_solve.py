@@ -104,10 +104,9 @@ def _compress_from(theta, normals, data: ModelData, bounds):
     """`(r~, J~, J^T J, |r|^2)` at `theta` from the full residual's `normals` there, `(J^T J,
     J^T r, |r|^2)` over the physical parameters."""
     physical, jtr, ssr = normals
-    jtj = physical
     free = np.flatnonzero(np.asarray(data.free))
     slope = _slope(theta, data, bounds)
-    jtj = jtj[free][:, free] * slope[:, None] * slope[None, :]
+    jtj = physical[free][:, free] * slope[:, None] * slope[None, :]
     jtr = jtr[free] * slope
     # Jacobi scaling D before the factorisation keeps directions that few pixels constrain
     # (a small highlight) above the cut-off, in float32 too.
@@ -124,7 +123,7 @@ def _compress_from(theta, normals, data: ModelData, bounds):
 class First(eqx.Module):
     """The compressed residual's `(r~, J~)`, with the full residual's J^T J and |r|^2, at the
     point `theta` a solve starts from, made from the pass over the pixels that the solve's
-    scaling reads (`solve_from`), so that its first evaluation, at that point, is not a
+    scaling reads (`solve_normals`), so that its first evaluation, at that point, is not a
     second pass."""
 
     theta: jax.Array
