@@ -22,14 +22,12 @@ experiments/27_start_pinv.py MODEL PRECISION` runs one model in one precision an
 """
 
 import json
-import statistics
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_cases  # noqa: E402
+from _results import median_time, publish, scale_cases, way_rows, ways_in_turn  # noqa: E402
 
 NOISE = 1e-3
 CASES = (("phong", (1, 8, 32, 128)), ("ggx", (128,)), ("strauss", (128,)))
@@ -55,20 +53,10 @@ def worker(mode: str, model: str, precision: str) -> list:
 def main(only=None) -> None:
     """Every case, or `only` = (model, precision), whose table is written to a file of its
     own (`27_start_pinv_MODEL_PRECISION.md`)."""
-    runs = {}
     precisions = ("float64", "float32") if only is None else (only[1],)
-    cases = CASES if only is None else tuple(c for c in CASES if c[0] == only[0])
-    for model, _ in cases:
-        for precision in precisions:
-            for _ in range(ROUNDS):
-                for mode in MODES:
-                    done = subprocess.run([sys.executable, __file__, "--worker", mode, model,
-                                           precision], capture_output=True, text=True)
-                    if done.returncode != 0:
-                        raise SystemExit(f"{model} {precision} {mode}: "
-                                         f"{done.stderr.strip().splitlines()[-1]}")
-                    runs.setdefault((model, precision, mode), []).append(
-                        json.loads(done.stdout))
+    cases = [(model, precision, counts) for model, counts in CASES for precision in precisions
+             if only is None or model == only[0]]
+    runs = ways_in_turn(__file__, MODES, cases, ROUNDS)
     lines = [f"# The starts' pseudo-inverse (commit {results_commit()})", "",
              f"Experiment 11's problems: 128² sphere, one directional light per image, noise "
              f"{NOISE:g}, Ia and IL[0] known. Fit: the median over {ROUNDS} processes per way "
@@ -79,19 +67,7 @@ def main(only=None) -> None:
              "| model | precision | images | render (ms) | fit, Cholesky where it holds | "
              "fit, eigen-decomposition (before) | speed-up | parameter difference | steps |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for model, counts in cases:
-        for precision in precisions:
-            new, old = (runs[model, precision, mode] for mode in MODES)
-            for i, count in enumerate(counts):
-                render = statistics.median(r[i]["render_s"] for r in new + old)
-                fast = statistics.median(r[i]["fit_s"] for r in new)
-                slow = statistics.median(r[i]["fit_s"] for r in old)
-                difference = max(abs(a - b) for a, b in zip(new[0][i]["params"],
-                                                            old[0][i]["params"]))
-                lines.append(f"| {model} | {precision} | {count} | {1e3 * render:.0f} | "
-                             f"{fast:.2f} ({fast / render:.1f}x) | {slow:.2f} "
-                             f"({slow / render:.1f}x) | {slow / fast:.1f} | {difference:.1e} | "
-                             f"{new[0][i]['steps']} / {old[0][i]['steps']} |")
+    lines += way_rows(runs, MODES, cases)
     publish("27_start_pinv" if only is None else f"27_start_pinv_{only[0]}_{only[1]}", lines)
 
 

@@ -21,14 +21,12 @@ Run: `python experiments/28_passes_per_solve.py` (about 20 minutes on 2 cores).
 """
 
 import json
-import statistics
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_cases  # noqa: E402
+from _results import median_time, publish, scale_cases, way_rows, ways_in_turn  # noqa: E402
 
 NOISE = 1e-3
 COUNTS = (8, 128)
@@ -74,18 +72,9 @@ def worker(mode: str, model: str, precision: str) -> list:
 
 
 def main() -> None:
-    runs = {}
-    for model in MODELS:
-        for precision in ("float64", "float32"):
-            for turn in range(ROUNDS):
-                for mode in MODES if turn % 2 == 0 else MODES[::-1]:
-                    done = subprocess.run([sys.executable, __file__, "--worker", mode, model,
-                                           precision], capture_output=True, text=True)
-                    if done.returncode != 0:
-                        raise SystemExit(f"{model} {precision} {mode}: "
-                                         f"{done.stderr.strip().splitlines()[-1]}")
-                    runs.setdefault((model, precision, mode), []).append(
-                        json.loads(done.stdout))
+    cases = [(model, precision, COUNTS) for model in MODELS
+             for precision in ("float64", "float32")]
+    runs = ways_in_turn(__file__, MODES, cases, ROUNDS, alternate=True)
     lines = [f"# One pass per evaluation (commit {results_commit()})", "",
              f"Experiment 11's problems: 128² sphere, one directional light per image, noise "
              f"{NOISE:g}, Ia and IL[0] known. Fit: the median over {ROUNDS} processes per way "
@@ -97,20 +86,7 @@ def main() -> None:
              "| model | precision | images | render (ms) | fit, one pass per evaluation | "
              "fit, two passes more (before) | speed-up | parameter difference | steps |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for model in MODELS:
-        for precision in ("float64", "float32"):
-            new, old = (runs[model, precision, mode] for mode in MODES)
-            for i, count in enumerate(COUNTS):
-                render = statistics.median(r[i]["render_s"] for r in new + old)
-                fast = statistics.median(r[i]["fit_s"] for r in new)
-                slow = statistics.median(r[i]["fit_s"] for r in old)
-                difference = max(abs(a - b) for a, b in zip(new[0][i]["params"],
-                                                            old[0][i]["params"]))
-                lines.append(f"| {model} | {precision} | {count} | {1e3 * render:.0f} | "
-                             f"{fast:.2f} ({fast / render:.1f}x) | {slow:.2f} "
-                             f"({slow / render:.1f}x) | {slow / fast:.2f} | {difference:.1e} | "
-                             f"{new[0][i]['steps']} / {old[0][i]['steps']} |")
-    publish("28_passes_per_solve", lines)
+    publish("28_passes_per_solve", lines + way_rows(runs, MODES, cases, digits=2))
 
 
 if __name__ == "__main__":

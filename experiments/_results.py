@@ -156,3 +156,50 @@ def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
                             f" | {old / new:.1f} | {gap:+.1e} | {difference:.1e} |{steps}"
                             f"{others}")
     return rows
+
+
+def ways_in_turn(script: str, modes, cases, rounds: int, alternate: bool = False) -> dict:
+    """Two-way comparisons in processes of their own: for each `(model, precision, counts)`
+    of `cases`, `script --worker MODE MODEL PRECISION` (a JSON list of rows, one per count,
+    each with `render_s`, `fit_s`, `params` and `steps`) runs `rounds` times per way of
+    `modes`, the ways' processes in turn (`alternate`: the way run first alternating between
+    rounds). `{(model, precision, mode): [each process's rows]}`; a failed process ends the
+    run with its last line of stderr."""
+    import json
+    import subprocess
+    import sys
+
+    runs = {}
+    for model, precision, _ in cases:
+        for turn in range(rounds):
+            for mode in modes[::-1] if alternate and turn % 2 else modes:
+                done = subprocess.run([sys.executable, script, "--worker", mode, model,
+                                       precision], capture_output=True, text=True)
+                if done.returncode != 0:
+                    raise SystemExit(f"{model} {precision} {mode}: "
+                                     f"{done.stderr.strip().splitlines()[-1]}")
+                runs.setdefault((model, precision, mode), []).append(json.loads(done.stdout))
+    return runs
+
+
+def way_rows(runs: dict, modes, cases, digits: int = 1) -> list:
+    """Table rows of `ways_in_turn`'s runs, per case and count: the render (ms, the median
+    over every process), each way's fit (s, the median over its processes, and over the
+    render), the speed-up (to `digits` places), the largest parameter difference between
+    the ways' first processes, and steps new / before."""
+    import statistics
+
+    lines = []
+    for model, precision, counts in cases:
+        new, old = (runs[model, precision, mode] for mode in modes)
+        for i, count in enumerate(counts):
+            render = statistics.median(r[i]["render_s"] for r in new + old)
+            fast = statistics.median(r[i]["fit_s"] for r in new)
+            slow = statistics.median(r[i]["fit_s"] for r in old)
+            difference = max(abs(a - b) for a, b in zip(new[0][i]["params"],
+                                                        old[0][i]["params"]))
+            lines.append(f"| {model} | {precision} | {count} | {1e3 * render:.0f} | "
+                         f"{fast:.2f} ({fast / render:.1f}x) | {slow:.2f} "
+                         f"({slow / render:.1f}x) | {slow / fast:.{digits}f} | "
+                         f"{difference:.1e} | {new[0][i]['steps']} / {old[0][i]['steps']} |")
+    return lines
