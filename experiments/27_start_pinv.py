@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_cases, way_rows, ways_in_turn  # noqa: E402
+from _results import publish, way_rows, way_worker, ways_in_turn  # noqa: E402
 
 NOISE = 1e-3
 CASES = (("phong", (1, 8, 32, 128)), ("ggx", (128,)), ("strauss", (128,)))
@@ -41,13 +41,7 @@ def worker(mode: str, model: str, precision: str) -> list:
 
     if mode == MODES[1]:
         start_module._scaled_pinv = start_module._eigh_pinv
-    counts = dict(CASES)[model]
-    rows = []
-    for row, fit, vector in scale_cases(model, precision, counts, NOISE):
-        result = fit()  # compiles
-        row.update(fit_s=median_time(fit, 3), params=vector(result), steps=result.steps)
-        rows.append(row)
-    return rows
+    return way_worker(model, precision, dict(CASES)[model], NOISE)
 
 
 def main(only=None) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, publish, scale_cases, way_rows, ways_in_turn  # noqa: E402
+from _results import publish, way_rows, way_worker, ways_in_turn  # noqa: E402
 
 NOISE = 1e-3
 COUNTS = (8, 128)
@@ -63,12 +63,7 @@ def worker(mode: str, model: str, precision: str) -> list:
     """Per image count: render time, warm fit time (median of 3), parameters, steps."""
     if mode == MODES[1]:
         _before()
-    rows = []
-    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
-        result = fit()  # compiles
-        row.update(fit_s=median_time(fit, 3), params=vector(result), steps=result.steps)
-        rows.append(row)
-    return rows
+    return way_worker(model, precision, COUNTS, NOISE)
 
 
 def main() -> None:

@@ -182,6 +182,18 @@ def ways_in_turn(script: str, modes, cases, rounds: int, alternate: bool = False
     return runs
 
 
+def way_worker(model: str, precision: str, counts, noise: float) -> list:
+    """A `ways_in_turn` worker's rows, in this process as it is patched for its way: per
+    image count of `scale_cases`, the render time, a warm fit's (median of 3, after the
+    call that compiles), its parameters and its steps."""
+    rows = []
+    for row, fit, vector in scale_cases(model, precision, counts, noise):
+        result = fit()  # compiles
+        row.update(fit_s=median_time(fit, 3), params=vector(result), steps=result.steps)
+        rows.append(row)
+    return rows
+
+
 def way_rows(runs: dict, modes, cases, digits: int = 1) -> list:
     """Table rows of `ways_in_turn`'s runs, per case and count: the render (ms, the median
     over every process), each way's fit (s, the median over its processes, and over the
