@@ -39,6 +39,7 @@ def _before():
     """The passes of the way before: the first evaluation makes its own pass, and the fit's
     solves make one more at their answer."""
     import phongfit._solve as solve_module
+    import phongfit.fitting._bounds as bounds_module
     import phongfit.fitting._fit as fit_module
     import phongfit.fitting._texture_model as texture_module
 
@@ -55,7 +56,8 @@ def _before():
         return phi, result, steps, (jtj, ssr)
 
     solve_module._compress = without_first
-    for module in (fit_module, texture_module):  # solve_from drops them: no pass there
+    # (solve_from drops them: no pass there)
+    for module in (fit_module, bounds_module, texture_module):
         module.solve_normals = pass_at_the_answer
 
 

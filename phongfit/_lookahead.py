@@ -1,5 +1,6 @@
 """Levenberg-Marquardt that stops where its next step could only confirm the answer, for
-the fit on every pixel.
+the fit on every pixel, and, in every solve, where the only parameters left to move are
+heading past a bound of their range.
 
 optimistix's Cauchy test looks at the step just taken: it stops once an accepted step was
 within the tolerances (`rtol`, `atol`, in `y` and in the change of the residual). So the
@@ -15,6 +16,23 @@ could only confirm it. That test costs one least-squares solve of the compressed
 Levenberg-Marquardt proposes is short enough that it could pass (`_may_stop`). (Its first
 version solved at every step; experiment 26 found neither measurably faster than the other,
 nor either than optimistix's own test, though both take fewer evaluations.)
+
+The bound stop (`BoundStopLM`, every `lm` solve of a fit, on a subsample too). A unit-range
+parameter is solved for on the logistic map, whose slope falls as e^-|theta| toward 0 and 1:
+where the data want it at or past a bound (a dielectric's metallic = 0 in GGX, a colour
+channel at 1), Levenberg-Marquardt's linear model over-predicts each step's gain near it, its
+trust region holds the steps at a few hundredths in theta, and it crawls toward the bound for
+hundreds of steps that change the residual in its last digits only (on experiment 11's
+8-image GGX problem with metallic 0, 979 evaluations for the race of starts, 1.9 s of a 2.2
+s fit; on a Phong dataset fitted with GGX, 300 of the fit's 318 passes over every pixel). So
+where a point accepted has parameters within `NEAR_BOUND` of a bound whose Gauss-Newton step
+takes them past it to first order (`Heading.beyond`: the model's optimum is at the bound, not
+before it), and the step of the others, those held, is within the tolerances, the solve
+stops: there is nothing left for it to find but the bound itself. The fit then fixes them
+there and solves for the rest (`phongfit.fitting._bounds`, which keeps the bound
+only where it fits at least as well). A parameter whose optimum lies inside the range near a
+bound (metallic 1.2e-5 on that problem) has a Gauss-Newton step that ends before the bound,
+and is solved for to the tolerances.
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
@@ -33,9 +51,64 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
+NEAR_BOUND = 1e-3  # a unit-range parameter this close to 0 or 1 is at its bound (`Heading`)
 
-class LookAheadLM(optx.LevenbergMarquardt):
-    """optimistix's Levenberg-Marquardt with the look-ahead stop (module docstring)."""
+
+class Heading(eqx.Module):
+    """Which of a solve's coordinates are unit-range parameters on the logistic map
+    (`unit`), and the map from the solver's coordinates to theirs (`scaling.theta(y)`, a
+    `phongfit._solve.Scaling`), which a `BoundStopLM` reads from its `options["heading"]`."""
+
+    unit: jax.Array
+    scaling: eqx.Module
+
+    def near(self, y, step):
+        """The unit-range entries within `NEAR_BOUND` of a bound of their range that `step`
+        moves further toward it."""
+        theta = self.scaling.theta(y)
+        edge = jnp.log(1 / NEAR_BOUND - 1)  # logit(1 - NEAR_BOUND)
+        return self.unit & (jnp.abs(theta) > edge) & (jnp.sign(step) == jnp.sign(theta))
+
+    def beyond(self, y, step):
+        """The entries that `near` names whose `step` takes them past their bound to first
+        order: the logistic map's tangent there moves the parameter by `|step| s (1 - s)` in
+        theta for `s` on it, which reaches the bound (a distance `s` or `1 - s`) once
+        `|step|` in theta is at least 1 / (1 - s) or 1 / s, about 1 this near it."""
+        s = self._distance(y)
+        return self.near(y, step) & (jnp.abs(step / self.scaling.column) * (1 - s) >= 1)
+
+    def to_bound(self, y):
+        """Per entry, the step in `y` that takes it to its nearer bound to first order."""
+        theta = self.scaling.theta(y)
+        return -jnp.sign(theta) / (1 - self._distance(y)) * self.scaling.column
+
+    def _distance(self, y):
+        """Per entry, its distance to its nearer bound on the logistic map."""
+        return jax.nn.sigmoid(-jnp.abs(self.scaling.theta(y)))
+
+
+class BoundStopLM(optx.LevenbergMarquardt):
+    """optimistix's Levenberg-Marquardt that also stops where the only parameters still to
+    move are heading past a bound of their range (the bound stop, module docstring), given
+    the solve's `Heading` as its `options["heading"]` (without it, optimistix's own)."""
+
+    def step(self, fn, y, args, options, state, tags):
+        y, state, aux = super().step(fn, y, args, options, state, tags)
+        heading = options.get("heading")
+        if heading is None:
+            return y, state, aux
+        proposed = state.y_eval - y
+        near = heading.near(y, proposed)
+        accepted = state.num_steps_since_acceptance == 0
+        gate = accepted & ~state.terminate & jnp.any(near)
+        stop = jax.lax.cond(gate, lambda: _past_bound(state.f_info, y, heading, self.rtol,
+                                                      self.atol),
+                            lambda: jnp.array(False))
+        return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | stop), aux
+
+
+class LookAheadLM(BoundStopLM):
+    """`BoundStopLM` with the look-ahead stop (module docstring)."""
 
     def step(self, fn, y, args, options, state, tags):
         y, state, aux = super().step(fn, y, args, options, state, tags)
@@ -63,16 +136,44 @@ def _may_stop(proposed, y, rtol, atol):
 
 def _ahead_within(f_info, y, rtol, atol):
     """Whether the Gauss-Newton step from `y` is within the tolerances, in `y` and in the
-    residual's predicted change: the least-squares solve of `[J; sqrt(lambda) I] d = [r; 0]`
-    by QR (what optimistix's damped step solves, with lineax's QR), J materialised once."""
-    jac = f_info.jac.as_matrix()
+    residual's predicted change."""
+    return _step_within(f_info.jac.as_matrix(), f_info.residual, y, rtol, atol)
+
+
+def _past_bound(f_info, y, heading, rtol, atol):
+    """The bound stop's test at `y`: whether some entries' Gauss-Newton step takes them past
+    their bound (`Heading.beyond`), and the step of the others with those held where they
+    are is within the tolerances, or within what taking the held ones to their bound would
+    move the others by (the polish at the bound then moves them: what is left of them is the
+    bound's to settle)."""
+    jac, residual = f_info.jac.as_matrix(), f_info.residual
+    beyond = heading.beyond(y, -_gauss_newton(jac, residual))
+    held = jnp.where(beyond[None, :], 0, jac)
+    moved = jac @ jnp.where(beyond, heading.to_bound(y), 0)
+    steps = -_gauss_newton(held, jnp.stack([residual, residual + moved], axis=1))
+    rest, response = steps[:, 0], steps[:, 1] - steps[:, 0]
+    scale = atol + rtol * jnp.abs(y)
+    settled = (_within(rest, y, rtol, atol) & _within(held @ rest, residual, rtol, atol)) | (
+        jnp.sum((rest / scale) ** 2) <= jnp.sum((response / scale) ** 2))
+    return jnp.any(beyond) & settled
+
+
+def _step_within(jac, residual, y, rtol, atol):
+    ahead = _gauss_newton(jac, residual)
+    return _within(ahead, y, rtol, atol) & _within(jac @ ahead, residual, rtol, atol)
+
+
+def _gauss_newton(jac, residual):
+    """Minus the Gauss-Newton step of `jac` and `residual` (or of each of its columns): the
+    least-squares solve of
+    `[J; sqrt(lambda) I] d = [r; 0]` by QR (what optimistix's damped step solves, with
+    lineax's QR) at rounding's damping (`_undamped`), so that a zero column's entry stays 0."""
     root = 1 / jnp.sqrt(_undamped(jac))
     stacked = jnp.concatenate([jac, root * jnp.eye(jac.shape[1], dtype=jac.dtype)])
     q, r = jnp.linalg.qr(stacked, mode="reduced")
-    rhs = q.T @ jnp.concatenate([f_info.residual, jnp.zeros(jac.shape[1], jac.dtype)])
-    ahead = jax.scipy.linalg.solve_triangular(r, rhs)
-    return (_within(ahead, y, rtol, atol)
-            & _within(jac @ ahead, f_info.residual, rtol, atol))
+    zeros = jnp.zeros((jac.shape[1], *residual.shape[1:]), jac.dtype)
+    rhs = q.T @ jnp.concatenate([residual, zeros])
+    return jax.scipy.linalg.solve_triangular(r, rhs)
 
 
 def _undamped(jac):

@@ -29,7 +29,7 @@ import optimistix as optx
 from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import cholesky, eigh, lower_solve
-from ._lookahead import LookAheadLM
+from ._lookahead import BoundStopLM, Heading, LookAheadLM
 from ._params import H_INDEX
 from ._start import start
 from ._stats import normal_equations
@@ -227,9 +227,10 @@ def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
     or `bfgs`. `polish`: for the solves whose every evaluation is a pass over every pixel
     (the fit there, and its polishes at and off a bound), where `lm` also stops one
     evaluation earlier (`LookAheadLM`); the race's and the refinement's, on a subsample,
-    are optimistix's own."""
+    are optimistix's own but for the bound stop that every `lm` solve makes (`BoundStopLM`:
+    `phongfit._lookahead`)."""
     if name == "lm":
-        solver = LookAheadLM if polish else optx.LevenbergMarquardt
+        solver = LookAheadLM if polish else BoundStopLM
         return solver(rtol=rtol, atol=atol, linear_solver=lx.QR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
@@ -315,8 +316,10 @@ def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=Non
     normals = normal_fn(to_physical(theta0, data, bounds), data)
     scaling = _scaling(theta0, data, normals[0], bounds)
     first = First(theta0, *_compress_from(theta0, normals, data, bounds))
+    unit = jnp.asarray(_bounds(data, bounds).arrays(np.asarray(data.free))[1])
     solution = optx.least_squares(_scaled_residual, solver, scaling.at,
                                   args=(data, scaling, callback, normal_fn, bounds, first),
+                                  options=dict(heading=Heading(unit, scaling)),
                                   has_aux=True, max_steps=max_steps, throw=False)
     phi = to_physical(scaling.theta(solution.value), data, bounds)
     steps = solution.stats["num_steps"]

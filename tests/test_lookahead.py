@@ -182,3 +182,66 @@ def test_the_look_ahead_step_is_damped_by_rounding_alone_at_any_scale():
         np.testing.assert_allclose(_undamped(scale * jac), _undamped(jac) / scale**2,
                                    rtol=1e-12)
     assert 1 / _undamped(jac) < 1e-28 * np.sum(_jacobian(OPTIMUM) ** 2)
+
+
+def _unit_model(y):
+    """`_model` with its fourth parameter (a unit range in `_bounded_solve`) seen as well
+    as the others."""
+    return y[0] * jnp.exp(-y[1] * TIMES) + y[2] + y[3] * jnp.sin(2 * TIMES)
+
+
+def _bounded_solve(weight, solver, start=(1.0, 0.5, 0.2, 0.3), free=(True,) * 4):
+    """`solve_normals` (every fit's solve) of `_unit_model` with its fourth parameter on
+    the logistic map and the data made with it at `weight`, from `start` (where `free` is
+    False, the known value): `(phi, steps)`."""
+    from phongfit import _data
+    from phongfit._solve import Bounds, solve_normals
+
+    observed = _unit_model(jnp.asarray([2.0, 1.3, 0.5, weight]))
+
+    def normal_fn(phi, data):
+        r, jac = _unit_model(phi) - observed, jax.jacfwd(_unit_model)(phi)
+        return jac.T @ jac, jac.T @ r, r @ r
+
+    data = _data.ModelData(None, jnp.ones((1, TIMES.size, 1)), jnp.ones((1, TIMES.size, 1)),
+                           jnp.ones((1, 1)), jnp.zeros((1, 1), jnp.int32), jnp.ones((1, 1)),
+                           jnp.asarray(start, float), free)
+    bounds = Bounds((0.0,) * 4, (False, False, False, True))
+    phi, _, steps, _ = jax.jit(lambda p: solve_normals(
+        p, data, solver, max_steps=4096, normal_fn=normal_fn, bounds=bounds))(
+            jnp.asarray(start))
+    return np.asarray(phi), int(steps)
+
+
+def test_a_solve_heading_past_a_bound_stops_near_it_and_the_bound_settles_the_rest():
+    """The fourth parameter's optimum lies past its bound 0 (the data were made at -0.2):
+    optimistix crawls toward 0 on the logistic map for hundreds of steps; the bound stop ends
+    the solve within `NEAR_BOUND` of it in a fraction of them, and from there the fit's
+    polish at the bound (the fourth fixed at 0, the rest solved) takes a few more to the
+    optimum that the crawl nears."""
+    from phongfit._lookahead import NEAR_BOUND, BoundStopLM, LookAheadLM
+
+    crawled, crawl_steps = _bounded_solve(-0.2, _plain())
+    assert crawled[3] < 1e-6 and crawl_steps > 100, (crawled, crawl_steps)
+    for solver in (BoundStopLM, LookAheadLM):
+        solver = solver(RTOL, ATOL, linear_solver=lx.QR())
+        stopped, steps = _bounded_solve(-0.2, solver)
+        assert stopped[3] < NEAR_BOUND and steps < crawl_steps / 5, (stopped, steps)
+        at_bound = np.asarray([*stopped[:3], 0.0])
+        polished, polish_steps = _bounded_solve(-0.2, solver, at_bound, (True,) * 3 + (False,))
+        assert steps + polish_steps < crawl_steps / 5, (steps, polish_steps)
+        np.testing.assert_allclose(polished[:3], crawled[:3], rtol=1e-7)
+
+
+@pytest.mark.parametrize("weight", [1e-5, 0.9995])
+def test_a_solve_whose_optimum_is_inside_near_a_bound_is_not_stopped_short(weight):
+    """Made with the fourth parameter inside its range within `NEAR_BOUND` of a bound: its
+    Gauss-Newton step ends before the bound, and the bound stop leaves the solve to reach the
+    optimum, where optimistix's own does."""
+    from phongfit._lookahead import BoundStopLM, LookAheadLM
+
+    plain, _ = _bounded_solve(weight, _plain())
+    for solver in (BoundStopLM, LookAheadLM):
+        stopped, _ = _bounded_solve(weight, solver(RTOL, ATOL, linear_solver=lx.QR()))
+        np.testing.assert_allclose(stopped, plain, rtol=1e-7)
+        np.testing.assert_allclose(stopped[3], weight, rtol=1e-6)

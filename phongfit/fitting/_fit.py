@@ -12,7 +12,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from .._data import per_view, weighted_energy
 from .._errors import InputError
@@ -24,15 +23,12 @@ from .._scene import Scene
 from .._solve import Solved, default_tolerances, make_solver, solve_normals
 from ..models import ModelData, NormalEquations, get_model
 from . import _stored
+from ._bounds import SOLVED, settle_bounds
 from ._distributed import processes
 from ._evaluate import evaluate
-from ._identify import null_tolerance
 from ._observe import as_images, lights_per_image, usable_mask
 from ._report import (
-    at_bound,
-    bound_notes,
     common_scale,
-    covariance,
     left_out_notes,
     report,
     result_message,
@@ -182,7 +178,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
                                         loss_scale, max_steps=max_steps, callback=callback,
                                         few=few)
-    solved, data, sentences, bound = _settle_bounds(spec, solved, data, optimiser, rtol,
+    solved, data, sentences, bound = settle_bounds(spec, solved, data, optimiser, rtol,
                                                     max_steps)
     # After the settle step, which waits for the solve's result (JAX dispatches it
     # asynchronously): what the solves freed is handed back, not what they still hold.
@@ -264,10 +260,6 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=
             None if views is None else list(views))
 
 
-# The structure of what `_solve` returns, for a solve read from the disk store.
-SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 3)
-
-
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None, few=None) -> Solved:
@@ -315,60 +307,3 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
     down = int(((weights < 0.5) & base).sum())
     return solved, data, [f"{loss} loss: residual scale {scale:.3g}, {rounds} reweighting "
                           f"rounds, {down} values down-weighted below 1/2"]
-
-
-@eqx.filter_jit
-def _polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None) -> Solved:
-    normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
-    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
-                                                   normal_fn=normal_fn,
-                                                   bounds=model.bounds(data.num_lights))
-    return Solved(phi0, phi, result, steps, jtj, ssr)
-
-
-ONWARD_STEPS = 64
-
-
-def _settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
-    """Free unit-range parameters heading for a bound of their map (c = 1, metallic = 0) are
-    fixed there and the rest solved again; that is kept if it fits as well, and said.
-    `(solved, data, gauge sentences, warnings)`. `normal_fn`: the solve's (default the
-    model's)."""
-    phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
-    free = np.asarray(data.free)
-    if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
-        return solved, data, (), []
-    hit = at_bound(model, phi, free, data.num_lights)
-    if hit.any():  # a parameter the data leaves undetermined is reported so, not fixed
-        variance = np.full(free.size, np.inf)
-        variance[free] = np.diag(covariance(jtj, 1.0, free.sum() + 1, phi, free,
-                                            null_tolerance(data.observed.dtype))[0])
-        hit &= np.isfinite(variance)
-    if not hit.any():
-        return solved, data, (), []
-    fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
-    bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
-    # From the disk store, as the solve is: a warm process neither traces nor lowers them.
-    polished = _stored.call(_polish, (model, fixed, bounded, optimiser, max_steps, normal_fn),
-                            SOLVED)
-    # The free fit may only have stalled near the bound (a true value of 0.99): it goes on
-    # from where it stopped, and the bound is kept only if it fits at least as well. It goes
-    # on for ONWARD_STEPS at most: near an optimum inside the range it converges in a few,
-    # and toward the bound it only crawls (the logistic map's slope falls with the distance
-    # to the bound), which cost up to max_steps passes over every pixel for nothing.
-    onward = _stored.call(_polish, (model, solved.phi, data, optimiser,
-                                    min(max_steps, ONWARD_STEPS), normal_fn), SOLVED)
-    floor = rtol**2 * float(weighted_energy(data)[0])
-    best_free = min(float(solved.ssr), float(onward.ssr))
-    if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
-        if float(onward.ssr) < float(solved.ssr):
-            solved = Solved(solved.start, onward.phi, onward.result,
-                            solved.steps + onward.steps, onward.jtj, onward.ssr)
-        return solved, data, (), []
-    names = np.asarray(model.names(data.num_lights))[hit]
-    sentences = tuple(f"{n} = {v:g} (at the bound of its range, where the fit with it free "
-                      "was heading)" for n, v in zip(names, np.round(phi[hit])))
-    polished = Solved(solved.start, polished.phi, polished.result,
-                      solved.steps + polished.steps, polished.jtj, polished.ssr)
-    return polished, bounded, sentences, bound_notes(model, np.round(phi), hit,
-                                                     data.num_lights)

@@ -11,6 +11,7 @@ import numpy as np
 import optimistix as optx
 
 from .._data import moving, spread_ties
+from .._lookahead import NEAR_BOUND
 from ..models import NormalEquations
 from ._identify import (
     Identifiability,
@@ -171,9 +172,9 @@ def _failed(model, phi, free, names, ssr, values_used, warnings) -> Report:
 
 
 def at_bound(model, phi, free, num_lights: int) -> np.ndarray:
-    """Free unit-range entries within 1e-3 of 0 or 1."""
+    """Free unit-range entries within `NEAR_BOUND` of 0 or 1."""
     unit = np.asarray(model.bounds(num_lights).unit)
-    return free & unit & ((phi < 1e-3) | (phi > 1 - 1e-3))
+    return free & unit & ((phi < NEAR_BOUND) | (phi > 1 - NEAR_BOUND))
 
 
 def bound_notes(model, phi, fitted, num_lights: int) -> list[str]:

@@ -39,7 +39,7 @@ from .._start import start
 from ..models import get_model
 from ..models._base import relative_intensities
 from . import _texture_model
-from ._fit import _settle_bounds
+from ._bounds import settle_bounds
 from ._identify import analyse, apply_gauges, gauge_fixed, null_tolerance
 from ._observe import as_images, lights_per_image, model_data, phong_data
 from ._report import covariance as covariance_of
@@ -296,7 +296,7 @@ def fit_textured(scene, images, *, lights=None, known=None, model: str = "phong"
         solved, fixed = _texture_model.solve(spec, data, start_data, solver, loose,
                                              max_steps)
         # A unit-range parameter heading for a bound (metallic = 0) is settled there.
-        solved, fixed, sentences, bound = _settle_bounds(
+        solved, fixed, sentences, bound = settle_bounds(
             spec, solved, fixed, solver, rtol, max_steps,
             _texture_model.TexturedNormalEquations(spec))
         notes = list(sentences) + list(bound)
