@@ -1,0 +1,50 @@
+"""Settling a unit-range parameter at a bound of its range (`phongfit.fitting._bounds`):
+fixed there where the data want it there or past it, and solved for where its optimum lies
+inside the range near the bound."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import scene
+
+import phongfit as pf
+from phongfit._solve import Solved, default_tolerances, make_solver
+from phongfit.fitting import _bounds
+from phongfit.fitting._observe import as_images, lights_per_image
+from phongfit.fitting._views import fit_data
+from phongfit.models import NormalEquations, get_model
+
+LIGHTS = [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]]
+
+def _data(metallic):
+    """A GGX material of `metallic` on a 10² sphere, one image per light, noise-free, Ia
+    known: `(model, data, truth vector)`."""
+    sc = scene(size=10)
+    truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, metallic, [0.1, 0.1, 0.1], 0.3, LIGHTS)
+    images = [np.nan_to_num(np.asarray(pf.render(truth, sc, lights=[k], model="ggx")))
+              for k in range(3)]
+    spec = get_model("ggx")
+    values, free = spec.parse_known({"Ia": 0.3}, 3)
+    data = fit_data(spec, sc, as_images(images, sc.gbuffer.shape),
+                    lights_per_image([[0], [1], [2]], 3, 3), values, free, None, None,
+                    spec.ties({"Ia": 0.3}, 3))[0]
+    return spec, data, np.asarray(spec.to_vector(truth))
+
+@pytest.mark.parametrize("metallic, settled", [(2e-4, 2e-4), (0.0, 0.0)])
+def test_a_solve_stopped_at_a_bound_settles_at_the_optimum(metallic, settled):
+    """A solve that ended with metallic at 1e-9 (where the bound stop, or a crawl, leaves
+    it), the rest at the truth: with the optimum at 2e-4, inside the range, the check at the
+    bound finds it and the fit goes on to it (the bound is not kept); with the optimum at
+    0, the bound is kept and said."""
+    spec, data, truth = _data(metallic)
+    where = spec.index("metallic", 3)
+    stopped = jnp.asarray(truth).at[where].set(1e-9)
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    out, kept, sentences, _ = _bounds.settle_bounds(spec, solved, data,
+                                                    make_solver("lm", rtol, atol, polish=True),
+                                                    rtol, 64)
+    np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-6, atol=1e-9)
+    assert float(out.phi[where]) == pytest.approx(settled, rel=1e-6, abs=1e-12)
+    assert bool(sentences) == (settled == 0.0), sentences
