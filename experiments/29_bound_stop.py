@@ -1,11 +1,12 @@
-"""The bound stop: solves that end where the only parameters left to move head past a bound
-of their range, against solves that crawl toward it (before).
+"""The bound stop: the fit's solves on every pixel ending where the only parameters left to
+move head past a bound of their range, against solves that crawl toward it (before).
 
 A unit-range parameter is solved for on the logistic map, whose slope vanishes toward 0 and
-1; where the data want it at or past a bound (a dielectric's metallic = 0 in GGX), every
-Levenberg-Marquardt solve of a fit crawled toward it for hundreds of steps
-(`phongfit._lookahead`). The way before is rebuilt by a bound stop that never fires (its test
-patched to False).
+1; where the data want it at or past a bound (a dielectric's metallic = 0 in GGX), the
+Levenberg-Marquardt solves crawl toward it for hundreds of steps (`phongfit._lookahead`).
+The fit's solve on every pixel and its polishes stop there now (the race of starts and their
+refinement on a subsample still crawl). The way before is rebuilt by a bound stop that never
+fires (its test patched to False).
 
 Problems: experiment 11's (128² sphere, one directional light per image, noise 0.001, Ia and
 IL[0] known) for GGX with metallic 0 (a dielectric) and with metallic 0.4 (its own truth,
@@ -19,7 +20,7 @@ parameter difference, and the steps (the solves on every pixel: the fit and the 
 settle a bound).
 
 Writes experiments/results/29_bound_stop.md.
-Run: `python experiments/29_bound_stop.py` (about 25 minutes on 2 cores).
+Run: `python experiments/29_bound_stop.py` (about 15 minutes on 2 cores).
 """
 
 import json
@@ -36,11 +37,11 @@ from _results import median_time, module, publish  # noqa: E402
 NOISE = 1e-3
 MODES = ("bound stop (as fit does)", "crawl to the bound (before)")
 # (label, model, truth's metallic or None, precision, image counts; None: the Phong dataset)
-CASES = [("ggx, metallic 0", "ggx", 0.0, "float64", (8, 128)),
-         ("ggx, metallic 0", "ggx", 0.0, "float32", (8, 128)),
+CASES = [("ggx on a phong sphere", "ggx", None, "float64", None),
+         ("ggx, metallic 0", "ggx", 0.0, "float64", (8,)),
          ("ggx, metallic 0.4", "ggx", None, "float64", (8, 128)),
-         ("strauss, metalness 0", "strauss", None, "float64", (8, 128)),
-         ("ggx on a phong sphere", "ggx", None, "float64", None)]
+         ("strauss, metalness 0", "strauss", None, "float64", (8,)),
+         ("ggx on a phong sphere", "ggx", None, "float32", None)]
 
 
 def _before():

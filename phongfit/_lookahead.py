@@ -1,6 +1,6 @@
 """Levenberg-Marquardt that stops where its next step could only confirm the answer, for
-the fit on every pixel, and, in every solve, where the only parameters left to move are
-heading past a bound of their range.
+the fit on every pixel, or where the only parameters left to move are heading past a bound
+of their range.
 
 optimistix's Cauchy test looks at the step just taken: it stops once an accepted step was
 within the tolerances (`rtol`, `atol`, in `y` and in the change of the residual). So the
@@ -17,22 +17,29 @@ Levenberg-Marquardt proposes is short enough that it could pass (`_may_stop`). (
 version solved at every step; experiment 26 found neither measurably faster than the other,
 nor either than optimistix's own test, though both take fewer evaluations.)
 
-The bound stop (`BoundStopLM`, every `lm` solve of a fit, on a subsample too). A unit-range
-parameter is solved for on the logistic map, whose slope falls as e^-|theta| toward 0 and 1:
-where the data want it at or past a bound (a dielectric's metallic = 0 in GGX, a colour
-channel at 1), Levenberg-Marquardt's linear model over-predicts each step's gain near it, its
-trust region holds the steps at a few hundredths in theta, and it crawls toward the bound for
-hundreds of steps that change the residual in its last digits only (on experiment 11's
-8-image GGX problem with metallic 0, 979 evaluations for the race of starts, 1.9 s of a 2.2
-s fit; on a Phong dataset fitted with GGX, 300 of the fit's 318 passes over every pixel). So
-where a point accepted has parameters within `NEAR_BOUND` of a bound whose Gauss-Newton step
-takes them past it to first order (`Heading.beyond`: the model's optimum is at the bound, not
-before it), and the step of the others, those held, is within the tolerances, the solve
-stops: there is nothing left for it to find but the bound itself. The fit then fixes them
-there and solves for the rest (`phongfit.fitting._bounds`, which keeps the bound
-only where it fits at least as well). A parameter whose optimum lies inside the range near a
-bound (metallic 1.2e-5 on that problem) has a Gauss-Newton step that ends before the bound,
-and is solved for to the tolerances.
+The bound stop (`BoundStopLM`; `LookAheadLM` makes it too, in the fit's solves on every
+pixel). A unit-range parameter is solved for on the logistic map, whose slope falls as
+e^-|theta| toward 0 and 1: where the data want it at or past a bound (a dielectric's metallic
+= 0 in GGX, a colour channel at 1), Levenberg-Marquardt's linear model over-predicts each
+step's gain near it, its trust region holds the steps at a few hundredths in theta, and it
+crawls toward the bound for hundreds of steps that change the residual in its last digits only
+(a Phong sphere fitted with GGX: 300 of the fit's 318 passes over every pixel). So where a
+point accepted has parameters within `NEAR_BOUND` of a bound whose Gauss-Newton step takes
+them past it to first order (`Heading.beyond`: the model's optimum is at the bound, not before
+it), and the others' step with those held is within the tolerances, or within what taking
+those to their bound would move them by, the solve stops: what is left is the bound's. The
+fit then fixes them there and solves for the rest (`phongfit.fitting._bounds`, which checks
+the bound there and keeps it only where it fits at least as well). A parameter whose optimum
+lies inside the range near a bound (a metallic of 1.2e-5) has a Gauss-Newton step that ends
+before the bound, and is solved for to the tolerances.
+
+The race of starts and their refinement on a subsample (`phongfit.fitting._starts`) still
+crawl (on experiment 11's 8-image GGX problem with metallic 0, 979 evaluations of the race,
+1.9 s of a 2.2 s fit): with the bound stop there, a start stopped near metallic = 1 with its
+colour short of its optimum got an intensity held at 0 by the projection's linear solve
+(`phongfit._project`), flat on its softplus map, which the solves after it never moved
+(experiment 10's GGX seed 405: a residual 1.7e-7 of the data's RMS, not 4.6e-13, and no
+convergence).
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that

@@ -29,7 +29,7 @@ import optimistix as optx
 from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import cholesky, eigh, lower_solve
-from ._lookahead import BoundStopLM, Heading, LookAheadLM
+from ._lookahead import Heading, LookAheadLM
 from ._params import H_INDEX
 from ._start import start
 from ._stats import normal_equations
@@ -80,10 +80,12 @@ def _slope(theta, data, bounds: Bounds | None):
 
 
 def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
-    """The inverse of `to_physical` on the free entries."""
+    """The inverse of `to_physical` on the free entries; an entry at (or past) a bound of its
+    map, which no finite coordinate reaches, from 1e-12 inside it (a light's intensity that
+    the projection's linear solve held at 0, whose coordinate would be -inf)."""
     free = np.asarray(data.free)
     lower, unit = _bounds(data, bounds).arrays(free)
-    x = phi[free] - jnp.asarray(lower, phi.dtype)
+    x = jnp.maximum(phi[free] - jnp.asarray(lower, phi.dtype), 1e-12)
     inside = jnp.clip(phi[free], 1e-12, 1 - 1e-12)
     return jnp.where(unit, jnp.log(inside) - jnp.log1p(-inside),
                      x + jnp.log(-jnp.expm1(-x)))
@@ -226,11 +228,11 @@ def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
     """An optimistix solver by name: `lm` (Levenberg-Marquardt), `gauss-newton`, `dogleg`
     or `bfgs`. `polish`: for the solves whose every evaluation is a pass over every pixel
     (the fit there, and its polishes at and off a bound), where `lm` also stops one
-    evaluation earlier (`LookAheadLM`); the race's and the refinement's, on a subsample,
-    are optimistix's own but for the bound stop that every `lm` solve makes (`BoundStopLM`:
-    `phongfit._lookahead`)."""
+    evaluation earlier (`LookAheadLM`) and where the only parameters left to move head past
+    a bound of their range (its bound stop: `phongfit._lookahead`); the race's and the
+    refinement's, on a subsample, are optimistix's own."""
     if name == "lm":
-        solver = LookAheadLM if polish else BoundStopLM
+        solver = LookAheadLM if polish else optx.LevenbergMarquardt
         return solver(rtol=rtol, atol=atol, linear_solver=lx.QR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
