@@ -33,13 +33,15 @@ the bound there and keeps it only where it fits at least as well). A parameter w
 lies inside the range near a bound (a metallic of 1.2e-5) has a Gauss-Newton step that ends
 before the bound, and is solved for to the tolerances.
 
-The race of starts and their refinement on a subsample (`phongfit.fitting._starts`) still
-crawl (on experiment 11's 8-image GGX problem with metallic 0, 979 evaluations of the race,
-1.9 s of a 2.2 s fit): with the bound stop there, a start stopped near metallic = 1 with its
-colour short of its optimum got an intensity held at 0 by the projection's linear solve
+The race of starts (`phongfit.fitting._starts`, on the material alone) stops at a bound too
+(`bound_stopping`), and where it does it holds those parameters at the bound and solves the
+rest again, which it keeps where it fits at least as well. Without that hold the race crawled
+(on experiment 11's 8-image GGX problem with metallic 0, 979 evaluations of the race, 1.9 s of
+a 2.2 s fit); with the stop alone, a start stopped near metallic = 1 with its colour short of
+its optimum got an intensity held at 0 by the projection's linear solve
 (`phongfit._project`), flat on its softplus map, which the solves after it never moved
 (experiment 10's GGX seed 405: a residual 1.7e-7 of the data's RMS, not 4.6e-13, and no
-convergence).
+convergence). The refinement after the race is optimistix's own.
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
@@ -112,6 +114,14 @@ class BoundStopLM(optx.LevenbergMarquardt):
                                                       self.atol),
                             lambda: jnp.array(False))
         return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | stop), aux
+
+
+def bound_stopping(solver):
+    """`solver` with the bound stop where it is optimistix's Levenberg-Marquardt (the same
+    tolerances, norm and linear solver); any other solver as it is."""
+    if type(solver) is not optx.LevenbergMarquardt:
+        return solver
+    return BoundStopLM(solver.rtol, solver.atol, solver.norm, solver.descent.linear_solver)
 
 
 class LookAheadLM(BoundStopLM):

@@ -230,7 +230,8 @@ def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
     (the fit there, and its polishes at and off a bound), where `lm` also stops one
     evaluation earlier (`LookAheadLM`) and where the only parameters left to move head past
     a bound of their range (its bound stop: `phongfit._lookahead`); the race's and the
-    refinement's, on a subsample, are optimistix's own."""
+    refinement's, on a subsample, are optimistix's own (the race adds the bound stop to it,
+    `bound_stopping`)."""
     if name == "lm":
         solver = LookAheadLM if polish else optx.LevenbergMarquardt
         return solver(rtol=rtol, atol=atol, linear_solver=lx.QR())
@@ -267,26 +268,30 @@ class Scaling(eqx.Module):
     `origin` at it exactly (`First`); the residual is relative to the norm of the data, and
     each column of its Jacobian has norm 100 at the start, so that optimistix's damping
     `lambda * I` acts like Marquardt's scale-invariant `lambda * diag(J^T J)`, and its
-    tolerances are relative."""
+    tolerances are relative. The `held` entries stay at `origin` (their Jacobian columns are
+    0, so that no step moves them)."""
 
     column: jax.Array
     residual: jax.Array
     origin: jax.Array
     at: jax.Array
+    held: jax.Array
 
     def theta(self, xi):
-        return self.origin + (xi - self.at) / self.column
+        return jnp.where(self.held, self.origin, self.origin + (xi - self.at) / self.column)
 
 
-def _scaling(theta0, data: ModelData, jtj, bounds) -> Scaling:
-    """From `jtj`, the full residual's J^T J at `theta0` over the physical parameters."""
+def _scaling(theta0, data: ModelData, jtj, bounds, held=None) -> Scaling:
+    """From `jtj`, the full residual's J^T J at `theta0` over the physical parameters; the
+    free entries `held` (default none) kept where they are."""
     free = np.flatnonzero(np.asarray(data.free))
     norm2 = jnp.sum(data.weight * data.observed**2)
     residual = 1 / jnp.sqrt(jnp.where(norm2 > 0, norm2, 1))
     diag = jnp.diag(jtj)[free] * _slope(theta0, data, bounds) ** 2 * residual**2
     diag = jnp.maximum(diag, 1e-12 * jnp.max(diag) + jnp.finfo(diag.dtype).tiny)
     column = jnp.sqrt(diag) / 100
-    return Scaling(column, residual, theta0, theta0 * column)
+    held = jnp.zeros(theta0.shape, bool) if held is None else held[np.asarray(data.free)]
+    return Scaling(column, residual, theta0, theta0 * column, held)
 
 
 def _scaled_residual(xi, args):
@@ -300,15 +305,17 @@ def _scaled_residual(xi, args):
 
 
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
-               normal_fn=normal_equations, bounds: Bounds | None = None):
+               normal_fn=normal_equations, bounds: Bounds | None = None, held=None):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
-    `bounds` default to the Phong family's."""
+    `bounds` default to the Phong family's. `held`: a traced mask over the flat vector of
+    free entries kept at their start (a parameter fixed where the solve runs, which the
+    static `data.free` cannot say)."""
     return solve_normals(phi0, data, solver, max_steps=max_steps, callback=callback,
-                         normal_fn=normal_fn, bounds=bounds)[:3]
+                         normal_fn=normal_fn, bounds=bounds, held=held)[:3]
 
 
 def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
-                  normal_fn=normal_equations, bounds: Bounds | None = None):
+                  normal_fn=normal_equations, bounds: Bounds | None = None, held=None):
     """`solve_from`'s `(phi, result, steps)` and `(J^T J, |r|^2)` of the full residual at
     `phi`. Each point the solver evaluates costs one pass over the pixels, and no other
     does: the pass at the start serves both the solver's scaling and its first evaluation
@@ -316,7 +323,7 @@ def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=Non
     keeps (its state's aux), not a pass after it."""
     theta0 = to_unconstrained(phi0, data, bounds)
     normals = normal_fn(to_physical(theta0, data, bounds), data)
-    scaling = _scaling(theta0, data, normals[0], bounds)
+    scaling = _scaling(theta0, data, normals[0], bounds, held)
     first = First(theta0, *_compress_from(theta0, normals, data, bounds))
     unit = jnp.asarray(_bounds(data, bounds).arrays(np.asarray(data.free))[1])
     solution = optx.least_squares(_scaled_residual, solver, scaling.at,

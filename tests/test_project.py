@@ -13,6 +13,7 @@ from helpers import scene
 
 import phongfit as pf
 from phongfit._data import flat_views
+from phongfit._lookahead import bound_stopping
 from phongfit._project import projection
 from phongfit._solve import make_solver
 from phongfit.fitting import _observe, _starts
@@ -27,11 +28,12 @@ TRUTHS = {
 }
 
 
-def _problem(name, known, dark=False):
+def _problem(name, known, dark=False, truth=None):
     """`(model, data)`: 4 images of a 32² sphere with noise 1e-3 (`LIGHTS`); with `dark`,
     image 2 (light 2 alone, which the last image then leaves out) is 0.05 below its ambient
-    term, so that the best IL[2] is at its bound 0."""
-    spec, truth, sc = pf.get_model(name), TRUTHS[name], scene(light_kind="directional")
+    term, so that the best IL[2] is at its bound 0. `truth`: default `TRUTHS[name]`."""
+    spec, sc = pf.get_model(name), scene(light_kind="directional")
+    truth = TRUTHS[name] if truth is None else truth
     rng = np.random.default_rng(0)
     lights = LIGHTS[:-1] + [[0, 1]] if dark else LIGHTS
     images = [np.asarray(pf.render(truth, sc, lights=on)) for on in lights]
@@ -136,6 +138,52 @@ def test_the_race_on_the_material_ends_where_the_race_on_every_parameter_does():
     loss = eqx.filter_jit(lambda phi: normal_fn(phi, data)[2])
     assert float(loss(projected)) == pytest.approx(float(loss(plain)), rel=1e-8)
     np.testing.assert_allclose(projected, plain, rtol=1e-4, atol=1e-6)
+
+
+def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl():
+    """A dielectric (metallic 0) raced from metallic 0.02: optimistix's solve crawls toward
+    the bound (still above 1e-5 after 16 steps); the race's stops near it, holds it there
+    and solves the rest, reaching in 16 steps (each solve) the optimum that the crawl
+    reaches in hundreds."""
+    truth = dataclasses.replace(TRUTHS["ggx"], metallic=0.0)
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]},
+                          truth=truth)
+    normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
+    project = projection(spec, data, normal_fn)
+    metallic = spec.index("metallic", 3)
+    start = project.best(_away(spec, data).at[metallic].set(0.02), data)[0]
+    solver = make_solver("lm", 1e-6, 1e-8)
+    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
+
+    @eqx.filter_jit
+    def crawl(max_steps):
+        phi = _starts.solve_from(start, project.reduced(data, start), solver,
+                                 max_steps=max_steps, normal_fn=project, bounds=bounds)[0]
+        return project.best(phi, data)[0]
+
+    raced = eqx.filter_jit(_starts._material)(start, data, bound_stopping(solver), 16,
+                                              project, bounds, loss)
+    assert float(crawl(16)[metallic]) > 1e-5
+    assert float(raced[metallic]) <= 1e-12
+    crawled = crawl(4000)
+    assert float(crawled[metallic]) < 1e-8
+    assert float(loss(raced)) == pytest.approx(float(loss(crawled)), rel=1e-7)
+    material = np.flatnonzero(np.asarray(project.reduced(data, start).free))
+    np.testing.assert_allclose(raced[material], crawled[material], atol=1e-6)
+
+
+def test_held_entries_of_a_solve_stay_at_their_start():
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
+    normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
+    start = _away(spec, data)
+    held = jnp.zeros(start.shape, bool).at[spec.index("roughness", 3)].set(True)
+    solve = eqx.filter_jit(lambda held: _starts.solve_from(
+        start, data, make_solver("lm", 1e-6, 1e-8), max_steps=64, normal_fn=normal_fn,
+        bounds=bounds, held=held)[0])
+    phi, free = solve(held), solve(jnp.zeros_like(held))
+    roughness = spec.index("roughness", 3)
+    assert float(phi[roughness]) == pytest.approx(float(start[roughness]), rel=1e-12)
+    assert abs(float(free[roughness]) - float(start[roughness])) > 1e-3
 
 
 def test_there_is_nothing_to_project_without_free_intensities_or_free_material():

@@ -26,6 +26,11 @@ step, p^3 with three parameters per light) far more than for the coarse subsampl
 and GGX's starts crawled for hundreds of steps along the ridge of the intensities against
 the base colour, which the projection removes.
 
+A start heading for a bound of a unit-range parameter (a dielectric's metallic = 0) crawled
+toward it for hundreds of steps on the logistic map (`phongfit._lookahead`); the race's solve
+stops near the bound (the bound stop), holds those parameters there and solves the rest
+(`_material`).
+
 Since the race finds the best intensities at each of its points, a start's own intensities
 do not matter there; with more than `START_LIGHTS` lights on, the starts are made from the
 images of a few lights (`start_lights`, `starts_of`), whose linear fits are small, and each
@@ -42,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._data import ModelData, flat_views, weighted_energy
+from .._lookahead import NEAR_BOUND, bound_stopping
 from .._solve import solve_from
 from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
@@ -139,6 +145,7 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
     is refined with the intensities that fit best at each of its points."""
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     exact = EXACT**2 * weighted_energy(data)[0]
+    race = bound_stopping(solver)
     first = jnp.argsort(jax.lax.map(loss, starts))
     none = jnp.asarray(jnp.inf, data.observed.dtype)
 
@@ -148,9 +155,7 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
                 phi, _, _ = solve_from(start, data, solver, max_steps=max_steps,
                                        normal_fn=normal_fn, bounds=bounds)
             else:
-                phi, _, _ = solve_from(start, project.reduced(data, start), solver,
-                                       max_steps=max_steps, normal_fn=project, bounds=bounds)
-                phi = project.best(phi, data)[0]
+                phi = _material(start, data, race, max_steps, project, bounds, loss)
             return phi, loss(phi).astype(none.dtype)
 
         skip = best <= exact
@@ -159,6 +164,35 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 
     _, (phis, ssr, ran) = jax.lax.scan(refine, none, starts[first])
     return phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))], jnp.sum(ran)
+
+
+def _material(start, data, solver, max_steps: int, project, bounds, loss):
+    """`start` with its material refined by `solver` (its bound stop:
+    `phongfit._lookahead`) and the intensities that fit best at each of its points, and then
+    the best ones at its end. Where the solve ends with unit-range parameters within
+    `NEAR_BOUND` of a bound of their range, they are put at the bound and the rest solved
+    again with them held there, which is kept where it fits at least as well; else the
+    solve's own end is kept, from which the refinement after the race goes on. (Both solves
+    are one in the program, a loop of two rounds: a second copy of the solve cost 13 s more
+    of compiling in a first fit.)"""
+    reduced = project.reduced(data, start)
+    unit = jnp.asarray(np.asarray(bounds.unit) & np.asarray(reduced.free))
+    near = lambda phi: unit & (jnp.minimum(phi, 1 - phi) < NEAR_BOUND)  # noqa: E731
+
+    def solve(i, ends):
+        stopped, _ = ends
+        held = (i > 0) & near(stopped)
+        phi0 = jnp.where(i > 0, jnp.where(held, jnp.round(stopped), stopped), start)
+        end = jax.lax.cond((i == 0) | jnp.any(held), lambda: solve_from(
+            phi0, reduced, solver, max_steps=max_steps, normal_fn=project, bounds=bounds,
+            held=held)[0], lambda: stopped)
+        return jnp.where(i == 0, end, stopped), end
+
+    stopped, polished = (project.best(phi, data)[0] for phi in jax.lax.fori_loop(
+        0, 2, solve, (start, start)))
+    floor = solver.rtol**2 * weighted_energy(data)[0]
+    keep = jnp.any(near(stopped)) & (loss(polished) <= loss(stopped) * (1 + 1e-6) + floor)
+    return jnp.where(keep, polished, stopped)
 
 
 # The most lights a start's linear fits see. GGX's and Strauss's starts solve linear
