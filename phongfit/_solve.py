@@ -79,14 +79,24 @@ def _slope(theta, data, bounds: Bounds | None):
     return jnp.where(unit, logistic * (1 - logistic), logistic)
 
 
+def inside_unit(value):
+    """`value` clipped into the open unit range by the least margin its precision keeps
+    below 1: 1e-12, or its epsilon where that is larger (float32, where 1 - 1e-12 rounds to
+    1, whose logit is inf)."""
+    margin = max(1e-12, float(jnp.finfo(value.dtype).eps))
+    return jnp.clip(value, 1e-12, 1 - margin)
+
+
 def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
     """The inverse of `to_physical` on the free entries; an entry at (or past) a bound of its
-    map, which no finite coordinate reaches, from 1e-12 inside it (a light's intensity that
-    the projection's linear solve held at 0, whose coordinate would be -inf)."""
+    map, which no finite coordinate reaches, from just inside it (`inside_unit`; 1e-12 above
+    a softplus map's bound: a light's intensity that the projection's linear solve held at
+    0, whose coordinate would be -inf; a float32 colour channel that the logistic map
+    rounded to 1)."""
     free = np.asarray(data.free)
     lower, unit = _bounds(data, bounds).arrays(free)
     x = jnp.maximum(phi[free] - jnp.asarray(lower, phi.dtype), 1e-12)
-    inside = jnp.clip(phi[free], 1e-12, 1 - 1e-12)
+    inside = inside_unit(phi[free])
     return jnp.where(unit, jnp.log(inside) - jnp.log1p(-inside),
                      x + jnp.log(-jnp.expm1(-x)))
 

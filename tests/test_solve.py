@@ -120,3 +120,23 @@ def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
     there = normal_fn(phi, data)
     np.testing.assert_allclose(jtj, there[0], rtol=1e-14)
     np.testing.assert_allclose(ssr, there[2], rtol=1e-14, atol=1e-30)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_a_unit_range_entry_at_its_bound_maps_to_a_finite_coordinate_near_it(dtype):
+    """The logistic map rounds to exactly 0 or 1 (in float32 already at theta ~ 17): a start
+    there (the race's winner with a colour channel at 1) maps back to a finite coordinate
+    that the map takes to within its precision of the bound, not to inf (whose solve is
+    nan)."""
+    from phongfit._solve import to_physical, to_unconstrained
+
+    data = _data.ModelData(None, jnp.zeros((1, 1, 3), dtype), jnp.ones((1, 1, 1), dtype),
+                           jnp.ones((1, 1)), jnp.zeros((1, 1), jnp.int32),
+                           jnp.ones((1, 1)), jnp.zeros(3, dtype), (True, True, False))
+    bounds = Bounds((0.0,) * 3, (True,) * 3)
+    phi = jnp.asarray([1.0, 0.0, 0.5], dtype)
+    theta = to_unconstrained(phi, data, bounds)
+    assert theta.dtype == dtype and bool(jnp.all(jnp.isfinite(theta)))
+    back = np.asarray(to_physical(theta, data, bounds), float)
+    eps = float(jnp.finfo(dtype).eps)
+    assert 1 - back[0] <= 2 * max(eps, 1e-12) and 0 < back[1] <= 2e-12

@@ -22,7 +22,7 @@ import optimistix as optx
 
 from .._data import weighted_energy
 from .._lookahead import NEAR_BOUND
-from .._solve import Solved, solve_normals
+from .._solve import Solved, inside_unit, solve_normals
 from ..models import ModelData, NormalEquations
 from . import _stored
 from ._identify import null_tolerance
@@ -60,7 +60,7 @@ def onward(model, at_bound_phi, data: ModelData, hit: tuple[bool, ...], solver,
     hit = np.asarray(hit)
     at_zero = at_bound_phi < 0.5
     inward = jnp.asarray(hit) & jnp.where(at_zero, full > 0, full < 0)
-    moved = jnp.clip(at_bound_phi + full, NEAR_BOUND**3, 1 - NEAR_BOUND**3)
+    moved = inside_unit(jnp.clip(at_bound_phi + full, NEAR_BOUND**3, 1 - NEAR_BOUND**3))
     start = jnp.where(inward, moved, at_bound_phi)
 
     def solve():
