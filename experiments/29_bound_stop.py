@@ -73,7 +73,8 @@ def _problems(model, metallic, counts, tmp):
     many = module("many_images", "11_many_images.py")
     if metallic is not None:
         truth = many._truth
-        many._truth = lambda *a: dataclasses.replace(truth(*a), metallic=metallic)
+        field = "metallic" if model == "ggx" else "metalness"
+        many._truth = lambda *a: dataclasses.replace(truth(*a), **{field: metallic})
     for count in counts:
         scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
         yield count, (lambda s=scene, i=images, li=lights, k=known: pf.fit(
@@ -81,8 +82,9 @@ def _problems(model, metallic, counts, tmp):
             render_all
 
 
-def worker(mode: str, case: str) -> list:
-    label, model, metallic, precision, counts = CASES[int(case)]
+def worker(mode: str, case: str, cases=CASES, modes=MODES, before=_before) -> list:
+    """The rows of `cases[case]` fitted the way `mode` (`before()` for `modes[1]`)."""
+    label, model, metallic, precision, counts = cases[int(case)]
     import jax
 
     jax.config.update("jax_enable_x64", precision == "float64")
@@ -90,8 +92,8 @@ def worker(mode: str, case: str) -> list:
 
     import phongfit as pf
 
-    if mode == MODES[1]:
-        _before()
+    if mode == modes[1]:
+        before()
     spec, rows = pf.get_model(model), []
     with tempfile.TemporaryDirectory() as tmp:
         for count, fit, render_all in _problems(model, metallic, counts, Path(tmp)):
@@ -108,26 +110,29 @@ def worker(mode: str, case: str) -> list:
     return rows
 
 
-def main() -> None:
-    lines = [f"# The bound stop (commit {results_commit()})", "",
+def main(cases=CASES, modes=MODES, name="29_bound_stop", title="The bound stop",
+         script=__file__) -> None:
+    """Each of `cases` both ways (`modes`, each by `script --worker`), as a table in
+    results/`name`."""
+    lines = [f"# {title} (commit {results_commit()})", "",
              "Experiment 11's problems (128² sphere, one directional light per image, noise "
              f"{NOISE:g}, Ia and IL[0] known), and a noise-free Phong sphere (256², 3 lights) "
              "fitted with GGX. Fit: the median of 3 warm fits in one process per way (one fit "
              "where it took over 20 s), s, and over rendering every image (median of 3). "
              "RMS: the fit's residual, now / before; parameter difference: the largest of any "
              "entry; steps: the solves' on every pixel, now / before.", "",
-             "| problem | precision | images | render (ms) | fit, bound stop | fit, crawl "
-             "(before) | speed-up | RMS now / before | parameter difference | steps |",
+             f"| problem | precision | images | render (ms) | fit, {modes[0]} | fit, "
+             f"{modes[1]} | speed-up | RMS now / before | parameter difference | steps |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for index, (label, _, _, precision, _) in enumerate(CASES):
+    for index, (label, _, _, precision, _) in enumerate(cases):
         runs = {}
-        for mode in MODES[::-1] if index % 2 else MODES:
-            done = subprocess.run([sys.executable, __file__, "--worker", mode, str(index)],
+        for mode in modes[::-1] if index % 2 else modes:
+            done = subprocess.run([sys.executable, script, "--worker", mode, str(index)],
                                   capture_output=True, text=True)
             if done.returncode != 0:
                 raise SystemExit(f"{label} {mode}: {done.stderr.strip().splitlines()[-1]}")
             runs[mode] = json.loads(done.stdout)
-        for new, old in zip(runs[MODES[0]], runs[MODES[1]]):
+        for new, old in zip(runs[modes[0]], runs[modes[1]]):
             render, fast, slow = new["render_s"], new["fit_s"], old["fit_s"]
             difference = max(abs(a - b) for a, b in zip(new["params"], old["params"]))
             lines.append(f"| {label} | {precision} | {new['count']} | {1e3 * render:.0f} | "
@@ -135,7 +140,7 @@ def main() -> None:
                          f"({slow / render:.1f}x) | {slow / fast:.1f} | {new['rmse']:.7e} / "
                          f"{old['rmse']:.7e} | {difference:.1e} | {new['steps']} / "
                          f"{old['steps']} |")
-    publish("29_bound_stop", lines)
+    publish(name, lines)
 
 
 if __name__ == "__main__":
