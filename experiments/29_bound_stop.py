@@ -52,9 +52,12 @@ def _before():
     lookahead._past_bound = lambda *args: jnp.array(False)
 
 
-def _problems(model, metallic, counts, tmp):
-    """Per problem: `(images, fit, render_all)`."""
+def _problems(model, metallic, counts, tmp, known_lights=False):
+    """Per problem: `(images, fit, render_all)`. `known_lights`: every intensity known (the
+    truth's), not only Ia and IL[0]."""
     import dataclasses
+
+    import numpy as np
 
     import phongfit as pf
 
@@ -77,6 +80,9 @@ def _problems(model, metallic, counts, tmp):
         many._truth = lambda *a: dataclasses.replace(truth(*a), **{field: metallic})
     for count in counts:
         scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
+        if known_lights:
+            lit = many._truth(pf, model, count, np.random.default_rng(0))
+            known = {**known, "IL": np.asarray(lit.IL).tolist()}
         yield count, (lambda s=scene, i=images, li=lights, k=known: pf.fit(
             s, i, model=model, lights=li, known=k, saturation=None, compare=False)), \
             render_all
@@ -84,7 +90,7 @@ def _problems(model, metallic, counts, tmp):
 
 def worker(mode: str, case: str, cases=CASES, modes=MODES, before=_before) -> list:
     """The rows of `cases[case]` fitted the way `mode` (`before()` for `modes[1]`)."""
-    label, model, metallic, precision, counts = cases[int(case)]
+    label, model, metallic, precision, counts, *known_lights = cases[int(case)]
     import jax
 
     jax.config.update("jax_enable_x64", precision == "float64")
@@ -96,7 +102,8 @@ def worker(mode: str, case: str, cases=CASES, modes=MODES, before=_before) -> li
         before()
     spec, rows = pf.get_model(model), []
     with tempfile.TemporaryDirectory() as tmp:
-        for count, fit, render_all in _problems(model, metallic, counts, Path(tmp)):
+        for count, fit, render_all in _problems(model, metallic, counts, Path(tmp),
+                                                 bool(known_lights and known_lights[0])):
             render_all()
             render = median_time(render_all, 3)
             result = fit()  # compiles
@@ -124,7 +131,7 @@ def main(cases=CASES, modes=MODES, name="29_bound_stop", title="The bound stop",
              f"| problem | precision | images | render (ms) | fit, {modes[0]} | fit, "
              f"{modes[1]} | speed-up | RMS now / before | parameter difference | steps |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for index, (label, _, _, precision, _) in enumerate(cases):
+    for index, (label, _, _, precision, *_) in enumerate(cases):
         runs = {}
         for mode in modes[::-1] if index % 2 else modes:
             done = subprocess.run([sys.executable, script, "--worker", mode, str(index)],

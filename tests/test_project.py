@@ -140,35 +140,39 @@ def test_the_race_on_the_material_ends_where_the_race_on_every_parameter_does():
     np.testing.assert_allclose(projected, plain, rtol=1e-4, atol=1e-6)
 
 
-def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl():
-    """A dielectric (metallic 0) raced from metallic 0.02: optimistix's solve crawls toward
-    the bound (still above 1e-5 after 16 steps); the race's stops near it, holds it there
-    and solves the rest, reaching in 16 steps (each solve) the optimum that the crawl
-    reaches in hundreds."""
+@pytest.mark.parametrize("projected", [True, False])
+def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl(projected):
+    """A dielectric (metallic 0) raced from metallic 0.02, its intensities projected out or
+    (every one known) not: optimistix's solve crawls toward the bound (still above 1e-5
+    after 16 steps); the race's stops near it, holds it there and solves the rest, reaching
+    in 16 steps (each solve) the optimum that the crawl reaches in hundreds."""
     truth = dataclasses.replace(TRUTHS["ggx"], metallic=0.0)
-    spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]},
-                          truth=truth)
+    lights = [[0.7, 0.7, 0.7], None, None] if projected else np.asarray(truth.IL).tolist()
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": lights}, truth=truth)
     normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
     project = projection(spec, data, normal_fn)
+    assert (project is None) != projected
     metallic = spec.index("metallic", 3)
-    start = project.best(_away(spec, data).at[metallic].set(0.02), data)[0]
+    start = _away(spec, data).at[metallic].set(0.02)
+    reduced, fn = (project.reduced(data, start), project) if projected else (data, normal_fn)
+    best = (lambda phi: project.best(phi, data)[0]) if projected else (lambda phi: phi)
+    start = best(start)
     solver = make_solver("lm", 1e-6, 1e-8)
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
 
     @eqx.filter_jit
     def crawl(max_steps):
-        phi = _starts.solve_from(start, project.reduced(data, start), solver,
-                                 max_steps=max_steps, normal_fn=project, bounds=bounds)[0]
-        return project.best(phi, data)[0]
+        return best(_starts.solve_from(start, reduced, solver, max_steps=max_steps,
+                                       normal_fn=fn, bounds=bounds)[0])
 
-    raced = eqx.filter_jit(_starts._material)(start, data, bound_stopping(solver), 16,
-                                              project, bounds, loss)
+    raced = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver), 16,
+                                             normal_fn, bounds, loss, project)
     assert float(crawl(16)[metallic]) > 1e-5
     assert float(raced[metallic]) <= 1e-12
     crawled = crawl(4000)
     assert float(crawled[metallic]) < 1e-8
     assert float(loss(raced)) == pytest.approx(float(loss(crawled)), rel=1e-7)
-    material = np.flatnonzero(np.asarray(project.reduced(data, start).free))
+    material = np.flatnonzero(np.asarray(reduced.free))
     np.testing.assert_allclose(raced[material], crawled[material], atol=1e-6)
 
 

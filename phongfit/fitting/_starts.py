@@ -29,7 +29,7 @@ the base colour, which the projection removes.
 A start heading for a bound of a unit-range parameter (a dielectric's metallic = 0) crawled
 toward it for hundreds of steps on the logistic map (`phongfit._lookahead`); the race's solve
 stops near the bound (the bound stop), holds those parameters there and solves the rest
-(`_material`).
+(`_settled`).
 
 Since the race finds the best intensities at each of its points, a start's own intensities
 do not matter there; with more than `START_LIGHTS` lights on, the starts are made from the
@@ -151,11 +151,7 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 
     def refine(best, start):
         def run(start):
-            if project is None:
-                phi, _, _ = solve_from(start, data, solver, max_steps=max_steps,
-                                       normal_fn=normal_fn, bounds=bounds)
-            else:
-                phi = _material(start, data, race, max_steps, project, bounds, loss)
+            phi = _settled(start, data, race, max_steps, normal_fn, bounds, loss, project)
             return phi, loss(phi).astype(none.dtype)
 
         skip = best <= exact
@@ -166,30 +162,33 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
     return phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))], jnp.sum(ran)
 
 
-def _material(start, data, solver, max_steps: int, project, bounds, loss):
-    """`start` with its material refined by `solver` (its bound stop:
-    `phongfit._lookahead`) and the intensities that fit best at each of its points, and then
+def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, project=None):
+    """`start` refined by `solver` (its bound stop: `phongfit._lookahead`); with `project`,
+    its material alone, with the intensities that fit best at each of its points, and then
     the best ones at its end. Where the solve ends with unit-range parameters within
     `NEAR_BOUND` of a bound of their range, they are put at the bound and the rest solved
     again with them held there, which is kept where it fits at least as well; else the
     solve's own end is kept, from which the refinement after the race goes on. (Both solves
-    are one in the program, a loop of two rounds: a second copy of the solve cost 13 s more
-    of compiling in a first fit.)"""
-    reduced = project.reduced(data, start)
-    unit = jnp.asarray(np.asarray(bounds.unit) & np.asarray(reduced.free))
-    near = lambda phi: unit & (jnp.minimum(phi, 1 - phi) < NEAR_BOUND)  # noqa: E731
+    are one in the program, a loop of two rounds, not a second solve to compile.)"""
+    reduced = data if project is None else project.reduced(data, start)
+    fn = normal_fn if project is None else project
+    best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
+    unit = np.asarray(bounds.unit) & np.asarray(reduced.free)
+    if not unit.any():  # nothing to hold (the Phong family)
+        return best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
+                               bounds=bounds)[0])
+    near = lambda phi: jnp.asarray(unit) & (jnp.minimum(phi, 1 - phi) < NEAR_BOUND)  # noqa: E731
 
     def solve(i, ends):
         stopped, _ = ends
         held = (i > 0) & near(stopped)
         phi0 = jnp.where(i > 0, jnp.where(held, jnp.round(stopped), stopped), start)
         end = jax.lax.cond((i == 0) | jnp.any(held), lambda: solve_from(
-            phi0, reduced, solver, max_steps=max_steps, normal_fn=project, bounds=bounds,
+            phi0, reduced, solver, max_steps=max_steps, normal_fn=fn, bounds=bounds,
             held=held)[0], lambda: stopped)
         return jnp.where(i == 0, end, stopped), end
 
-    stopped, polished = (project.best(phi, data)[0] for phi in jax.lax.fori_loop(
-        0, 2, solve, (start, start)))
+    stopped, polished = (best(phi) for phi in jax.lax.fori_loop(0, 2, solve, (start, start)))
     floor = solver.rtol**2 * weighted_energy(data)[0]
     keep = jnp.any(near(stopped)) & (loss(polished) <= loss(stopped) * (1 + 1e-6) + floor)
     return jnp.where(keep, polished, stopped)
