@@ -33,7 +33,7 @@ the bound there and keeps it only where it fits at least as well). A parameter w
 lies inside the range near a bound (a metallic of 1.2e-5) has a Gauss-Newton step that ends
 before the bound, and is solved for to the tolerances.
 
-The race of starts (`phongfit.fitting._starts`, on the material alone) stops at a bound too
+The race of starts (`phongfit.fitting._starts._settled`) stops at a bound too
 (`bound_stopping`), and where it does it holds those parameters at the bound and solves the
 rest again, which it keeps where it fits at least as well. Without that hold the race crawled
 (on experiment 11's 8-image GGX problem with metallic 0, 979 evaluations of the race, 1.9 s of
