@@ -76,7 +76,7 @@ def _problems(model, metallic, counts, tmp, known_lights=False):
     many = module("many_images", "11_many_images.py")
     if metallic is not None:
         truth = many._truth
-        field = "metallic" if model == "ggx" else "metalness"
+        field = "metallic" if model == "ggx" else "m"
         many._truth = lambda *a: dataclasses.replace(truth(*a), **{field: metallic})
     for count in counts:
         scene, images, lights, known, render_all = many.problem(model, count, 1, NOISE)
