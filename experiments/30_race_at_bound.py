@@ -47,11 +47,13 @@ def _before():
 
     def crawl(start, data, solver, max_steps, normal_fn, bounds, loss, project=None):
         if project is None:
-            return _starts.solve_from(start, data, solver, max_steps=max_steps,
-                                      normal_fn=normal_fn, bounds=bounds)[0]
+            phi = _starts.solve_from(start, data, solver, max_steps=max_steps,
+                                     normal_fn=normal_fn, bounds=bounds)[0]
+            return phi, loss(phi)
         phi = _starts.solve_from(start, project.reduced(data, start), solver,
                                  max_steps=max_steps, normal_fn=project, bounds=bounds)[0]
-        return project.best(phi, data)[0]
+        phi = project.best(phi, data)[0]
+        return phi, loss(phi)
 
     _starts.bound_stopping = lambda solver: solver
     _starts._settled = crawl

@@ -165,8 +165,9 @@ def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl(proj
         return best(_starts.solve_from(start, reduced, solver, max_steps=max_steps,
                                        normal_fn=fn, bounds=bounds)[0])
 
-    raced = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver), 16,
-                                             normal_fn, bounds, loss, project)
+    raced, raced_loss = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver),
+                                                         16, normal_fn, bounds, loss, project)
+    assert float(raced_loss) == float(loss(raced))  # the race ranks starts by it
     assert float(crawl(16)[metallic]) > 1e-5
     assert float(raced[metallic]) <= 1e-12
     crawled = crawl(4000)

@@ -151,8 +151,9 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 
     def refine(best, start):
         def run(start):
-            phi = _settled(start, data, race, max_steps, normal_fn, bounds, loss, project)
-            return phi, loss(phi).astype(none.dtype)
+            phi, ssr = _settled(start, data, race, max_steps, normal_fn, bounds, loss,
+                                project)
+            return phi, ssr.astype(none.dtype)
 
         skip = best <= exact
         phi, ssr = jax.lax.cond(skip, lambda s: (s, none), run, start)
@@ -163,20 +164,21 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 
 
 def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, project=None):
-    """`start` refined by `solver` (its bound stop: `phongfit._lookahead`); with `project`,
-    its material alone, with the intensities that fit best at each of its points, and then
-    the best ones at its end. Where the solve ends with unit-range parameters within
-    `NEAR_BOUND` of a bound of their range, they are put at the bound and the rest solved
-    again with them held there, which is kept where it fits at least as well; else the
-    solve's own end is kept, from which the refinement after the race goes on. (Both solves
-    are one in the program, a loop of two rounds, not a second solve to compile.)"""
+    """`(phi, loss(phi))`: `start` refined by `solver` (its bound stop: `phongfit._lookahead`);
+    with `project`, its material alone, with the intensities that fit best at each of its
+    points, and then the best ones at its end. Where the solve ends with unit-range parameters
+    within `NEAR_BOUND` of a bound of their range, they are put at the bound and the rest
+    solved again with them held there, which is kept where it fits at least as well; else the
+    solve's own end is kept, from which the refinement after the race goes on. (Both solves are
+    one in the program, a loop of two rounds, not a second solve to compile.)"""
     reduced = data if project is None else project.reduced(data, start)
     fn = normal_fn if project is None else project
     best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
     unit = np.asarray(bounds.unit) & np.asarray(reduced.free)
     if not unit.any():  # nothing to hold (the Phong family)
-        return best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
-                               bounds=bounds)[0])
+        phi = best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
+                              bounds=bounds)[0])
+        return phi, loss(phi)
     near = lambda phi: jnp.asarray(unit) & (jnp.minimum(phi, 1 - phi) < NEAR_BOUND)  # noqa: E731
 
     def solve(i, ends):
@@ -190,8 +192,9 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
 
     stopped, polished = (best(phi) for phi in jax.lax.fori_loop(0, 2, solve, (start, start)))
     floor = solver.rtol**2 * weighted_energy(data)[0]
-    keep = jnp.any(near(stopped)) & (loss(polished) <= loss(stopped) * (1 + 1e-6) + floor)
-    return jnp.where(keep, polished, stopped)
+    held, free = loss(polished), loss(stopped)
+    keep = jnp.any(near(stopped)) & (held <= free * (1 + 1e-6) + floor)
+    return jnp.where(keep, polished, stopped), jnp.where(keep, held, free)
 
 
 # The most lights a start's linear fits see. GGX's and Strauss's starts solve linear
