@@ -41,7 +41,10 @@ a 2.2 s fit); with the stop alone, a start stopped near metallic = 1 with its co
 its optimum got an intensity held at 0 by the projection's linear solve
 (`phongfit._project`), flat on its softplus map, which the solves after it never moved
 (experiment 10's GGX seed 405: a residual 1.7e-7 of the data's RMS, not 4.6e-13, and no
-convergence). The refinement after the race is optimistix's own.
+convergence). The race's solves also stop where nothing left could show in the loss
+(`RaceLM`, the rounding stop): on experiment 11's 128-image GGX problem with metallic 0, 48 of
+the race's 185 evaluations came after its five starts had reached their loss to 12 digits, each
+a step that rounding accepted or refused. The refinement after the race is optimistix's own.
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
@@ -116,12 +119,36 @@ class BoundStopLM(optx.LevenbergMarquardt):
         return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | stop), aux
 
 
+# The race's solves stop where the Gauss-Newton step from a point just accepted predicts a
+# fall of |r|^2 of at most this many float eps of it (`RaceLM`).
+ROUNDING = 16
+
+
+class RaceLM(BoundStopLM):
+    """`BoundStopLM` for the race of starts, which also stops at a point just accepted
+    where the Gauss-Newton step predicts a fall of |r|^2 that rounding cannot show (at most
+    `ROUNDING` eps of it): every step from there is accepted or refused by rounding alone,
+    and optimistix's test, whose tolerance in the compressed residual's entries near 0 is
+    `atol`, went on for a dozen such evaluations or more (module docstring). The race's end
+    only ranks the starts and seeds the refinement after it (optimistix's own), so that what
+    such a stop leaves is left to the solves that follow; the fit's solves on every pixel
+    never stop this way (`LookAheadLM`)."""
+
+    def step(self, fn, y, args, options, state, tags):
+        y, state, aux = super().step(fn, y, args, options, state, tags)
+        accepted = state.num_steps_since_acceptance == 0
+        flat = jax.lax.cond(accepted & ~state.terminate, lambda: _unresolved(state.f_info),
+                            lambda: jnp.array(False))
+        return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | flat), aux
+
+
 def bound_stopping(solver):
-    """`solver` with the bound stop where it is optimistix's Levenberg-Marquardt (the same
-    tolerances, norm and linear solver); any other solver as it is."""
+    """The race's `solver`: with the bound stop and the rounding stop (`RaceLM`) where it is
+    optimistix's Levenberg-Marquardt (the same tolerances, norm and linear solver); any other
+    solver as it is."""
     if type(solver) is not optx.LevenbergMarquardt:
         return solver
-    return BoundStopLM(solver.rtol, solver.atol, solver.norm, solver.descent.linear_solver)
+    return RaceLM(solver.rtol, solver.atol, solver.norm, solver.descent.linear_solver)
 
 
 class LookAheadLM(BoundStopLM):
@@ -155,6 +182,15 @@ def _ahead_within(f_info, y, rtol, atol):
     """Whether the Gauss-Newton step from `y` is within the tolerances, in `y` and in the
     residual's predicted change."""
     return _step_within(f_info.jac.as_matrix(), f_info.residual, y, rtol, atol)
+
+
+def _unresolved(f_info):
+    """Whether the Gauss-Newton step from the point of `f_info` predicts a fall of |r|^2 of
+    at most `ROUNDING` eps of it (`RaceLM`). Its fall is |J d|^2, for `d` minus the step:
+    the step leaves the residual's part orthogonal to J's columns."""
+    jac, residual = f_info.jac.as_matrix(), f_info.residual
+    fall = jnp.sum((jac @ _gauss_newton(jac, residual)) ** 2)
+    return fall <= ROUNDING * jnp.finfo(residual.dtype).eps * jnp.sum(residual**2)
 
 
 def _past_bound(f_info, y, heading, rtol, atol):

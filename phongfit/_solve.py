@@ -240,8 +240,8 @@ def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
     (the fit there, and its polishes at and off a bound), where `lm` also stops one
     evaluation earlier (`LookAheadLM`) and where the only parameters left to move head past
     a bound of their range (its bound stop: `phongfit._lookahead`); the race's and the
-    refinement's, on a subsample, are optimistix's own (the race adds the bound stop to it,
-    `bound_stopping`)."""
+    refinement's, on a subsample, are optimistix's own (the race adds the bound stop and the
+    rounding stop to it, `bound_stopping`)."""
     if name == "lm":
         solver = LookAheadLM if polish else optx.LevenbergMarquardt
         return solver(rtol=rtol, atol=atol, linear_solver=lx.QR())

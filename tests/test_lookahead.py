@@ -245,3 +245,28 @@ def test_a_solve_whose_optimum_is_inside_near_a_bound_is_not_stopped_short(weigh
         stopped, _ = _bounded_solve(weight, solver(RTOL, ATOL, linear_solver=lx.QR()))
         np.testing.assert_allclose(stopped, plain, rtol=1e-7)
         np.testing.assert_allclose(stopped[3], weight, rtol=1e-6)
+
+
+def _loss(y):
+    return float(np.sum(np.asarray(_residual(jnp.asarray(y), None)) ** 2))
+
+
+def test_the_race_stops_where_no_step_could_show_in_the_loss():
+    """The race's solver (`bound_stopping`: `RaceLM`) stops at a point just accepted whose
+    Gauss-Newton step predicts a fall of |r|^2 that rounding cannot show: from the optimum,
+    after the one evaluation there, where optimistix's own test goes on evaluating steps that
+    rounding accepts or refuses. From a start away from it, it reaches the loss that
+    optimistix's own reaches, in no more steps."""
+    from phongfit._lookahead import bound_stopping
+
+    race = bound_stopping(_plain())
+    _, plain_steps = _solve(_plain(), OPTIMUM)
+    at, steps = _solve(race, OPTIMUM)
+    assert steps == 1 < plain_steps, (steps, plain_steps)
+    np.testing.assert_array_equal(at, OPTIMUM)
+    start = (1.0, 0.5, 0.0, 1.0)
+    plain, plain_steps = _solve(_plain(), start)
+    raced, steps = _solve(race, start)
+    assert steps <= plain_steps, (steps, plain_steps)
+    assert _loss(raced) == pytest.approx(_loss(plain), rel=1e-12)
+    assert _loss(raced) == pytest.approx(_loss(OPTIMUM), rel=1e-12)
