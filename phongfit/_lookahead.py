@@ -128,8 +128,8 @@ class RaceLM(BoundStopLM):
     """`BoundStopLM` for the race of starts, which also stops at a point just accepted
     where the Gauss-Newton step predicts a fall of |r|^2 that rounding cannot show (at most
     `ROUNDING` eps of it): every step from there is accepted or refused by rounding alone,
-    and optimistix's test, whose tolerance in the compressed residual's entries near 0 is
-    `atol`, went on for a dozen such evaluations or more (module docstring). The race's end
+    and optimistix's test went on for a dozen such evaluations or more (module docstring;
+    `experiments/31_race_rounding_stop.py`). The race's end
     only ranks the starts and seeds the refinement after it (optimistix's own), so that what
     such a stop leaves is left to the solves that follow; the fit's solves on every pixel
     never stop this way (`LookAheadLM`)."""
