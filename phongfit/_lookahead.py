@@ -42,9 +42,10 @@ its optimum got an intensity held at 0 by the projection's linear solve
 (`phongfit._project`), flat on its softplus map, which the solves after it never moved
 (experiment 10's GGX seed 405: a residual 1.7e-7 of the data's RMS, not 4.6e-13, and no
 convergence). The race's solves also stop where nothing left could show in the loss
-(`RaceLM`, the rounding stop): on experiment 11's 128-image GGX problem with metallic 0, 48 of
-the race's 185 evaluations came after its five starts had reached their loss to 12 digits, each
-a step that rounding accepted or refused. The refinement after the race is optimistix's own.
+(`RaceLM`, the rounding stop): on experiment 11's 128-image GGX problem with metallic 0, its
+five starts had reached their loss to 12 digits and went on with steps that rounding accepted
+or refused; the stop cut the race's evaluations from 185 to 137, to the same losses
+(experiment 31). The refinement after the race is optimistix's own.
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that
