@@ -69,17 +69,20 @@ NEAR_BOUND = 1e-3  # a unit-range parameter this close to 0 or 1 is at its bound
 
 class Heading(eqx.Module):
     """Which of a solve's coordinates are unit-range parameters on the logistic map
-    (`unit`), and the map from the solver's coordinates to theirs (`scaling.theta(y)`, a
-    `phongfit._solve.Scaling`), which a `BoundStopLM` reads from its `options["heading"]`."""
+    (`unit`), the map from the solver's coordinates to theirs (`scaling.theta(y)`, a
+    `phongfit._solve.Scaling`), and how near a bound the stop looks (`zone`, default
+    `NEAR_BOUND`; the race's first solve looks wider, `phongfit.fitting._starts`), which a
+    `BoundStopLM` reads from its `options["heading"]`."""
 
     unit: jax.Array
     scaling: eqx.Module
+    zone: jax.Array | float = NEAR_BOUND
 
     def near(self, y, step):
-        """The unit-range entries within `NEAR_BOUND` of a bound of their range that `step`
-        moves further toward it."""
+        """The unit-range entries within `zone` of a bound of their range that `step` moves
+        further toward it."""
         theta = self.scaling.theta(y)
-        edge = jnp.log(1 / NEAR_BOUND - 1)  # logit(1 - NEAR_BOUND)
+        edge = jnp.log(1 / self.zone - 1)  # logit(1 - zone)
         return self.unit & (jnp.abs(theta) > edge) & (jnp.sign(step) == jnp.sign(theta))
 
     def beyond(self, y, step):

@@ -29,7 +29,7 @@ import optimistix as optx
 from ._data import ModelData, tie_up
 from ._errors import InputError
 from ._linalg import cholesky, eigh, lower_solve
-from ._lookahead import Heading, LookAheadLM
+from ._lookahead import NEAR_BOUND, Heading, LookAheadLM
 from ._params import H_INDEX
 from ._start import start
 from ._stats import normal_equations
@@ -315,17 +315,20 @@ def _scaled_residual(xi, args):
 
 
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
-               normal_fn=normal_equations, bounds: Bounds | None = None, held=None):
+               normal_fn=normal_equations, bounds: Bounds | None = None, held=None,
+               zone=NEAR_BOUND):
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
     `bounds` default to the Phong family's. `held`: a traced mask over the flat vector of
     free entries kept at their start (a parameter fixed where the solve runs, which the
-    static `data.free` cannot say)."""
+    static `data.free` cannot say). `zone`: how near a bound a bound stop looks (may be
+    traced; `phongfit._lookahead.Heading`)."""
     return solve_normals(phi0, data, solver, max_steps=max_steps, callback=callback,
-                         normal_fn=normal_fn, bounds=bounds, held=held)[:3]
+                         normal_fn=normal_fn, bounds=bounds, held=held, zone=zone)[:3]
 
 
 def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
-                  normal_fn=normal_equations, bounds: Bounds | None = None, held=None):
+                  normal_fn=normal_equations, bounds: Bounds | None = None, held=None,
+                  zone=NEAR_BOUND):
     """`solve_from`'s `(phi, result, steps)` and `(J^T J, |r|^2)` of the full residual at
     `phi`. Each point the solver evaluates costs one pass over the pixels, and no other
     does: the pass at the start serves both the solver's scaling and its first evaluation
@@ -338,7 +341,7 @@ def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=Non
     unit = jnp.asarray(_bounds(data, bounds).arrays(np.asarray(data.free))[1])
     solution = optx.least_squares(_scaled_residual, solver, scaling.at,
                                   args=(data, scaling, callback, normal_fn, bounds, first),
-                                  options=dict(heading=Heading(unit, scaling)),
+                                  options=dict(heading=Heading(unit, scaling, zone)),
                                   has_aux=True, max_steps=max_steps, throw=False)
     phi = to_physical(scaling.theta(solution.value), data, bounds)
     steps = solution.stats["num_steps"]

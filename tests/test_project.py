@@ -177,6 +177,64 @@ def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl(proj
     np.testing.assert_allclose(raced[material], crawled[material], atol=1e-6)
 
 
+def _strauss_dielectric(metalness):
+    """`(spec, data, normal_fn, bounds, project, start)`: the Strauss problem with metalness
+    `metalness`, its intensities projected out, from metalness 0.3 and a material away from
+    the truth with the intensities that fit it best."""
+    truth = dataclasses.replace(TRUTHS["strauss"], m=metalness)
+    spec, data = _problem("strauss", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]},
+                          truth=truth)
+    normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
+    project = projection(spec, data, normal_fn)
+    start = _away(spec, data).at[spec.index("m", 3)].set(0.3)
+    return spec, data, normal_fn, bounds, project, project.best(start, data)[0]
+
+
+def test_a_race_start_far_from_the_bound_it_heads_for_is_held_there_without_the_crawl():
+    """Strauss with metalness 0, raced from metalness 0.3: looking within `RACE_ZONE` of the
+    bound, the race holds it there in 32 steps a solve and reaches the optimum that the crawl
+    reaches in hundreds; looking within `NEAR_BOUND` alone it was still crawling (metalness
+    0.013 after 32 steps, 0.004 after 64)."""
+    spec, data, normal_fn, bounds, project, start = _strauss_dielectric(0.0)
+    m = spec.index("m", 3)
+    solver = make_solver("lm", 1e-6, 1e-8)
+    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
+    raced, raced_loss = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver),
+                                                         32, normal_fn, bounds, loss, project)
+    assert float(raced_loss) == float(loss(raced))
+    assert float(raced[m]) <= 1e-12
+    crawled = eqx.filter_jit(lambda: project.best(_starts.solve_from(
+        start, project.reduced(data, start), solver, max_steps=4000, normal_fn=project,
+        bounds=bounds)[0], data)[0])()
+    assert float(crawled[m]) < 1e-10
+    assert float(loss(raced)) == pytest.approx(float(loss(crawled)), rel=1e-9)
+
+
+@pytest.mark.parametrize("metalness", [0.0, 0.05])
+def test_the_race_keeps_a_hold_only_where_the_bound_is_the_optimum(metalness):
+    """Held at metalness 0 with the rest solved, the Gauss-Newton step with metalness free
+    again takes it past the bound where the truth is 0 (the bound is the optimum), and back
+    inside where it is 0.05 (`_crossing`, the Karush-Kuhn-Tucker condition the wide hold
+    is kept by); the race from 0.3 ends at the optimum either way."""
+    spec, data, normal_fn, bounds, project, start = _strauss_dielectric(metalness)
+    m = spec.index("m", 3)
+    reduced = project.reduced(data, start)
+    held = jnp.zeros(start.shape, bool).at[m].set(True)
+    solver = make_solver("lm", 1e-6, 1e-8)
+
+    @eqx.filter_jit
+    def at_the_bound():
+        phi = _starts.solve_from(start.at[m].set(0.0), reduced, solver, max_steps=256,
+                                 normal_fn=project, bounds=bounds, held=held)[0]
+        return _starts._crossing(phi, *project(phi, reduced)[:2], reduced, held)
+
+    assert bool(at_the_bound()[m]) == (metalness == 0)
+    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
+    raced, _ = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver), 64,
+                                                normal_fn, bounds, loss, project)
+    assert float(raced[m]) == pytest.approx(metalness, abs=1e-3)
+
+
 def test_held_entries_of_a_solve_stay_at_their_start():
     spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
     normal_fn, bounds = NormalEquations(spec), spec.bounds(3)

@@ -166,11 +166,17 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
 def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, project=None):
     """`(phi, loss(phi))`: `start` refined by `solver` (its bound stop: `phongfit._lookahead`);
     with `project`, its material alone, with the intensities that fit best at each of its
-    points, and then the best ones at its end. Where the solve ends with unit-range parameters
-    within `NEAR_BOUND` of a bound of their range, they are put at the bound and the rest
-    solved again with them held there, which is kept where it fits at least as well; else the
-    solve's own end is kept, from which the refinement after the race goes on. (Both solves are
-    one in the program, a loop of two rounds, not a second solve to compile.)"""
+    points, and then the best ones at its end.
+
+    The first solve stops where unit-range parameters within `RACE_ZONE` of a bound of their
+    range head past it; they are then put at the bound and the rest solved again with them
+    held there. That end is kept where the bound is the optimum there (the Gauss-Newton step
+    with them free again takes none back inside: `_inward`) and it fits at least as well.
+    Else the race goes on as before it looked that wide: the free solve goes on from the
+    first one's end, stopping within `NEAR_BOUND` of a bound, whose parameters are held
+    there in turn where that fits at least as well; else that solve's own end is kept, from
+    which the refinement after the race goes on. (The solves are one in the program, a loop
+    of rounds, not several solves to compile.)"""
     reduced = data if project is None else project.reduced(data, start)
     fn = normal_fn if project is None else project
     best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
@@ -179,22 +185,74 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
         phi = best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
                               bounds=bounds)[0])
         return phi, loss(phi)
-    near = lambda phi: jnp.asarray(unit) & (jnp.minimum(phi, 1 - phi) < NEAR_BOUND)  # noqa: E731
 
-    def solve(i, ends):
-        stopped, _ = ends
-        held = (i > 0) & near(stopped)
-        phi0 = jnp.where(i > 0, jnp.where(held, jnp.round(stopped), stopped), start)
-        end = jax.lax.cond((i == 0) | jnp.any(held), lambda: solve_from(
-            phi0, reduced, solver, max_steps=max_steps, normal_fn=fn, bounds=bounds,
-            held=held)[0], lambda: stopped)
-        return jnp.where(i == 0, end, stopped), end
+    def near(phi, zone):
+        return jnp.asarray(unit) & (jnp.minimum(phi, 1 - phi) < zone)
 
-    stopped, polished = (best(phi) for phi in jax.lax.fori_loop(0, 2, solve, (start, start)))
     floor = solver.rtol**2 * weighted_energy(data)[0]
-    held, free = loss(polished), loss(stopped)
-    keep = jnp.any(near(stopped)) & (held <= free * (1 + 1e-6) + floor)
-    return jnp.where(keep, polished, stopped), jnp.where(keep, held, free)
+    fits = lambda ssr, than: ssr <= than * (1 + 1e-6) + floor  # noqa: E731
+    # Rounds 0-3 solve: 0 the wide solve, 1 its hold, 2 the solve on from round 0's end, 3
+    # its hold. Rounds 1-4 first evaluate the previous round's end, where needed: for its
+    # loss, and after rounds 0 and 1 for the Gauss-Newton step there (`_crossing`).
+    def round_(i, state):
+        ends, ssr, heading, kept = state
+        last = ends[jnp.clip(i - 1, 0, 3)]
+        tight = near(ends[2], NEAR_BOUND) & ~kept[0]
+        needed = jnp.select([i == 1, i == 2, i == 3], [jnp.any(near(ends[0], RACE_ZONE)),
+                                                      jnp.any(heading), jnp.any(tight)],
+                            (i == 4) & jnp.any(tight))
+        zero = jnp.zeros((), ssr.dtype)
+
+        def evaluate():
+            jtj, jtr, at = fn(last, reduced)
+            return at, _crossing(last, jtj, jtr, reduced, near(last, RACE_ZONE))
+
+        at, crossing = jax.lax.cond(i > 0, lambda: jax.lax.cond(
+            needed, evaluate, lambda: (zero, jnp.zeros_like(heading))),
+            lambda: (zero, jnp.zeros_like(heading)))
+        ssr = ssr.at[jnp.clip(i - 1, 0, 3)].set(at)
+        heading = jnp.where(i == 1, crossing, heading)
+        kept = kept.at[0].set(jnp.where(i == 2, needed & fits(at, ssr[0])
+                                        & ~jnp.any(heading & ~crossing), kept[0]))
+        kept = kept.at[1].set((i == 4) & needed & fits(at, ssr[2]))
+        held = jnp.where(i == 1, heading, jnp.where(i == 3, tight, False))
+        phi0 = jnp.select([i == 0, i == 2], [start, ends[0]],
+                          jnp.where(held, jnp.round(last), last))
+        run = jnp.select([i == 0, i == 2, i == 4], [True, jnp.any(heading) & ~kept[0], False],
+                         jnp.any(held))
+        end = jax.lax.cond(run, lambda: solve_from(
+            phi0, reduced, solver, max_steps=max_steps, normal_fn=fn, bounds=bounds,
+            held=held, zone=jnp.where(i == 0, RACE_ZONE, NEAR_BOUND))[0],
+            lambda: jnp.where(i == 2, ends[0], last))
+        return ends.at[jnp.minimum(i, 3)].set(end), ssr, heading, kept
+
+    state = (jnp.broadcast_to(start, (4, *start.shape)), jnp.zeros(4, start.dtype),
+             jnp.zeros(start.shape, bool), jnp.zeros(2, bool))
+    ends, _, _, kept = jax.lax.fori_loop(0, 5, round_, state)
+    # the wide hold; else round 3's hold where it fits as well; else round 2's end
+    phi = best(jnp.where(kept[0], ends[1], jnp.where(kept[1], ends[3], ends[2])))
+    return phi, loss(phi)
+
+
+# The race's first solve of each start stops where unit-range parameters this near a bound of
+# their range head past it (`_settled`), rather than `NEAR_BOUND`: on the logistic map the
+# trust region holds the steps toward a bound at a few hundredths in theta, and on experiment
+# 11's 128-image Strauss problem with metalness 0 three of its four starts crawled from
+# metalness 0.1 to 0.001 for 100-130 evaluations each.
+RACE_ZONE = 0.1
+
+
+def _crossing(phi, jtj, jtr, data, near):
+    """The `near` entries (unit-range, each near a bound) that the Gauss-Newton step at
+    `phi` of every free entry of `data`, from its normal equations `jtj`, `jtr` there (over
+    the physical parameters), takes past their nearer bound. At a point held at a bound, with
+    the rest at their optimum given it, an entry that the step takes back inside has a
+    gradient that fails the Karush-Kuhn-Tucker condition of the bound; one that it takes
+    past the bound (or holds at it) satisfies it."""
+    free = np.flatnonzero(np.asarray(data.free))
+    step = -jnp.linalg.lstsq(jtj[free][:, free], jtr[free])[0]
+    moved = phi.at[free].add(step)
+    return near & jnp.where(phi < 0.5, moved <= 0, moved >= 1)
 
 
 # The most lights a start's linear fits see. GGX's and Strauss's starts solve linear
