@@ -41,7 +41,10 @@ a 2.2 s fit); with the stop alone, a start stopped near metallic = 1 with its co
 its optimum got an intensity held at 0 by the projection's linear solve
 (`phongfit._project`), flat on its softplus map, which the solves after it never moved
 (experiment 10's GGX seed 405: a residual 1.7e-7 of the data's RMS, not 4.6e-13, and no
-convergence). The race's solves also stop where nothing left could show in the loss
+convergence). Its first solve of each start looks wider, within `RACE_ZONE` (0.1) of a bound
+(`Heading.zone`), as the crawl toward a bound took a hundred evaluations and more from there
+(Strauss's later starts on experiment 11's 128-image dielectric), and keeps the hold only
+where the bound is the optimum there (experiment 32). The race's solves also stop where nothing left could show in the loss
 (`RaceLM`, the rounding stop): on experiment 11's 128-image GGX problem with metallic 0, its
 five starts had reached their loss to 12 digits and went on with steps that rounding accepted
 or refused; the stop cut the race's evaluations from 185 to 137, to the same losses

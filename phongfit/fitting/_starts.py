@@ -28,8 +28,8 @@ the base colour, which the projection removes.
 
 A start heading for a bound of a unit-range parameter (a dielectric's metallic = 0) crawled
 toward it for hundreds of steps on the logistic map (`phongfit._lookahead`); the race's solve
-stops near the bound (the bound stop), holds those parameters there and solves the rest
-(`_settled`).
+stops near the bound (the bound stop, within `RACE_ZONE` of it), holds those parameters there
+and solves the rest, and keeps that where the bound is the optimum (`_settled`).
 
 Since the race finds the best intensities at each of its points, a start's own intensities
 do not matter there; with more than `START_LIGHTS` lights on, the starts are made from the
