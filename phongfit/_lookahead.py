@@ -44,11 +44,12 @@ its optimum got an intensity held at 0 by the projection's linear solve
 convergence). Its first solve of each start looks wider, within `RACE_ZONE` (0.1) of a bound
 (`Heading.zone`), as the crawl toward a bound took a hundred evaluations and more from there
 (Strauss's later starts on experiment 11's 128-image dielectric), and keeps the hold only
-where the bound is the optimum there (experiment 32). The race's solves also stop where nothing left could show in the loss
-(`RaceLM`, the rounding stop): on experiment 11's 128-image GGX problem with metallic 0, its
-five starts had reached their loss to 12 digits and went on with steps that rounding accepted
-or refused; the stop cut the race's evaluations from 185 to 137, to the same losses
-(experiment 31). The refinement after the race is optimistix's own.
+where the bound is the optimum there (experiment 32). The race's solves also stop where
+nothing left could show in the loss (`RaceLM`, the rounding stop): on experiment 11's
+128-image GGX problem with metallic 0, its five starts had reached their loss to 12 digits
+and went on with steps that rounding accepted or refused; the stop cut the race's
+evaluations from 185 to 137, to the same losses (experiment 31). The refinement after the
+race is optimistix's own.
 
 Tried and left out: Marquardt's scaled damping (`lambda diag(J^T J)` for optimistix's
 `lambda I`) started small, as Madsen, Nielsen and Tingleff advise for a good start. On that

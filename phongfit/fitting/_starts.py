@@ -169,9 +169,10 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
     points, and then the best ones at its end.
 
     The first solve stops where unit-range parameters within `RACE_ZONE` of a bound of their
-    range head past it; they are then put at the bound and the rest solved again with them
-    held there. That end is kept where the bound is the optimum there (the Gauss-Newton step
-    with them free again takes none back inside: `_inward`) and it fits at least as well.
+    range head past it; those that the Gauss-Newton step at its end takes past their bound
+    (`_crossing`) are then put at the bound and the rest solved again with them held there.
+    That end is kept where the bound is the optimum there (the Gauss-Newton step with them
+    free again takes none back inside: `_crossing` again) and it fits at least as well.
     Else the race goes on as before it looked that wide: the free solve goes on from the
     first one's end, stopping within `NEAR_BOUND` of a bound, whose parameters are held
     there in turn where that fits at least as well; else that solve's own end is kept, from
