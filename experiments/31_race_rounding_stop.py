@@ -59,18 +59,16 @@ def _race_data(model, metallic, count):
     return spec, start_data, start_lights(spec, lights_on, free, ties, None)
 
 
-def worker(precision: str) -> list:
-    """Per case and image count: each start's evaluations and loss both ways, and the
-    winners'."""
+def counted_race():
+    """`(calls, starts_on, settled)`: a list that gets one entry per evaluation of the
+    projected problem (a pass over the race's coarse subsample; the race's losses call the
+    model's own normal equations), the model's starts on the start's data, and one start's
+    solves in the race as `fit` makes them (`_starts._settled`), counting into `calls`.
+    Call it after the precision is set."""
+    import equinox as eqx
     import jax
 
-    jax.config.update("jax_enable_x64", precision == "float64")
-    import equinox as eqx
-    import numpy as np
-
-    from phongfit._lookahead import BoundStopLM, bound_stopping
     from phongfit._project import projection
-    from phongfit._solve import default_tolerances, make_solver
     from phongfit.fitting import _starts
     from phongfit.models import NormalEquations
 
@@ -104,6 +102,21 @@ def worker(precision: str) -> list:
         return _starts._settled(start, thin, solver, _starts.refine_steps(start_data, 1024),
                                 normal_fn, bounds, loss, project)
 
+    return calls, starts_on, settled
+
+
+def worker(precision: str) -> list:
+    """Per case and image count: each start's evaluations and loss both ways, and the
+    winners'."""
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import numpy as np
+
+    from phongfit._lookahead import BoundStopLM, bound_stopping
+    from phongfit._solve import default_tolerances, make_solver
+
+    calls, starts_on, settled = counted_race()
     rows = []
     for label, model, metallic in CASES:
         for count in COUNTS:

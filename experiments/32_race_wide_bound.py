@@ -44,45 +44,15 @@ def worker(precision: str, way: str) -> list:
     import jax
 
     jax.config.update("jax_enable_x64", precision == "float64")
-    import equinox as eqx
     import numpy as np
 
     from phongfit._lookahead import NEAR_BOUND, bound_stopping
-    from phongfit._project import projection
     from phongfit._solve import default_tolerances, make_solver
     from phongfit.fitting import _starts
-    from phongfit.models import NormalEquations
 
     if way == "near":
         _starts.RACE_ZONE = NEAR_BOUND
-    calls = []
-
-    class Counted(eqx.Module):
-        """The whole problem's normal equations, counting each call: one per evaluation of
-        the projected problem (the race's final losses call the model's own)."""
-
-        inner: eqx.Module
-
-        def __call__(self, phi, data):
-            jax.debug.callback(lambda: calls.append(1))
-            return self.inner(phi, data)
-
-        def lights_only(self, phi, data):
-            return self.inner.lights_only(phi, data)
-
-    @eqx.filter_jit
-    def starts_on(spec, start_data, few):
-        project = projection(spec, start_data, NormalEquations(spec))
-        return _starts.starts_of(spec, start_data, few, project)
-
-    @eqx.filter_jit
-    def settled(spec, start, start_data, solver):
-        normal_fn = NormalEquations(spec)
-        thin = _starts.coarse(start_data, _starts.COARSE_VALUES, spec.highlight)
-        project = projection(spec, start_data, Counted(normal_fn))
-        loss = lambda phi: normal_fn(phi, thin)[2]  # noqa: E731
-        return _starts._settled(start, thin, solver, _starts.refine_steps(start_data, 1024),
-                                normal_fn, spec.bounds(start_data.num_lights), loss, project)
+    calls, starts_on, settled = rounding.counted_race()
 
     rows = []
     for label, model, metallic in CASES:
