@@ -314,6 +314,26 @@ def _scaled_residual(xi, args):
     return out, (jtj, ssr)
 
 
+# A coordinate whose map is at its bound exactly: the logistic function and softplus of -1e3
+# round to 0, and the logistic function of 1e3 to 1, in float32 as in float64 (their slopes
+# there are 0, so that the direction drops out of the factorisation, `_cholesky`).
+ON_BOUND = 1e3
+
+
+def _on_bound(theta0, phi0, held, data: ModelData, bounds):
+    """`theta0` with the `held` entries of `phi0` that lie on a bound of their map exactly
+    at `ON_BOUND`'s coordinate for it, not `to_unconstrained`'s just inside it (1e-12 from
+    it): a solve with a parameter held at its bound fits at it, as a fit of noise-free data
+    must to its last digits (a noise-free GGX dielectric: RMSE 1e-16, against 1e-13 with
+    metallic held at 1e-12)."""
+    free = np.asarray(data.free)
+    lower, unit = _bounds(data, bounds).arrays(free)
+    value, held = phi0[free], held[free]
+    low = held & (value == jnp.asarray(lower, value.dtype))
+    high = held & jnp.asarray(unit) & (value == 1)
+    return jnp.where(low, -ON_BOUND, jnp.where(high, ON_BOUND, theta0))
+
+
 def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
                normal_fn=normal_equations, bounds: Bounds | None = None, held=None,
                zone=NEAR_BOUND):
@@ -335,6 +355,8 @@ def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=Non
     (`First`), and `(J^T J, |r|^2)` are those of the last point accepted, which the solver
     keeps (its state's aux), not a pass after it."""
     theta0 = to_unconstrained(phi0, data, bounds)
+    if held is not None:
+        theta0 = _on_bound(theta0, phi0, held, data, bounds)
     normals = normal_fn(to_physical(theta0, data, bounds), data)
     scaling = _scaling(theta0, data, normals[0], bounds, held)
     first = First(theta0, *_compress_from(theta0, normals, data, bounds))

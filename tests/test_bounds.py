@@ -4,6 +4,7 @@ inside the range near the bound."""
 
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 import pytest
 from helpers import scene
 
@@ -48,3 +49,57 @@ def test_a_solve_stopped_at_a_bound_settles_at_the_optimum(metallic, settled):
     np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-6, atol=1e-9)
     assert float(out.phi[where]) == pytest.approx(settled, rel=1e-6, abs=1e-12)
     assert bool(sentences) == (settled == 0.0), sentences
+
+
+def test_the_solve_at_a_bound_and_the_free_solve_after_it_are_one_program(monkeypatch):
+    """Where the check at the bound sends the fit back inside (metallic's optimum at 2e-4),
+    the solve with metallic held at 0 and the free solve after it are calls of one jitted
+    solve with the same static arguments and array shapes (`_bounds.polish`, its mask
+    traced), so a cold fit compiles that solve once; the check between them (`inward`) runs
+    no solve of its own (no loop in its program)."""
+    import equinox as eqx
+    import jax
+
+    spec, data, truth = _data(2e-4)
+    where = spec.index("metallic", 3)
+    stopped = jnp.asarray(truth).at[where].set(1e-9)
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solver = make_solver("lm", rtol, atol, polish=True)
+    calls, checks, real = [], [], _bounds.polish
+
+    def polish(*args):
+        dynamic, static = eqx.partition(args, eqx.is_array)
+        shapes = [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(dynamic)]
+        calls.append((static, jax.tree_util.tree_structure(dynamic), shapes))
+        return real(*args)
+
+    def inward(*args):
+        checks.append(str(eqx.filter_make_jaxpr(real_inward)(*args)[0]))
+        return real_inward(*args)
+
+    real_inward = _bounds.inward
+    monkeypatch.setattr(_bounds, "polish", polish)
+    monkeypatch.setattr(_bounds, "inward", inward)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    out, _, sentences, _ = _bounds.settle_bounds(spec, solved, data, solver, rtol, 64)
+    assert not sentences and float(out.phi[where]) == pytest.approx(2e-4, rel=1e-6)
+    assert len(calls) == 2 and calls[0] == calls[1]
+    assert len(checks) == 1 and "while" not in checks[0]
+
+
+def test_solvers_without_damping_settle_at_a_bound_too():
+    """Gauss-Newton's QR solve cannot hold an entry (its column of the Jacobian 0 makes the
+    solve singular), so the polish at the bound fixes metallic in its data there: the fit
+    at the bound is the truth, and says it converged."""
+    spec, data, truth = _data(0.0)
+    where = spec.index("metallic", 3)
+    stopped = jnp.asarray(truth).at[where].set(1e-9).at[0].mul(1.01)
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    out, kept, sentences, _ = _bounds.settle_bounds(
+        spec, solved, data, make_solver("gauss-newton", rtol, atol, polish=True), rtol, 64)
+    assert sentences and not kept.free[where]
+    assert out.result == optx.RESULTS.successful, out.result
+    np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-8, atol=1e-12)

@@ -50,12 +50,12 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     assert second.steps == plain.steps and second.converged
 
 
-@pytest.mark.slow  # about 45 s on 2 cores: six GGX programs compiled, three exported
+@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, three exported
 def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
-    """A GGX dielectric: metallic heads for 0, so the fit solves twice more (with metallic
-    fixed there, and the check of the bound there, `phongfit.fitting._bounds.onward`). Both
-    are stored beside the solve, and a
-    later process reads all three back (nothing exported again) to the same fit."""
+    """A GGX dielectric: metallic heads for 0, so the fit solves again with metallic held
+    there (`phongfit.fitting._bounds.polish`) and checks the bound there
+    (`phongfit.fitting._bounds.inward`). Both are stored beside the solve, and a later
+    process reads all three back (nothing exported again) to the same fit."""
     sc = scene(size=10)
     truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, 0.0, [0.1, 0.1, 0.1], 0.3,
                          [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]])

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -31,47 +30,43 @@ from ._report import at_bound, bound_notes, covariance
 # The structure of what a solve returns, for a solve read from the disk store.
 SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 3)
 
-# The most steps of the free solve from the bound back inside the range: from the Gauss-Newton
-# step there, near its optimum, it converges in a few.
-ONWARD_STEPS = 64
-
 
 @eqx.filter_jit
-def polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None) -> Solved:
-    """The solve from `phi0` on `data`, with the model's bounds."""
+def polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None,
+           held=None) -> Solved:
+    """The solve from `phi0` on `data`, with the model's bounds; the entries `held` (a mask
+    over the flat vector, default none) stay at `phi0`. The mask is traced, so that the solve
+    with the entries at a bound held and the free solve after it (`held` all False) are one
+    compiled program, whichever entries are at a bound."""
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
     phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
                                                    normal_fn=normal_fn,
-                                                   bounds=model.bounds(data.num_lights))
+                                                   bounds=model.bounds(data.num_lights),
+                                                   held=held)
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
+
 @eqx.filter_jit
-def onward(model, at_bound_phi, data: ModelData, hit: tuple[bool, ...], solver,
-           max_steps: int, normal_fn=None) -> Solved:
-    """From the polish at the bound `at_bound_phi` (the `hit` entries fixed at their bound),
-    the free solve on `data` from the Gauss-Newton step of every free entry there, where it
-    takes some `hit` entries back inside their range; else no solve (|r|^2 infinite)."""
+def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
+    """`(start, any)`: from the polish at the bound `at_bound_phi` (the `hit` entries, a
+    mask, fixed at their bound), the Gauss-Newton step of every free entry there, taken
+    where it takes some `hit` entries back inside their range (`any`; the start of the free
+    solve after it), else `at_bound_phi`."""
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
     free = np.flatnonzero(np.asarray(data.free))
     jtj, jtr, _ = normal_fn(at_bound_phi, data)
     step = -jnp.linalg.lstsq(jtj[free][:, free], jtr[free])[0]
     full = jnp.zeros_like(at_bound_phi).at[free].set(step)
-    hit = np.asarray(hit)
-    at_zero = at_bound_phi < 0.5
-    inward = jnp.asarray(hit) & jnp.where(at_zero, full > 0, full < 0)
+    back = hit & jnp.where(at_bound_phi < 0.5, full > 0, full < 0)
     moved = inside_unit(jnp.clip(at_bound_phi + full, NEAR_BOUND**3, 1 - NEAR_BOUND**3))
-    start = jnp.where(inward, moved, at_bound_phi)
+    return jnp.where(back, moved, at_bound_phi), jnp.any(back)
 
-    def solve():
-        return polish(model, start, data, solver, max_steps, normal_fn)
 
-    def none():
-        inf = jnp.asarray(jnp.inf, jtj.dtype)
-        return Solved(start, start, optx.RESULTS.successful, jnp.asarray(0),
-                      jnp.zeros_like(jtj), inf)
-
-    return jax.lax.cond(jnp.any(inward), solve, none)
+# The solvers that solve with entries held (their columns of the Jacobian 0): Levenberg-
+# Marquardt's damping and BFGS's gradient leave them where they are, where the QR solve of
+# Gauss-Newton's and dogleg's steps is singular (optimistix's result says so).
+_HOLDS = (optx.LevenbergMarquardt, optx.BFGS)
 
 
 def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
@@ -94,10 +89,18 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
     fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     # From the disk store, as the solve is: a warm process neither traces nor lowers them.
-    polished = _stored.call(polish, (model, fixed, bounded, optimiser, max_steps, normal_fn),
-                            SOLVED)
-    back = _stored.call(onward, (model, polished.phi, data, tuple(bool(h) for h in hit),
-                                 optimiser, min(max_steps, ONWARD_STEPS), normal_fn), SOLVED)
+    # Both solves are one program (`polish`'s traced mask), on the data with `hit` free,
+    # where the solver can hold entries (`_HOLDS`); else the first fixes them in its data.
+    held = (data, jnp.asarray(hit)) if isinstance(optimiser, _HOLDS) else (bounded, None)
+    polished = _stored.call(polish, (model, fixed, held[0], optimiser, max_steps, normal_fn,
+                                     held[1]), SOLVED)
+    start, back_inside = _stored.call(inward, (model, polished.phi, data, jnp.asarray(hit),
+                                               normal_fn), (fixed, jnp.zeros((), bool)))
+    if bool(back_inside):
+        back = _stored.call(polish, (model, start, data, optimiser, max_steps, normal_fn,
+                                     jnp.zeros(hit.shape, bool)), SOLVED)
+    else:  # no solve: |r|^2 infinite
+        back = Solved(start, start, optx.RESULTS.successful, 0, None, np.inf)
     floor = rtol**2 * float(weighted_energy(data)[0])
     best_free = min(float(solved.ssr), float(back.ssr))
     if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
