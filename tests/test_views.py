@@ -172,7 +172,17 @@ def test_a_multi_view_fit_by_views_is_the_fit_by_masks(views_scene):
                       saturation=None)
     spec = get_model(name)
     a, b = (np.asarray(spec.to_vector(r.params)) for r in (by_views, by_masks))
-    assert by_views.converged and np.max(np.abs(a - b) / np.abs(b)) < 1e-9
+    # The same optimum, to what float64 defines it by: a loss of N values with noise rises
+    # by d^2 / N of itself where a parameter moves d standard errors, so a loss resolved to
+    # a few eps leaves each parameter free by about sqrt(N eps) standard errors (the fits
+    # differ by 3.9e-7 of them here, h by 2.1e-9 of itself: 26 and 6 steps, in a fresh
+    # environment on 2026-12-24).
+    variance = np.diag(by_masks.covariance)
+    fitted = np.isfinite(variance) & (variance > 0)  # the known entries are the same values
+    resolved = 4 * np.sqrt(by_masks.pixels["values_used"] * np.finfo(float).eps)
+    assert by_views.converged and np.array_equal(a[~fitted], b[~fitted])
+    assert np.max(np.abs(a - b)[fitted] / np.sqrt(variance[fitted])) < resolved
+    assert by_views.rmse == pytest.approx(by_masks.rmse, rel=1e-12)
     assert np.allclose(by_views.covariance, by_masks.covariance, rtol=1e-6, atol=0)
     assert by_views.pixels["values_used"] == by_masks.pixels["values_used"]
     # donated, the terms are made from the masked rows of the G-buffer and the viewers
