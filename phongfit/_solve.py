@@ -255,6 +255,14 @@ def make_solver(name: str, rtol: float, atol: float, *, polish: bool = False):
                      field="solver")
 
 
+def holds(solver) -> bool:
+    """Whether `solver` can solve with entries held (`solve_from`'s `held`: their columns of
+    the Jacobian 0). Levenberg-Marquardt's damping and BFGS's gradient leave them where they
+    are; the QR solve of Gauss-Newton's and dogleg's steps is singular there (optimistix's
+    result says so)."""
+    return isinstance(solver, (optx.LevenbergMarquardt, optx.BFGS))
+
+
 def default_tolerances(dtype) -> tuple[float, float]:
     if jnp.dtype(dtype) == jnp.float64:
         return 1e-10, 1e-12
@@ -340,8 +348,8 @@ def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
     """Solve from the physical start `phi0`: `(phi, result, steps)`. `normal_fn` and
     `bounds` default to the Phong family's. `held`: a traced mask over the flat vector of
     free entries kept at their start (a parameter fixed where the solve runs, which the
-    static `data.free` cannot say). `zone`: how near a bound a bound stop looks (may be
-    traced; `phongfit._lookahead.Heading`)."""
+    static `data.free` cannot say; with a solver that `holds`). `zone`: how near a bound a
+    bound stop looks (may be traced; `phongfit._lookahead.Heading`)."""
     return solve_normals(phi0, data, solver, max_steps=max_steps, callback=callback,
                          normal_fn=normal_fn, bounds=bounds, held=held, zone=zone)[:3]
 

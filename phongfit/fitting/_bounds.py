@@ -21,7 +21,7 @@ import optimistix as optx
 
 from .._data import weighted_energy
 from .._lookahead import NEAR_BOUND
-from .._solve import Solved, inside_unit, solve_normals
+from .._solve import Solved, holds, inside_unit, solve_normals
 from ..models import ModelData, NormalEquations
 from . import _stored
 from ._identify import null_tolerance
@@ -63,12 +63,6 @@ def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
     return jnp.where(back, moved, at_bound_phi), jnp.any(back)
 
 
-# The solvers that solve with entries held (their columns of the Jacobian 0): Levenberg-
-# Marquardt's damping and BFGS's gradient leave them where they are, where the QR solve of
-# Gauss-Newton's and dogleg's steps is singular (optimistix's result says so).
-_HOLDS = (optx.LevenbergMarquardt, optx.BFGS)
-
-
 def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
     """Free unit-range parameters at a bound of their map (c = 1, metallic = 0) are fixed
     there and the rest solved again; that is kept if it fits as well, and said (module
@@ -90,10 +84,10 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     # From the disk store, as the solve is: a warm process neither traces nor lowers them.
     # Both solves are one program (`polish`'s traced mask), on the data with `hit` free,
-    # where the solver can hold entries (`_HOLDS`); else the first fixes them in its data.
-    held = (data, jnp.asarray(hit)) if isinstance(optimiser, _HOLDS) else (bounded, None)
-    polished = _stored.call(polish, (model, fixed, held[0], optimiser, max_steps, normal_fn,
-                                     held[1]), SOLVED)
+    # where the solver can hold entries (`holds`); else the first fixes them in its data.
+    on, held = (data, jnp.asarray(hit)) if holds(optimiser) else (bounded, None)
+    polished = _stored.call(polish, (model, fixed, on, optimiser, max_steps, normal_fn, held),
+                            SOLVED)
     start, back_inside = _stored.call(inward, (model, polished.phi, data, jnp.asarray(hit),
                                                normal_fn), (fixed, jnp.zeros((), bool)))
     if bool(back_inside):
