@@ -258,3 +258,23 @@ def test_there_is_nothing_to_project_without_free_intensities_or_free_material()
                                  "ra": 0.1}, 3)
     material_known = dataclasses.replace(data, free=tuple(bool(f) for f in known))
     assert projection(spec, material_known, NormalEquations(spec)) is None
+
+
+def test_a_race_with_a_solver_that_cannot_hold_does_not_hold(monkeypatch):
+    """Gauss-Newton's QR step solve is singular with an entry held (its column of the
+    Jacobian 0), so its race solves each start free, never with a mask, and still reaches
+    the bound's optimum (as the free solve after a hold would)."""
+    spec, data, normal_fn, bounds, project, start = _strauss_dielectric(0.0)
+    masks, real = [], _starts.solve_from
+
+    def solve_from(*args, **kwargs):
+        masks.append(kwargs.get("held"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(_starts, "solve_from", solve_from)
+    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
+    raced, raced_loss = eqx.filter_jit(_starts._settled)(
+        start, data, make_solver("gauss-newton", 1e-6, 1e-8), 256, normal_fn, bounds, loss,
+        project)
+    assert masks == [None]
+    assert np.isfinite(float(raced_loss)) and float(raced_loss) == float(loss(raced))

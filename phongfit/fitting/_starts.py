@@ -48,7 +48,7 @@ import numpy as np
 
 from .._data import ModelData, flat_views, weighted_energy
 from .._lookahead import NEAR_BOUND, bound_stopping
-from .._solve import solve_from
+from .._solve import holds, solve_from
 from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
 
@@ -182,7 +182,8 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
     fn = normal_fn if project is None else project
     best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
     unit = np.asarray(bounds.unit) & np.asarray(reduced.free)
-    if not unit.any():  # nothing to hold (the Phong family)
+    if not unit.any() or not holds(solver):  # nothing to hold (the Phong family), or no way
+        # to hold it (Gauss-Newton's and dogleg's steps are singular with an entry held)
         phi = best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
                               bounds=bounds)[0])
         return phi, loss(phi)
