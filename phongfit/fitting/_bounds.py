@@ -46,7 +46,6 @@ def polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None,
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
-
 @eqx.filter_jit
 def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
     """`(start, any)`: from the polish at the bound `at_bound_phi` (the `hit` entries, a
