@@ -66,6 +66,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import optimistix as optx
 
 NEAR_BOUND = 1e-3  # a unit-range parameter this close to 0 or 1 is at its bound (`Heading`)
@@ -130,6 +131,11 @@ class BoundStopLM(optx.LevenbergMarquardt):
 # The race's solves stop where the Gauss-Newton step from a point just accepted predicts a
 # fall of |r|^2 of at most this many float eps of it (`RaceLM`).
 ROUNDING = 16
+# A start of the race is given up at a point accepted after this many steps of a solve where
+# the least |r|^2 that the Gauss-Newton model there reaches is over HOPELESS times the best
+# loss of the starts refined before it (`RaceLM.ceiling`).
+HOPELESS = 1e3
+HOPELESS_STEPS = 8
 
 
 class RaceLM(BoundStopLM):
@@ -140,23 +146,48 @@ class RaceLM(BoundStopLM):
     `experiments/31_race_rounding_stop.py`). The race's end
     only ranks the starts and seeds the refinement after it (optimistix's own), so that what
     such a stop leaves is left to the solves that follow; the fit's solves on every pixel
-    never stop this way (`LookAheadLM`)."""
+    never stop this way (`LookAheadLM`).
+
+    The hopeless stop: at a point accepted after `HOPELESS_STEPS` steps where the least
+    |r|^2 of the Gauss-Newton model there (|r|^2 less the step's predicted fall, in the
+    units of the data: `Heading.scaling`) is over `ceiling` (the race's: `HOPELESS` times
+    the best loss of the starts before; default none), the solve stops: the start sits in
+    a basin whose floor, to first order, lies far above an optimum already found, and it
+    would lose the race unless the loss fell over a thousand times further than its linear
+    model there says. On experiment 11's noisy 1-image GGX problem (three lights) the fifth
+    of five starts crawled 352 evaluations at 4500 times the best loss, the model's floor
+    4200-7400 times it from its second point accepted on, while the starts that fell to the
+    optimum had floors within 160 times it at their first point and 5 times it by their
+    fifth; experiment 10's Strauss seed 72, whose winner starts 3400 times above a poorer
+    start's loss: its floor 100 times it at its first point, 27 by its fifth (measured by
+    hand; the race's times and optima both ways: experiment 33)."""
+
+    ceiling: jax.Array | float
+
+    def __init__(self, rtol, atol, norm=optx.max_norm, linear_solver=lx.QR(),
+                 ceiling=jnp.inf):
+        super().__init__(rtol, atol, norm, linear_solver)
+        self.ceiling = ceiling
 
     def step(self, fn, y, args, options, state, tags):
         y, state, aux = super().step(fn, y, args, options, state, tags)
         accepted = state.num_steps_since_acceptance == 0
-        flat = jax.lax.cond(accepted & ~state.terminate, lambda: _unresolved(state.f_info),
-                            lambda: jnp.array(False))
-        return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | flat), aux
+        scale = options["heading"].scaling.residual if "heading" in options else 1.0
+        stop = jax.lax.cond(accepted & ~state.terminate, lambda: _unresolved(
+            state.f_info, jnp.where(state.num_steps >= HOPELESS_STEPS,
+                                    self.ceiling * scale**2, jnp.inf)),
+            lambda: jnp.array(False))
+        return y, eqx.tree_at(lambda s: s.terminate, state, state.terminate | stop), aux
 
 
-def bound_stopping(solver):
-    """The race's `solver`: with the bound stop and the rounding stop (`RaceLM`) where it is
-    optimistix's Levenberg-Marquardt (the same tolerances, norm and linear solver); any other
-    solver as it is."""
+def bound_stopping(solver, ceiling=jnp.inf):
+    """The race's `solver`: with the bound stop, the rounding stop and the hopeless stop
+    over `ceiling` (`RaceLM`) where it is optimistix's Levenberg-Marquardt (the same
+    tolerances, norm and linear solver); any other solver as it is."""
     if type(solver) is not optx.LevenbergMarquardt:
         return solver
-    return RaceLM(solver.rtol, solver.atol, solver.norm, solver.descent.linear_solver)
+    return RaceLM(solver.rtol, solver.atol, solver.norm, solver.descent.linear_solver,
+                  ceiling)
 
 
 class LookAheadLM(BoundStopLM):
@@ -192,13 +223,15 @@ def _ahead_within(f_info, y, rtol, atol):
     return _step_within(f_info.jac.as_matrix(), f_info.residual, y, rtol, atol)
 
 
-def _unresolved(f_info):
+def _unresolved(f_info, ceiling=jnp.inf):
     """Whether the Gauss-Newton step from the point of `f_info` predicts a fall of |r|^2 of
-    at most `ROUNDING` eps of it (`RaceLM`). Its fall is |J d|^2, for `d` minus the step:
-    the step leaves the residual's part orthogonal to J's columns."""
+    at most `ROUNDING` eps of it, or the least |r|^2 it reaches is over `ceiling` (in the
+    solver's units: `RaceLM`). Its fall is |J d|^2, for `d` minus the step: the step leaves
+    the residual's part orthogonal to J's columns."""
     jac, residual = f_info.jac.as_matrix(), f_info.residual
     fall = jnp.sum((jac @ _gauss_newton(jac, residual)) ** 2)
-    return fall <= ROUNDING * jnp.finfo(residual.dtype).eps * jnp.sum(residual**2)
+    ssr = jnp.sum(residual**2)
+    return (fall <= ROUNDING * jnp.finfo(residual.dtype).eps * ssr) | (ssr - fall > ceiling)
 
 
 def _past_bound(f_info, y, heading, rtol, atol):

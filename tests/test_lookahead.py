@@ -270,3 +270,21 @@ def test_the_race_stops_where_no_step_could_show_in_the_loss():
     assert steps <= plain_steps, (steps, plain_steps)
     assert _loss(raced) == pytest.approx(_loss(plain), rel=1e-12)
     assert _loss(raced) == pytest.approx(_loss(OPTIMUM), rel=1e-12)
+
+
+def test_the_race_gives_up_a_start_whose_gauss_newton_floor_lies_above_its_ceiling():
+    """The hopeless stop (`RaceLM.ceiling`): with a ceiling below the optimum's loss, which
+    no point's Gauss-Newton floor here reaches, the race's solve stops at the first point
+    accepted after `HOPELESS_STEPS` steps, not before; with one above the floor it reaches
+    (1.5 times the optimum's loss) it is the solve without a ceiling, step for step."""
+    from phongfit._lookahead import HOPELESS_STEPS, bound_stopping
+
+    optimum = _loss(OPTIMUM)
+    for start in [(1.0, 0.5, 0.0, 1.0), (5.0, 3.0, -1.0, 3.0)]:
+        free, free_steps = _solve(bound_stopping(_plain()), start)
+        assert free_steps > HOPELESS_STEPS
+        _, steps = _solve(bound_stopping(_plain(), optimum / 10), start)
+        assert steps == HOPELESS_STEPS, (start, steps)
+        under, steps = _solve(bound_stopping(_plain(), 1.5 * optimum), start)
+        assert steps == free_steps
+        np.testing.assert_array_equal(under, free)

@@ -278,3 +278,33 @@ def test_a_race_with_a_solver_that_cannot_hold_does_not_hold(monkeypatch):
         project)
     assert masks == [None]
     assert np.isfinite(float(raced_loss)) and float(raced_loss) == float(loss(raced))
+
+
+def test_each_start_of_the_race_is_given_up_above_hopeless_times_the_best_before_it(
+        monkeypatch):
+    """The race hands each start's solves the ceiling `HOPELESS` times the least loss of the
+    starts refined before it (none for the first), over which `RaceLM` gives a start up."""
+    import jax
+
+    from phongfit._lookahead import HOPELESS
+
+    spec, data = _problem("ggx", {"Ia": 0.3, "IL": [[0.7, 0.7, 0.7], None, None]})
+    normal_fn, bounds = NormalEquations(spec), spec.bounds(3)
+    project = projection(spec, data, normal_fn)
+    starts = spec.starts(flat_views(data))
+    seen, real = [], _starts._settled
+
+    def settled(start, data, solver, *args):
+        phi, ssr = real(start, data, solver, *args)
+        jax.debug.callback(lambda c, s: seen.append((float(c), float(s))), solver.ceiling, ssr)
+        return phi, ssr
+
+    monkeypatch.setattr(_starts, "_settled", settled)
+    race = eqx.filter_jit(_starts._race)
+    _, refined = race(starts, _starts.coarse(data, _starts.values(data) // 4), make_solver(
+        "lm", 1e-6, 1e-8), 64, normal_fn, bounds, project)
+    jax.effects_barrier()
+    assert len(seen) == int(refined) == starts.shape[0] > 1
+    ceilings, losses = np.array(seen).T
+    np.testing.assert_array_equal(
+        ceilings, HOPELESS * np.minimum.accumulate(np.r_[np.inf, losses[:-1]]))

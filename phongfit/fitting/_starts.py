@@ -7,7 +7,11 @@ start fits exactly (a loss within `EXACT` of the data's RMS, as `_simpler.is_exa
 fit), no other start can do better than it by more than what the data resolve, and the rest
 are not refined: on noise-free images a closed-form start (GGX's Fresnel start) is exact
 where the grid's starts each crawl hundreds of steps into poorer basins. On data with noise no
-start is exact and every one is refined.
+start is exact and every one is refined, but a start is given up where the least loss of
+the Gauss-Newton model at a point of its solve lies over `HOPELESS` times the best loss of
+the starts before it (the hopeless stop, `phongfit._lookahead.RaceLM`): on experiment 11's
+noisy 1-image GGX problem of three lights the last of five starts crawled 352 evaluations at
+4500 times the best loss, most of the race, and is now given up after 10 (experiment 33).
 
 That race runs on a coarse subsample of the start's (`coarse`): at most `COARSE_VALUES`
 pixel-images, a quarter of them its brightest by the model's highlight score (a sharp
@@ -47,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._data import ModelData, flat_views, weighted_energy
-from .._lookahead import NEAR_BOUND, bound_stopping
+from .._lookahead import HOPELESS, NEAR_BOUND, bound_stopping
 from .._solve import holds, solve_from
 from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
@@ -56,9 +60,11 @@ from ._simpler import EXACT
 # rough metal can take hundreds along the ridge of metallic against base colour, and a start
 # in a poor basin as many: the best start is only known at the end; on experiment 10's Strauss
 # seed 72 the winner sat 52x above another start's loss for 150 steps before falling to the
-# optimum, so no start is stopped early), but no more than REFINE_WORK pixel-image-steps, so
-# that a start in a poor basin (a metal start on a dielectric crawled 1167 steps on 96 images)
-# cannot cost more than a few fits; never fewer than REFINE_STEPS.
+# optimum, so no start is stopped on its loss alone, only where the Gauss-Newton model's floor
+# lies far above the best: the hopeless stop, `phongfit._lookahead.RaceLM`), but no more than
+# REFINE_WORK pixel-image-steps, so that a start in a poor basin (a metal start on a
+# dielectric crawled 1167 steps on 96 images) cannot cost more than a few fits; never fewer
+# than REFINE_STEPS.
 REFINE_MULTIPLE = 4
 REFINE_STEPS = 512
 REFINE_WORK = REFINE_STEPS * START_VALUES
@@ -145,12 +151,13 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
     is refined with the intensities that fit best at each of its points."""
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     exact = EXACT**2 * weighted_energy(data)[0]
-    race = bound_stopping(solver)
     first = jnp.argsort(jax.lax.map(loss, starts))
     none = jnp.asarray(jnp.inf, data.observed.dtype)
 
     def refine(best, start):
         def run(start):
+            # a start whose Gauss-Newton floor lies far above `best` is given up (RaceLM)
+            race = bound_stopping(solver, HOPELESS * best)
             phi, ssr = _settled(start, data, race, max_steps, normal_fn, bounds, loss,
                                 project)
             return phi, ssr.astype(none.dtype)

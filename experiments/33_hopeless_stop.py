@@ -1,0 +1,155 @@
+"""The race's hopeless stop: a start given up where the Gauss-Newton model's least |r|^2
+lies over `HOPELESS` times the best loss of the starts refined before it
+(`phongfit._lookahead.RaceLM`, as `fit` does), against refining every start to its end
+(before: the ceiling infinite).
+
+On data with noise no start of GGX or Strauss fits exactly, so the race refines each one;
+a start in a poor basin crawled there for hundreds of evaluations (on experiment 11's noisy
+1-image GGX problem of three lights, 352 of the race's 422, at 4500 times the best loss).
+This experiment fits both ways:
+
+- Convergence: experiment 22's problems (experiment 20's 64² shapes, a random pinhole
+  camera, 16 images of one directional light each, Ia and IL[0] known, materials in
+  experiment 10's ranges, Gaussian noise `NOISE`), float64: in how many both ways reach the
+  same optimum (RMS residuals within `SAME` of each other, relative), or which is lower, and
+  the warm fit times (one each, after a fit that compiled it).
+- Scale: experiment 11's problems (128² sphere, one directional light per image, noise
+  `NOISE`, Ia and IL[0] known) at `COUNTS` images, float64 and float32: the median of 3 warm
+  fits each way against rendering every image (median of 3), the RMS gap and the largest
+  parameter difference. Each (model, precision) runs in a process of its own.
+
+`compare` is off (the Phong yardstick fit is not timed).
+
+Writes experiments/results/33_hopeless_stop.md.
+Run: `python experiments/33_hopeless_stop.py [PROBLEMS]` (default 30 per model; about 45
+minutes on 2 cores).
+"""
+
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import median_time, module, publish, scale_cases, scale_rows  # noqa: E402
+
+NOISE = 1e-3
+SAME = 1e-9
+COUNTS = (1, 2, 4, 8, 32, 128)
+MODES = ("hopeless stop (as fit does)", "every start to its end (before)")
+
+
+def use(mode: str) -> None:
+    """`fit`'s race with the hopeless stop or without it (compiled fits dropped, so that
+    none made the other way is reused)."""
+    import jax
+
+    import phongfit.fitting._starts as starts_module
+    from phongfit import _lookahead
+
+    starts_module.HOPELESS = _lookahead.HOPELESS if mode == MODES[0] else float("inf")
+    jax.clear_caches()
+
+
+def convergence(count: int) -> tuple[list, list]:
+    """Rows of the table of experiment 22's problems, and rows of those whose optima
+    differ."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import phongfit as pf
+
+    many = module("many", "20_start_subsample.py")
+    rows, differ = [], []
+    for model in ("ggx", "strauss"):
+        out = {}
+        for mode in MODES:
+            use(mode)
+            out[mode] = {}
+            for seed in range(count):
+                scene, images, known, _ = many.problem(model, seed)
+                rng = np.random.default_rng(20_000 + seed)  # experiment 22's noise
+                images = [image + NOISE * rng.standard_normal(image.shape) for image in images]
+                options = dict(model=model, known=known, saturation=None, compare=False,
+                               lights=[[k] for k in range(len(images))])
+                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
+                begin = time.perf_counter()
+                result = pf.fit(scene, images, **options)
+                seconds = time.perf_counter() - begin
+                out[mode][seed] = (result.rmse, seconds,
+                                   np.asarray(pf.get_model(model).to_vector(result.params)))
+                print(f"{model} {mode} {seed}: rmse/noise {result.rmse / NOISE:.6f}, "
+                      f"{seconds:.2f} s", flush=True)
+        same = lower = higher = 0
+        for seed in range(count):
+            a, b = out[MODES[0]][seed], out[MODES[1]][seed]
+            gap = (a[0] - b[0]) / b[0]
+            if abs(gap) <= SAME:
+                same += 1
+                continue
+            lower, higher = lower + (gap < 0), higher + (gap > 0)
+            differ.append(f"| {model} | {seed} | {a[0] / NOISE:.6f} | {b[0] / NOISE:.6f} | "
+                          f"{gap:+.2e} | {float(np.max(np.abs(a[2] - b[2]))):.2e} |")
+        for mode in MODES:
+            times = [out[mode][s][1] for s in range(count)]
+            rows.append(f"| {model} | {mode} | {statistics.median(times):.2f} | "
+                        f"{min(times):.2f} | {max(times):.2f} | {sum(times):.1f} |")
+        largest = max(float(np.max(np.abs(out[MODES[0]][s][2] - out[MODES[1]][s][2])))
+                      for s in range(count))
+        rows.append(f"| {model} | same optimum in {same} of {count}; with the stop lower in "
+                    f"{lower}, higher in {higher}; largest parameter difference "
+                    f"{largest:.1e} | | | | |")
+    return rows, differ
+
+
+def scale_worker(model: str, precision: str) -> list:
+    """Per image count: render time, and per mode the warm fit's time, RMS and parameters."""
+    rows = []
+    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
+        for mode in MODES:
+            use(mode)
+            result = fit()
+            row[mode] = (median_time(fit, 3), result.rmse, vector(result))
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
+
+
+def main(count: int) -> None:
+    commit = results_commit()
+    scale = scale_rows(__file__, MODES)
+    rows, differ = convergence(count)
+    lines = [f"# The race's hopeless stop (commit {commit})", "",
+             f"## Convergence: {count} random problems per model, with noise", "",
+             "Experiment 22's problems (experiment 20's 64² shapes, 16 images of one "
+             f"directional light each, Ia and IL[0] known), Gaussian noise {NOISE:g}, "
+             f"float64. The same optimum: RMS residuals within {SAME:g} of each other "
+             "(relative). Warm fit times (one each, after a fit that compiled it).", "",
+             "| model | race | median s | min s | max s | total s |",
+             "|---|---|---|---|---|---|", *rows, ""]
+    if differ:
+        lines += ["Problems whose optima differ (RMS residual over the noise):", "",
+                  "| model | seed | hopeless stop | every start | relative gap | largest "
+                  "parameter difference |", "|---|---|---|---|---|---|", *differ, ""]
+    else:
+        lines += ["Every problem reached the same optimum both ways.", ""]
+    lines += ["## Scale: experiment 11's problems", "",
+              f"128² sphere, one directional light per image, noise {NOISE:g}, Ia and IL[0] "
+              "known. Render = median of 3 of rendering every image with only its own light; "
+              "fit = median of 3 warm fits each way (s, and over the render). RMS gap: "
+              "(stop - before) / before; parameter difference: the largest of any entry.", "",
+              "| model | precision | images | render (ms) | fit, hopeless stop | fit, every "
+              "start (before) | speed-up | RMS gap | parameter difference |",
+              "|---|---|---|---|---|---|---|---|---|", *scale]
+    publish("33_hopeless_stop", lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--scale":
+        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3])))
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 30)
