@@ -16,13 +16,17 @@ This experiment fits both ways:
 - Scale: experiment 11's problems (128² sphere, one directional light per image, noise
   `NOISE`, Ia and IL[0] known) at `COUNTS` images, float64 and float32: the median of 3 warm
   fits each way against rendering every image (median of 3), the RMS gap and the largest
-  parameter difference. Each (model, precision) runs in a process of its own.
+  parameter difference. Each (model, precision) runs in a process of its own. With
+  `--lights 3`, the scale part alone, three lights on in each image (image i has lights i,
+  i+1, i+2 of max(N, 3), as experiment 11's): where experiment 11 found GGX's and
+  Strauss's highest ratios, and where the crawl above was seen.
 
 `compare` is off (the Phong yardstick fit is not timed).
 
-Writes experiments/results/33_hopeless_stop.md.
-Run: `python experiments/33_hopeless_stop.py [PROBLEMS]` (default 30 per model; about 45
-minutes on 2 cores).
+Writes experiments/results/33_hopeless_stop.md (with `--lights 3`,
+33_hopeless_stop_3_lights.md).
+Run: `python experiments/33_hopeless_stop.py [PROBLEMS]` (default 30 per model; about 35
+minutes on 2 cores), `python experiments/33_hopeless_stop.py --lights 3` (about 20).
 """
 
 import json
@@ -106,10 +110,10 @@ def convergence(count: int) -> tuple[list, list]:
     return rows, differ
 
 
-def scale_worker(model: str, precision: str) -> list:
+def scale_worker(model: str, precision: str, per_image: int = 1) -> list:
     """Per image count: render time, and per mode the warm fit's time, RMS and parameters."""
     rows = []
-    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
+    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE, per_image):
         for mode in MODES:
             use(mode)
             result = fit()
@@ -117,6 +121,17 @@ def scale_worker(model: str, precision: str) -> list:
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return rows
+
+
+def _scale_table(scale, per_image: int) -> list:
+    lights = "one directional light" if per_image == 1 else f"{per_image} directional lights"
+    return [f"128² sphere, {lights} per image, noise {NOISE:g}, Ia and IL[0] known. "
+            "Render = median of 3 of rendering every image with only its own lights; fit = "
+            "median of 3 warm fits each way (s, and over the render). RMS gap: (stop - "
+            "before) / before; parameter difference: the largest of any entry.", "",
+            "| model | precision | images | render (ms) | fit, hopeless stop | fit, every "
+            "start (before) | speed-up | RMS gap | parameter difference |",
+            "|---|---|---|---|---|---|---|---|---|", *scale]
 
 
 def main(count: int) -> None:
@@ -137,19 +152,23 @@ def main(count: int) -> None:
                   "parameter difference |", "|---|---|---|---|---|---|", *differ, ""]
     else:
         lines += ["Every problem reached the same optimum both ways.", ""]
-    lines += ["## Scale: experiment 11's problems", "",
-              f"128² sphere, one directional light per image, noise {NOISE:g}, Ia and IL[0] "
-              "known. Render = median of 3 of rendering every image with only its own light; "
-              "fit = median of 3 warm fits each way (s, and over the render). RMS gap: "
-              "(stop - before) / before; parameter difference: the largest of any entry.", "",
-              "| model | precision | images | render (ms) | fit, hopeless stop | fit, every "
-              "start (before) | speed-up | RMS gap | parameter difference |",
-              "|---|---|---|---|---|---|---|---|---|", *scale]
+    lines += ["## Scale: experiment 11's problems", "", *_scale_table(scale, 1)]
     publish("33_hopeless_stop", lines)
+
+
+def main_lights(per_image: int) -> None:
+    """The scale part alone, `per_image` lights on in each image."""
+    commit = results_commit()
+    scale = scale_rows(__file__, MODES, extra=(str(per_image),))
+    publish(f"33_hopeless_stop_{per_image}_lights", [
+        f"# The race's hopeless stop, {per_image} lights per image (commit {commit})", "",
+        "## Scale: experiment 11's problems", "", *_scale_table(scale, per_image)])
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--scale":
-        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3])))
+        print(json.dumps(scale_worker(sys.argv[2], sys.argv[3], *map(int, sys.argv[4:]))))
+    elif len(sys.argv) > 2 and sys.argv[1] == "--lights":
+        main_lights(int(sys.argv[2]))
     else:
         main(int(sys.argv[1]) if len(sys.argv) > 1 else 30)

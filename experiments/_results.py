@@ -66,12 +66,12 @@ def module(name: str, file: str):
     return loaded
 
 
-def scale_cases(model: str, precision: str, counts, noise: float):
+def scale_cases(model: str, precision: str, counts, noise: float, per_image: int = 1):
     """Experiment 11's problems for a two-way scale comparison, in this process at
-    `precision` (call it before JAX computes anything): per image count (one directional
-    light per image), `(row, fit, vector)`: `row` = {"count", "render_s"}, the median of 3
-    renders of every image; `fit()` fits them (`compare` off) and returns the FitResult;
-    `vector(result)` its parameters as a list."""
+    `precision` (call it before JAX computes anything): per image count (`per_image`
+    directional lights on in each image), `(row, fit, vector)`: `row` = {"count",
+    "render_s"}, the median of 3 renders of every image; `fit()` fits them (`compare`
+    off) and returns the FitResult; `vector(result)` its parameters as a list."""
     import functools
 
     import jax
@@ -84,7 +84,7 @@ def scale_cases(model: str, precision: str, counts, noise: float):
     many = module("many_images", "11_many_images.py")
     spec = pf.get_model(model)
     for count in counts:
-        scene, images, lights, known, render_all = many.problem(model, count, 1, noise)
+        scene, images, lights, known, render_all = many.problem(model, count, per_image, noise)
         render_all()
         row = {"count": count, "render_s": median_time(render_all, 3)}
         yield row, functools.partial(pf.fit, scene, images, model=model, lights=lights,
@@ -122,9 +122,9 @@ def commit() -> str:
 STARTED = commit()  # read when the experiment imports this module, before it runs
 
 
-def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
+def scale_rows(script: str, modes, models=("ggx", "strauss"), extra=()) -> list:
     """Table rows of a two-way scale comparison: per model and precision, `script --scale
-    MODEL PRECISION` run in its own process prints a JSON list of rows, each with `count`,
+    MODEL PRECISION *EXTRA` run in its own process prints a JSON list of rows, each with `count`,
     `render_s` and per mode `(seconds, rmse, parameters)`, or `(seconds, rmse, parameters,
     steps)`, whose steps then get a column; `modes` = (new, before, *more), each further
     mode's time a column of its own at the end. A failed run gives one row with its last line
@@ -136,7 +136,8 @@ def scale_rows(script: str, modes, models=("ggx", "strauss")) -> list:
     rows = []
     for model in models:
         for precision in ("float64", "float32"):
-            done = subprocess.run([sys.executable, script, "--scale", model, precision],
+            done = subprocess.run([sys.executable, script, "--scale", model, precision,
+                                   *extra],
                                   capture_output=True, text=True)
             if done.returncode != 0:
                 rows.append(f"| {model} | {precision} | failed: "
