@@ -19,14 +19,18 @@ This experiment fits both ways:
   parameter difference. Each (model, precision) runs in a process of its own. With
   `--lights 3`, the scale part alone, three lights on in each image (image i has lights i,
   i+1, i+2 of max(N, 3), as experiment 11's): where experiment 11 found GGX's and
-  Strauss's highest ratios, and where the crawl above was seen.
+  Strauss's highest ratios; with `--clipped` too, at 1-8 images, the fit's default
+  saturation (pixels at 1 or above in any channel left out, as `fit` does unless told
+  otherwise), which cuts the tops of the highlights: the problem on which the crawl above
+  was seen.
 
 `compare` is off (the Phong yardstick fit is not timed).
 
 Writes experiments/results/33_hopeless_stop.md (with `--lights 3`,
 33_hopeless_stop_3_lights.md).
 Run: `python experiments/33_hopeless_stop.py [PROBLEMS]` (default 30 per model; about 35
-minutes on 2 cores), `python experiments/33_hopeless_stop.py --lights 3` (about 20).
+minutes on 2 cores), `python experiments/33_hopeless_stop.py --lights 3 [--clipped]` (about
+25 and 10), which writes 33_hopeless_stop_3_lights.md (or ..._3_lights_clipped.md).
 """
 
 import json
@@ -42,6 +46,7 @@ from _results import median_time, module, publish, scale_cases, scale_rows  # no
 NOISE = 1e-3
 SAME = 1e-9
 COUNTS = (1, 2, 4, 8, 32, 128)
+CLIPPED = (1, 2, 4, 8)
 MODES = ("hopeless stop (as fit does)", "every start to its end (before)")
 
 
@@ -110,10 +115,12 @@ def convergence(count: int) -> tuple[list, list]:
     return rows, differ
 
 
-def scale_worker(model: str, precision: str, per_image: int = 1) -> list:
-    """Per image count: render time, and per mode the warm fit's time, RMS and parameters."""
+def scale_worker(model: str, precision: str, per_image: int = 1, clipped: int = 0) -> list:
+    """Per image count: render time, and per mode the warm fit's time, RMS and parameters
+    (`clipped`: at `CLIPPED` images, the fit's default saturation)."""
     rows = []
-    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE, per_image):
+    for row, fit, vector in scale_cases(model, precision, CLIPPED if clipped else COUNTS,
+                                        NOISE, per_image, "auto" if clipped else None):
         for mode in MODES:
             use(mode)
             result = fit()
@@ -123,9 +130,12 @@ def scale_worker(model: str, precision: str, per_image: int = 1) -> list:
     return rows
 
 
-def _scale_table(scale, per_image: int) -> list:
+def _scale_table(scale, per_image: int, clipped: bool = False) -> list:
     lights = "one directional light" if per_image == 1 else f"{per_image} directional lights"
-    return [f"128² sphere, {lights} per image, noise {NOISE:g}, Ia and IL[0] known. "
+    saturation = ("the fit's default saturation (pixels at 1 or above left out)" if clipped
+                  else "no pixel left out (saturation None)")
+    return [f"128² sphere, {lights} per image, noise {NOISE:g}, Ia and IL[0] known, "
+            f"{saturation}. "
             "Render = median of 3 of rendering every image with only its own lights; fit = "
             "median of 3 warm fits each way (s, and over the render). RMS gap: (stop - "
             "before) / before; parameter difference: the largest of any entry.", "",
@@ -156,19 +166,21 @@ def main(count: int) -> None:
     publish("33_hopeless_stop", lines)
 
 
-def main_lights(per_image: int) -> None:
-    """The scale part alone, `per_image` lights on in each image."""
+def main_lights(per_image: int, clipped: bool) -> None:
+    """The scale part alone, `per_image` lights on in each image (`clipped`: the fit's
+    default saturation)."""
     commit = results_commit()
-    scale = scale_rows(__file__, MODES, extra=(str(per_image),))
-    publish(f"33_hopeless_stop_{per_image}_lights", [
-        f"# The race's hopeless stop, {per_image} lights per image (commit {commit})", "",
-        "## Scale: experiment 11's problems", "", *_scale_table(scale, per_image)])
+    scale = scale_rows(__file__, MODES, extra=(str(per_image), str(int(clipped))))
+    publish(f"33_hopeless_stop_{per_image}_lights" + ("_clipped" if clipped else ""), [
+        f"# The race's hopeless stop, {per_image} lights per image"
+        + (", highlights clipped" if clipped else "") + f" (commit {commit})", "",
+        "## Scale: experiment 11's problems", "", *_scale_table(scale, per_image, clipped)])
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--scale":
         print(json.dumps(scale_worker(sys.argv[2], sys.argv[3], *map(int, sys.argv[4:]))))
     elif len(sys.argv) > 2 and sys.argv[1] == "--lights":
-        main_lights(int(sys.argv[2]))
+        main_lights(int(sys.argv[2]), "--clipped" in sys.argv[3:])
     else:
         main(int(sys.argv[1]) if len(sys.argv) > 1 else 30)

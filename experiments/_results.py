@@ -66,12 +66,14 @@ def module(name: str, file: str):
     return loaded
 
 
-def scale_cases(model: str, precision: str, counts, noise: float, per_image: int = 1):
+def scale_cases(model: str, precision: str, counts, noise: float, per_image: int = 1,
+                saturation=None):
     """Experiment 11's problems for a two-way scale comparison, in this process at
     `precision` (call it before JAX computes anything): per image count (`per_image`
     directional lights on in each image), `(row, fit, vector)`: `row` = {"count",
     "render_s"}, the median of 3 renders of every image; `fit()` fits them (`compare`
-    off) and returns the FitResult; `vector(result)` its parameters as a list."""
+    off; `saturation` as `fit` takes it, default None: no pixel is left out) and returns
+    the FitResult; `vector(result)` its parameters as a list."""
     import functools
 
     import jax
@@ -88,7 +90,7 @@ def scale_cases(model: str, precision: str, counts, noise: float, per_image: int
         render_all()
         row = {"count": count, "render_s": median_time(render_all, 3)}
         yield row, functools.partial(pf.fit, scene, images, model=model, lights=lights,
-                                     known=known, saturation=None, compare=False), \
+                                     known=known, saturation=saturation, compare=False), \
             lambda result: np.asarray(spec.to_vector(result.params)).tolist()
 
 
