@@ -34,14 +34,18 @@ minutes on 2 cores), `python experiments/33_hopeless_stop.py --lights 3 [--clipp
 """
 
 import json
-import statistics
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, module, publish, scale_cases, scale_rows  # noqa: E402
+from _results import (  # noqa: E402
+    median_time,
+    noisy_same_optimum,
+    publish,
+    scale_cases,
+    scale_rows,
+)
 
 NOISE = 1e-3
 SAME = 1e-9
@@ -65,54 +69,7 @@ def use(mode: str) -> None:
 def convergence(count: int) -> tuple[list, list]:
     """Rows of the table of experiment 22's problems, and rows of those whose optima
     differ."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import numpy as np
-
-    import phongfit as pf
-
-    many = module("many", "20_start_subsample.py")
-    rows, differ = [], []
-    for model in ("ggx", "strauss"):
-        out = {}
-        for mode in MODES:
-            use(mode)
-            out[mode] = {}
-            for seed in range(count):
-                scene, images, known, _ = many.problem(model, seed)
-                rng = np.random.default_rng(20_000 + seed)  # experiment 22's noise
-                images = [image + NOISE * rng.standard_normal(image.shape) for image in images]
-                options = dict(model=model, known=known, saturation=None, compare=False,
-                               lights=[[k] for k in range(len(images))])
-                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
-                begin = time.perf_counter()
-                result = pf.fit(scene, images, **options)
-                seconds = time.perf_counter() - begin
-                out[mode][seed] = (result.rmse, seconds,
-                                   np.asarray(pf.get_model(model).to_vector(result.params)))
-                print(f"{model} {mode} {seed}: rmse/noise {result.rmse / NOISE:.6f}, "
-                      f"{seconds:.2f} s", flush=True)
-        same = lower = higher = 0
-        for seed in range(count):
-            a, b = out[MODES[0]][seed], out[MODES[1]][seed]
-            gap = (a[0] - b[0]) / b[0]
-            if abs(gap) <= SAME:
-                same += 1
-                continue
-            lower, higher = lower + (gap < 0), higher + (gap > 0)
-            differ.append(f"| {model} | {seed} | {a[0] / NOISE:.6f} | {b[0] / NOISE:.6f} | "
-                          f"{gap:+.2e} | {float(np.max(np.abs(a[2] - b[2]))):.2e} |")
-        for mode in MODES:
-            times = [out[mode][s][1] for s in range(count)]
-            rows.append(f"| {model} | {mode} | {statistics.median(times):.2f} | "
-                        f"{min(times):.2f} | {max(times):.2f} | {sum(times):.1f} |")
-        largest = max(float(np.max(np.abs(out[MODES[0]][s][2] - out[MODES[1]][s][2])))
-                      for s in range(count))
-        rows.append(f"| {model} | same optimum in {same} of {count}; with the stop lower in "
-                    f"{lower}, higher in {higher}; largest parameter difference "
-                    f"{largest:.1e} | | | | |")
-    return rows, differ
+    return noisy_same_optimum(count, MODES, use, NOISE, SAME, "with the stop")
 
 
 def scale_worker(model: str, precision: str, per_image: int = 1, clipped: int = 0) -> list:

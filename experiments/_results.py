@@ -218,3 +218,64 @@ def way_rows(runs: dict, modes, cases, digits: int = 1) -> list:
                          f"({slow / render:.1f}x) | {slow / fast:.{digits}f} | "
                          f"{difference:.1e} | {new[0][i]['steps']} / {old[0][i]['steps']} |")
     return lines
+
+
+def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner: str):
+    """`(rows, differ)`: experiment 22's problems (experiment 20's, 16 images of one light
+    each, Gaussian `noise` added from seed 20000 + the problem's) fitted the ways of `modes`
+    (`use(mode)` sets one up; the first is the new way), float64: per model (GGX, Strauss) a
+    table row per way (median, min, max and total warm fit time, one each after a fit that
+    compiles it) and one of how many reach the same optimum (RMS residuals within `same`,
+    relative; else which is lower, `winner` naming the new way); `differ`: a row for each
+    problem whose optima differ."""
+    import statistics
+    import time
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import phongfit as pf
+
+    many = module("many", "20_start_subsample.py")
+    rows, differ = [], []
+    for model in ("ggx", "strauss"):
+        out = {}
+        for mode in modes:
+            use(mode)
+            out[mode] = {}
+            for seed in range(count):
+                scene, images, known, _ = many.problem(model, seed)
+                rng = np.random.default_rng(20_000 + seed)
+                images = [image + noise * rng.standard_normal(image.shape) for image in images]
+                options = dict(model=model, known=known, saturation=None, compare=False,
+                               lights=[[k] for k in range(len(images))])
+                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
+                begin = time.perf_counter()
+                result = pf.fit(scene, images, **options)
+                seconds = time.perf_counter() - begin
+                out[mode][seed] = (result.rmse, seconds,
+                                   np.asarray(pf.get_model(model).to_vector(result.params)))
+                print(f"{model} {mode} {seed}: rmse/noise {result.rmse / noise:.6f}, "
+                      f"{seconds:.2f} s", flush=True)
+        alike = lower = higher = 0
+        for seed in range(count):
+            a, b = out[modes[0]][seed], out[modes[1]][seed]
+            gap = (a[0] - b[0]) / b[0]
+            if abs(gap) <= same:
+                alike += 1
+                continue
+            lower, higher = lower + (gap < 0), higher + (gap > 0)
+            differ.append(f"| {model} | {seed} | {a[0] / noise:.6f} | {b[0] / noise:.6f} | "
+                          f"{gap:+.2e} | {float(np.max(np.abs(a[2] - b[2]))):.2e} |")
+        for mode in modes:
+            times = [out[mode][s][1] for s in range(count)]
+            rows.append(f"| {model} | {mode} | {statistics.median(times):.2f} | "
+                        f"{min(times):.2f} | {max(times):.2f} | {sum(times):.1f} |")
+        largest = max(float(np.max(np.abs(out[modes[0]][s][2] - out[modes[1]][s][2])))
+                      for s in range(count))
+        rows.append(f"| {model} | same optimum in {alike} of {count}; {winner} lower in "
+                    f"{lower}, higher in {higher}; largest parameter difference "
+                    f"{largest:.1e} | | | | |")
+    return rows, differ
