@@ -26,30 +26,20 @@ minutes on 2 cores).
 """
 
 import functools
-import importlib.util
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import numpy as np  # noqa: E402
 
-import phongfit as pf  # noqa: E402
 import phongfit.fitting._fit as fit_module  # noqa: E402
 from phongfit.fitting import _starts  # noqa: E402
 from phongfit.fitting._observe import START_VALUES  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import publish  # noqa: E402
-
-_spec = importlib.util.spec_from_file_location(
-    "many", Path(__file__).parent / "20_start_subsample.py")
-many = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(many)
+from _results import noisy_same_optimum, publish  # noqa: E402
 
 NOISE = 1e-3
 SAME = 1e-9
@@ -64,54 +54,12 @@ def use_race(coarse_values: int) -> None:
     jax.clear_caches()
 
 
-def run(model: str, count: int):
-    """Per mode, per seed: `(rmse, seconds, parameter vector)`."""
-    out = {}
-    for name, values in MODES:
-        use_race(values)
-        out[name] = {}
-        for seed in range(count):
-            scene, images, known, _ = many.problem(model, seed)
-            rng = np.random.default_rng(20_000 + seed)
-            images = [image + NOISE * rng.standard_normal(image.shape) for image in images]
-            options = dict(model=model, known=known, saturation=None, compare=False,
-                           lights=[[k] for k in range(len(images))])
-            pf.fit(scene, images, **options)  # compiles (where the shapes are new)
-            begin = time.perf_counter()
-            result = pf.fit(scene, images, **options)
-            seconds = time.perf_counter() - begin
-            vector = np.asarray(pf.get_model(model).to_vector(result.params))
-            out[name][seed] = (result.rmse, seconds, vector)
-            print(f"{model} {name} {seed}: rmse/noise {result.rmse / NOISE:.6f}, "
-                  f"{seconds:.2f} s", flush=True)
-    return out
-
-
 def main(count: int) -> None:
     commit = results_commit()
-    rows, differ = [], []
-    for model in ("ggx", "strauss"):
-        out = run(model, count)
-        (coarse_name, _), (whole_name, _) = MODES
-        same = lower = higher = 0
-        for seed in range(count):
-            a, b = out[coarse_name][seed], out[whole_name][seed]
-            gap = (a[0] - b[0]) / b[0]
-            if abs(gap) <= SAME:
-                same += 1
-                continue
-            lower, higher = lower + (gap < 0), higher + (gap > 0)
-            differ.append(f"| {model} | {seed} | {a[0] / NOISE:.6f} | {b[0] / NOISE:.6f} | "
-                          f"{gap:+.2e} | {float(np.max(np.abs(a[2] - b[2]))):.2e} |")
-        for name, _ in MODES:
-            times = [out[name][s][1] for s in range(count)]
-            rows.append(f"| {model} | {name} | {statistics.median(times):.2f} | "
-                        f"{min(times):.2f} | {max(times):.2f} | {sum(times):.1f} |")
-        largest = max(float(np.max(np.abs(out[coarse_name][s][2] - out[whole_name][s][2])))
-                      for s in range(count))
-        rows.append(f"| {model} | same optimum in {same} of {count}; the coarse race's "
-                    f"lower in {lower}, higher in {higher}; largest parameter difference "
-                    f"{largest:.1e} | | | | |")
+    values = dict(MODES)
+    rows, differ = noisy_same_optimum(count, [name for name, _ in MODES],
+                                      lambda name: use_race(values[name]), NOISE, SAME,
+                                      "the coarse race's")
     lines = ["# The starts' race on a coarse subsample against the whole one "
              f"(commit {commit})", "",
              f"{count} random problems per model: experiment 20's (64² shapes, 16 images of "

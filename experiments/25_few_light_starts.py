@@ -37,7 +37,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import median_time, module, publish, scale_cases, scale_rows  # noqa: E402
+from _results import module, publish, scale_rows, two_way_scale  # noqa: E402
 
 NOISE = 1e-3
 SOLVED = 1e-6
@@ -113,15 +113,7 @@ def convergence(count: int) -> tuple[list, list]:
 
 def scale_worker(model: str, precision: str) -> list:
     """Per image count: render time, and per mode the warm fit's time and its RMS."""
-    rows = []
-    for row, fit, vector in scale_cases(model, precision, COUNTS, NOISE):
-        for mode in MODES:
-            use(mode)
-            result = fit()
-            row[mode] = (median_time(fit, 3), result.rmse, vector(result))
-        print(json.dumps(row), file=sys.stderr, flush=True)
-        rows.append(row)
-    return rows
+    return two_way_scale(model, precision, COUNTS, NOISE, MODES, use)
 
 
 def main(count: int) -> None:

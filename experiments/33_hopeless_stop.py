@@ -39,13 +39,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import (  # noqa: E402
-    median_time,
-    noisy_same_optimum,
-    publish,
-    scale_cases,
-    scale_rows,
-)
+from _results import noisy_same_optimum, publish, scale_rows, two_way_scale  # noqa: E402
 
 NOISE = 1e-3
 SAME = 1e-9
@@ -75,16 +69,8 @@ def convergence(count: int) -> tuple[list, list]:
 def scale_worker(model: str, precision: str, per_image: int = 1, clipped: int = 0) -> list:
     """Per image count: render time, and per mode the warm fit's time, RMS and parameters
     (`clipped`: at `CLIPPED` images, the fit's default saturation)."""
-    rows = []
-    for row, fit, vector in scale_cases(model, precision, CLIPPED if clipped else COUNTS,
-                                        NOISE, per_image, "auto" if clipped else None):
-        for mode in MODES:
-            use(mode)
-            result = fit()
-            row[mode] = (median_time(fit, 3), result.rmse, vector(result))
-        print(json.dumps(row), file=sys.stderr, flush=True)
-        rows.append(row)
-    return rows
+    return two_way_scale(model, precision, CLIPPED if clipped else COUNTS, NOISE, MODES, use,
+                         per_image, "auto" if clipped else None)
 
 
 def _scale_table(scale, per_image: int, clipped: bool = False) -> list:

@@ -279,3 +279,24 @@ def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner
                     f"{lower}, higher in {higher}; largest parameter difference "
                     f"{largest:.1e} | | | | |")
     return rows, differ
+
+
+def two_way_scale(model: str, precision: str, counts, noise: float, modes, use,
+                  per_image: int = 1, saturation=None) -> list:
+    """A `scale_rows` worker's rows: per image count of `scale_cases`, the render time, and
+    per way of `modes` (`use(mode)` sets one up) the median of 3 warm fits (after the call
+    that compiles), its RMS and its parameters; each row also printed to stderr as it is
+    done."""
+    import json
+    import sys
+
+    rows = []
+    for row, fit, vector in scale_cases(model, precision, counts, noise, per_image,
+                                        saturation):
+        for mode in modes:
+            use(mode)
+            result = fit()
+            row[mode] = (median_time(fit, 3), result.rmse, vector(result))
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
