@@ -52,8 +52,7 @@ def _before():
                            normal_fn=solve_module.normal_equations, bounds=None):
         phi, result, steps, _ = normals(phi0, data, solver, max_steps=max_steps,
                                         callback=callback, normal_fn=normal_fn, bounds=bounds)
-        jtj, _, ssr = normal_fn(phi, data)
-        return phi, result, steps, (jtj, ssr)
+        return phi, result, steps, normal_fn(phi, data)
 
     solve_module._compress = without_first
     # (solve_from drops them: no pass there)

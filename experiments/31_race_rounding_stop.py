@@ -98,9 +98,8 @@ def counted_race():
         bounds = spec.bounds(start_data.num_lights)
         thin = _starts.coarse(start_data, _starts.COARSE_VALUES, spec.highlight)
         project = projection(spec, start_data, Counted(normal_fn))
-        loss = lambda phi: normal_fn(phi, thin)[2]  # noqa: E731
         return _starts._settled(start, thin, solver, _starts.refine_steps(start_data, 1024),
-                                normal_fn, bounds, loss, project)
+                                normal_fn, bounds, project)
 
     return calls, starts_on, settled
 

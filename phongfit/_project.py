@@ -88,13 +88,12 @@ class Projected(eqx.Module):
         index = np.asarray(self.channels)
         material = np.flatnonzero(np.asarray(data.free))
         schur, gradient = jtj[material][:, material], jtr[material]
+        cross = jtj[index[:, :, None], material[None, None, :]]  # (3, 1 + M, material)
+        both = jnp.concatenate([cross, jtr[index][:, :, None]], axis=2)
+        solved = _channels_solve(jtj[index[:, :, None], index[:, None, :]], both, active)
         for c in range(index.shape[0]):
-            rows = index[c]
-            cross = jtj[rows][:, material]  # (1 + M, material)
-            both = jnp.concatenate([cross, jtr[rows][:, None]], axis=1)
-            solved = _psd_solve(jtj[rows][:, rows], both, active[c])
-            schur = schur - cross.T @ solved[:, :-1]
-            gradient = gradient - cross.T @ solved[:, -1]
+            schur = schur - cross[c].T @ solved[c, :, :-1]
+            gradient = gradient - cross[c].T @ solved[c, :, -1]
         schur = (schur + schur.T) / 2
         jtj = jtj.at[material[:, None], material[None, :]].set(schur)
         return jtj, jtr.at[material].set(gradient), ssr
@@ -107,8 +106,7 @@ def _round(gram, jtr, start, live, seen, active):
     held = live & seen & ~active
     delta = jnp.where(held, -start, 0)
     rhs = -(jtr + jnp.einsum("cij,cj->ci", gram, delta))
-    step = jnp.stack([_psd_solve(gram[c], rhs[c][:, None], active[c])[:, 0]
-                      for c in range(gram.shape[0])])
+    step = _channels_solve(gram, rhs[:, :, None], active)[:, :, 0]
     x = start + jnp.where(active, step, delta)
     return jnp.where(live, jnp.maximum(x, 0), start), active & (x > 0)
 
@@ -127,6 +125,15 @@ def projection(model, data: ModelData, normal_fn) -> Projected | None:
     if not linear.any() or not (np.asarray(data.free) & ~linear).any():
         return None
     return project
+
+
+def _channels_solve(grams, rhs, live):
+    """`_psd_solve` of each channel's `(grams[c], rhs[c], live[c])`, one channel after
+    another (`lax.map`): one solve in the program, not three, for the projection is
+    compiled in full wherever a solve evaluates it (each evaluation held nine such solves:
+    three here and three in each round of `best`), and a map keeps each channel's choice
+    between Cholesky and eigen-decomposition a branch (under `vmap` both would run)."""
+    return jax.lax.map(lambda each: _psd_solve(*each), (grams, rhs, live))
 
 
 def _psd_solve(gram, rhs, live):

@@ -102,24 +102,25 @@ def to_unconstrained(phi, data: ModelData, bounds: Bounds | None = None):
 
 
 def _compress(theta, data: ModelData, normal_fn, bounds, first=None):
-    """`(r~, J~, J^T J, |r|^2)` at `theta` (J^T J over the physical parameters); where
-    `theta` is `first`'s point, `first`'s (`First`)."""
+    """`(r~, J~, J^T J, J^T r, |r|^2)` at `theta` (J^T J and J^T r over the physical
+    parameters); where `theta` is `first`'s point, `first`'s (`First`)."""
     if first is not None:
         return jax.lax.cond(jnp.all(theta == first.theta),
-                            lambda: (first.reduced, first.jac, first.jtj, first.ssr),
+                            lambda: (first.reduced, first.jac, first.jtj, first.jtr,
+                                     first.ssr),
                             lambda: _compress(theta, data, normal_fn, bounds))
     return _compress_from(theta, normal_fn(to_physical(theta, data, bounds), data), data,
                           bounds)
 
 
 def _compress_from(theta, normals, data: ModelData, bounds):
-    """`(r~, J~, J^T J, |r|^2)` at `theta` from the full residual's `normals` there, `(J^T J,
-    J^T r, |r|^2)` over the physical parameters."""
-    physical, jtr, ssr = normals
+    """`(r~, J~, J^T J, J^T r, |r|^2)` at `theta` from the full residual's `normals`
+    there, `(J^T J, J^T r, |r|^2)` over the physical parameters (and returned so)."""
+    physical, gradient, ssr = normals
     free = np.flatnonzero(np.asarray(data.free))
     slope = _slope(theta, data, bounds)
     jtj = physical[free][:, free] * slope[:, None] * slope[None, :]
-    jtr = jtr[free] * slope
+    jtr = gradient[free] * slope
     # Jacobi scaling D before the factorisation keeps directions that few pixels constrain
     # (a small highlight) above the cut-off, in float32 too.
     diag = jnp.diagonal(jtj)
@@ -129,11 +130,11 @@ def _compress_from(theta, normals, data: ModelData, bounds):
     rest = ssr - jnp.sum(reduced**2)
     positive = rest > 0
     rest = jnp.where(positive, jnp.sqrt(jnp.where(positive, rest, 1)), 0)
-    return jnp.concatenate([reduced, rest[None]]), jac, physical, ssr
+    return jnp.concatenate([reduced, rest[None]]), jac, physical, gradient, ssr
 
 
 class First(eqx.Module):
-    """The compressed residual's `(r~, J~)`, with the full residual's J^T J and |r|^2, at the
+    """The compressed residual's `(r~, J~)`, with the full residual's normal equations, at the
     point `theta` a solve starts from, made from the pass over the pixels that the solve's
     scaling reads (`solve_normals`), so that its first evaluation, at that point, is not a
     second pass."""
@@ -142,6 +143,7 @@ class First(eqx.Module):
     reduced: jax.Array
     jac: jax.Array
     jtj: jax.Array
+    jtr: jax.Array
     ssr: jax.Array
 
 
@@ -210,22 +212,22 @@ def compressed_residual(theta, data: ModelData, normal_fn=normal_equations, boun
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2, 3))
 def _compressed(theta, data: ModelData, normal_fn, bounds, first):
-    """`(r~, J^T J, |r|^2)`: the compressed residual, differentiable in `theta`, with the
-    full residual's J^T J over the physical parameters and |r|^2 from the same pass (what a
-    solve's last point reports, `solve_normals`)."""
-    out, _, jtj, ssr = _compress(theta, data, normal_fn, bounds, first)
-    return out, jtj, ssr
+    """`(r~, J^T J, J^T r, |r|^2)`: the compressed residual, differentiable in `theta`, with
+    the full residual's normal equations over the physical parameters from the same pass
+    (what a solve's last point reports, `solve_normals`)."""
+    out, _, jtj, jtr, ssr = _compress(theta, data, normal_fn, bounds, first)
+    return out, jtj, jtr, ssr
 
 
 @_compressed.defjvp
 def _compressed_jvp(normal_fn, bounds, primals, tangents):
     # Only the parameters are differentiated; the data's (and `first`'s) tangents are
-    # ignored, and J^T J and |r|^2 are carried along, not differentiated.
+    # ignored, and the normal equations are carried along, not differentiated.
     theta, data, first = primals
     theta_dot = tangents[0]
-    out, jac, jtj, ssr = _compress(theta, data, normal_fn, bounds, first)
-    return (out, jtj, ssr), (jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])]),
-                             jnp.zeros_like(jtj), jnp.zeros_like(ssr))
+    out, jac, *normals = _compress(theta, data, normal_fn, bounds, first)
+    return (out, *normals), (jnp.concatenate([jac @ theta_dot, jnp.zeros_like(theta_dot[:1])]),
+                             *(jnp.zeros_like(n) for n in normals))
 
 
 # `lm` keeps optimistix's trust region, which grows only after a step that achieves 0.99 of
@@ -313,13 +315,14 @@ def _scaling(theta0, data: ModelData, jtj, bounds, held=None) -> Scaling:
 
 
 def _scaled_residual(xi, args):
-    """The scaled compressed residual at `xi`, with `(J^T J, |r|^2)` there as its aux."""
+    """The scaled compressed residual at `xi`, with the full residual's normal equations
+    `(J^T J, J^T r, |r|^2)` there as its aux."""
     data, scaling, callback, normal_fn, bounds, first = args
-    out, jtj, ssr = _compressed(scaling.theta(xi), data, normal_fn, bounds, first)
+    out, *normals = _compressed(scaling.theta(xi), data, normal_fn, bounds, first)
     out = scaling.residual * out
     if callback is not None:
         jax.debug.callback(callback, jnp.sum(out**2) / scaling.residual**2)
-    return out, (jtj, ssr)
+    return out, tuple(normals)
 
 
 # A coordinate whose map is at its bound exactly: the logistic function and softplus of -1e3
@@ -357,11 +360,11 @@ def solve_from(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
 def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=None,
                   normal_fn=normal_equations, bounds: Bounds | None = None, held=None,
                   zone=NEAR_BOUND):
-    """`solve_from`'s `(phi, result, steps)` and `(J^T J, |r|^2)` of the full residual at
-    `phi`. Each point the solver evaluates costs one pass over the pixels, and no other
-    does: the pass at the start serves both the solver's scaling and its first evaluation
-    (`First`), and `(J^T J, |r|^2)` are those of the last point accepted, which the solver
-    keeps (its state's aux), not a pass after it."""
+    """`solve_from`'s `(phi, result, steps)` and the full residual's normal equations
+    `(J^T J, J^T r, |r|^2)` at `phi`. Each point the solver evaluates costs one pass over
+    the pixels, and no other does: the pass at the start serves both the solver's scaling
+    and its first evaluation (`First`), and the normal equations are those of the last
+    point accepted, which the solver keeps (its state's aux), not a pass after it."""
     theta0 = to_unconstrained(phi0, data, bounds)
     if held is not None:
         theta0 = _on_bound(theta0, phi0, held, data, bounds)
@@ -376,9 +379,9 @@ def solve_normals(phi0, data: ModelData, solver, *, max_steps: int, callback=Non
     phi = to_physical(scaling.theta(solution.value), data, bounds)
     steps = solution.stats["num_steps"]
     # before a first step the solver's aux is its zeros; phi is then the start, `first`'s
-    jtj, ssr = jax.tree_util.tree_map(lambda at, start: jnp.where(steps > 0, at, start),
-                                      solution.state.aux, (first.jtj, first.ssr))
-    return phi, solution.result, steps, (jtj, ssr)
+    normals = jax.tree_util.tree_map(lambda at, start: jnp.where(steps > 0, at, start),
+                                     solution.state.aux, (first.jtj, first.jtr, first.ssr))
+    return phi, solution.result, steps, normals
 
 
 @eqx.filter_jit
@@ -390,6 +393,6 @@ def solve(data: ModelData, start_data: ModelData, solver, *, max_steps: int,
     `callback(ssr)`, if given, is called from inside the solve at each evaluation.
     """
     phi0 = start(start_data)
-    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
-                                                   callback=callback)
+    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver,
+                                                      max_steps=max_steps, callback=callback)
     return Solved(phi0, phi, result, steps, jtj, ssr)

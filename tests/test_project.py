@@ -166,7 +166,7 @@ def test_a_race_start_heading_for_a_bound_is_solved_there_without_the_crawl(proj
                                        normal_fn=fn, bounds=bounds)[0])
 
     raced, raced_loss = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver),
-                                                         16, normal_fn, bounds, loss, project)
+                                                         16, normal_fn, bounds, project)
     assert float(raced_loss) == float(loss(raced))  # the race ranks starts by it
     assert float(crawl(16)[metallic]) > 1e-5
     assert float(raced[metallic]) <= 1e-12
@@ -200,7 +200,7 @@ def test_a_race_start_far_from_the_bound_it_heads_for_is_held_there_without_the_
     solver = make_solver("lm", 1e-6, 1e-8)
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     raced, raced_loss = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver),
-                                                         32, normal_fn, bounds, loss, project)
+                                                         32, normal_fn, bounds, project)
     assert float(raced_loss) == float(loss(raced))
     assert float(raced[m]) <= 1e-12
     crawled = eqx.filter_jit(lambda: project.best(_starts.solve_from(
@@ -229,9 +229,8 @@ def test_the_race_keeps_a_hold_only_where_the_bound_is_the_optimum(metalness):
         return _starts._crossing(phi, *project(phi, reduced)[:2], reduced, held)
 
     assert bool(at_the_bound()[m]) == (metalness == 0)
-    loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     raced, _ = eqx.filter_jit(_starts._settled)(start, data, bound_stopping(solver), 64,
-                                                normal_fn, bounds, loss, project)
+                                                normal_fn, bounds, project)
     assert float(raced[m]) == pytest.approx(metalness, abs=1e-3)
 
 
@@ -265,17 +264,16 @@ def test_a_race_with_a_solver_that_cannot_hold_does_not_hold(monkeypatch):
     Jacobian 0), so its race solves each start free, never with a mask, and still reaches
     the bound's optimum (as the free solve after a hold would)."""
     spec, data, normal_fn, bounds, project, start = _strauss_dielectric(0.0)
-    masks, real = [], _starts.solve_from
+    masks, real = [], _starts.solve_normals
 
-    def solve_from(*args, **kwargs):
+    def solve_normals(*args, **kwargs):
         masks.append(kwargs.get("held"))
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(_starts, "solve_from", solve_from)
+    monkeypatch.setattr(_starts, "solve_normals", solve_normals)
     loss = lambda phi: normal_fn(phi, data)[2]  # noqa: E731
     raced, raced_loss = eqx.filter_jit(_starts._settled)(
-        start, data, make_solver("gauss-newton", 1e-6, 1e-8), 256, normal_fn, bounds, loss,
-        project)
+        start, data, make_solver("gauss-newton", 1e-6, 1e-8), 256, normal_fn, bounds, project)
     assert masks == [None]
     assert np.isfinite(float(raced_loss)) and float(raced_loss) == float(loss(raced))
 

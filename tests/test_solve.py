@@ -29,7 +29,7 @@ def _compressed(jacobian, residual, theta):
     def normal_fn(phi, data):
         return jacobian.T @ jacobian, jacobian.T @ residual, residual @ residual
 
-    out, jac, _, ssr = jax.jit(lambda t: _compress(t, data, normal_fn, bounds))(theta)
+    out, jac, _, _, ssr = jax.jit(lambda t: _compress(t, data, normal_fn, bounds))(theta)
     slope = jax.nn.sigmoid(theta)
     free = slice(0, jacobian.shape[1] - 1)
     jtj = (jacobian.T @ jacobian)[free, free] * np.outer(slope, slope)
@@ -109,10 +109,11 @@ def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
                            jnp.ones((1, 1)), jnp.zeros((1, 1), jnp.int32), jnp.ones((1, 1)),
                            jnp.zeros(4), (True,) * 4)
     solver = optx.LevenbergMarquardt(1e-10, 1e-12, linear_solver=lx.QR())
-    phi, _, steps, (jtj, ssr) = jax.jit(lambda p: solve_normals(
+    bounds = Bounds((0.0,) * 4, (False,) * 4)
+    start = jnp.array([1.0, 0.5, 0.2, 0.3])
+    phi, _, steps, (jtj, jtr, ssr) = jax.jit(lambda p: solve_normals(
         p, data, solver, max_steps=100, normal_fn=normal_fn,
-        callback=lambda ssr: evaluations.append(1),
-        bounds=Bounds((0.0,) * 4, (False,) * 4)))(jnp.array([1.0, 0.5, 0.2, 0.3]))
+        callback=lambda ssr: evaluations.append(1), bounds=bounds))(start)
     jax.effects_barrier()
     assert int(steps) > 3 and len(evaluations) > 3, (steps, evaluations)
     assert len(passes) == len(evaluations), (len(passes), len(evaluations))
@@ -120,6 +121,13 @@ def test_a_solve_makes_one_pass_over_the_pixels_per_evaluation():
     there = normal_fn(phi, data)
     np.testing.assert_allclose(jtj, there[0], rtol=1e-14)
     np.testing.assert_allclose(ssr, there[2], rtol=1e-14, atol=1e-30)
+    # J^T r at the optimum is the rounding of r alone; compare it short of the optimum
+    np.testing.assert_allclose(jtr, there[1], atol=1e-13)
+    for short in (0, 2):
+        phi, _, _, normals = jax.jit(lambda p: solve_normals(
+            p, data, solver, max_steps=short, normal_fn=normal_fn, bounds=bounds))(start)
+        for got, want in zip(normals, normal_fn(phi, data)):
+            np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])

@@ -39,10 +39,10 @@ def polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None,
     with the entries at a bound held and the free solve after it (`held` all False) are one
     compiled program, whichever entries are at a bound."""
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
-    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
-                                                   normal_fn=normal_fn,
-                                                   bounds=model.bounds(data.num_lights),
-                                                   held=held)
+    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                      normal_fn=normal_fn,
+                                                      bounds=model.bounds(data.num_lights),
+                                                      held=held)
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 

@@ -273,9 +273,9 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
         starts, start_data, loose_solver, max_steps, normal_fn, bounds,
         highlight=model.highlight, project=project)[0]
-    phi, result, steps, (jtj, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
-                                                   callback=callback, normal_fn=normal_fn,
-                                                   bounds=bounds)
+    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                      callback=callback, normal_fn=normal_fn,
+                                                      bounds=bounds)
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 

@@ -52,7 +52,7 @@ import numpy as np
 
 from .._data import ModelData, flat_views, weighted_energy
 from .._lookahead import HOPELESS, NEAR_BOUND, bound_stopping
-from .._solve import holds, solve_from
+from .._solve import holds, solve_from, solve_normals
 from ._observe import START_HIGHLIGHT_PIXELS, START_PIXELS, START_VALUES
 from ._simpler import EXACT
 
@@ -158,8 +158,7 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
         def run(start):
             # a start whose Gauss-Newton floor lies far above `best` is given up (RaceLM)
             race = bound_stopping(solver, HOPELESS * best)
-            phi, ssr = _settled(start, data, race, max_steps, normal_fn, bounds, loss,
-                                project)
+            phi, ssr = _settled(start, data, race, max_steps, normal_fn, bounds, project)
             return phi, ssr.astype(none.dtype)
 
         skip = best <= exact
@@ -170,7 +169,7 @@ def _race(starts, data, solver, max_steps: int, normal_fn, bounds, project=None)
     return phis[jnp.argmin(jnp.where(jnp.isfinite(ssr), ssr, jnp.inf))], jnp.sum(ran)
 
 
-def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, project=None):
+def _settled(start, data, solver, max_steps: int, normal_fn, bounds, project=None):
     """`(phi, loss(phi))`: `start` refined by `solver` (its bound stop: `phongfit._lookahead`);
     with `project`, its material alone, with the intensities that fit best at each of its
     points, and then the best ones at its end.
@@ -184,16 +183,21 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
     first one's end, stopping within `NEAR_BOUND` of a bound, whose parameters are held
     there in turn where that fits at least as well; else that solve's own end is kept, from
     which the refinement after the race goes on. (The solves are one in the program, a loop
-    of rounds, not several solves to compile.)"""
+    of rounds, not several solves to compile.)
+
+    Each round reads the loss and normal equations at the ends before it from the solves
+    that reached them (`solve_normals`: those of their last point accepted), so that the
+    model's normal equations are compiled in the race's solve alone, not again for each
+    round's end (GGX's 1-image fit compiled them in 13 places)."""
     reduced = data if project is None else project.reduced(data, start)
     fn = normal_fn if project is None else project
     best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
     unit = np.asarray(bounds.unit) & np.asarray(reduced.free)
     if not unit.any() or not holds(solver):  # nothing to hold (the Phong family), or no way
         # to hold it (Gauss-Newton's and dogleg's steps are singular with an entry held)
-        phi = best(solve_from(start, reduced, solver, max_steps=max_steps, normal_fn=fn,
-                              bounds=bounds)[0])
-        return phi, loss(phi)
+        phi, _, _, (_, _, ssr) = solve_normals(start, reduced, solver, max_steps=max_steps,
+                                               normal_fn=fn, bounds=bounds)
+        return best(phi), ssr
 
     def near(phi, zone):
         return jnp.asarray(unit) & (jnp.minimum(phi, 1 - phi) < zone)
@@ -201,25 +205,21 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
     floor = solver.rtol**2 * weighted_energy(data)[0]
     fits = lambda ssr, than: ssr <= than * (1 + 1e-6) + floor  # noqa: E731
     # Rounds 0-3 solve: 0 the wide solve, 1 its hold, 2 the solve on from round 0's end, 3
-    # its hold. Rounds 1-4 first evaluate the previous round's end, where needed: for its
-    # loss, and after rounds 0 and 1 for the Gauss-Newton step there (`_crossing`).
+    # its hold. Rounds 1-4 first judge the previous round's end, from its solve's loss and
+    # normal equations: after rounds 0 and 1 the Gauss-Newton step there (`_crossing`).
     def round_(i, state):
-        ends, ssr, heading, kept = state
-        last = ends[jnp.clip(i - 1, 0, 3)]
+        ends, (jtjs, jtrs, ssr), heading, kept = state
+        before = jnp.clip(i - 1, 0, 3)
+        last, at = ends[before], ssr[before]
         tight = near(ends[2], NEAR_BOUND) & ~kept[0]
         needed = jnp.select([i == 1, i == 2, i == 3], [jnp.any(near(ends[0], RACE_ZONE)),
                                                       jnp.any(heading), jnp.any(tight)],
                             (i == 4) & jnp.any(tight))
-        zero = jnp.zeros((), ssr.dtype)
-
-        def evaluate():
-            jtj, jtr, at = fn(last, reduced)
-            return at, _crossing(last, jtj, jtr, reduced, near(last, RACE_ZONE))
-
-        at, crossing = jax.lax.cond(i > 0, lambda: jax.lax.cond(
-            needed, evaluate, lambda: (zero, jnp.zeros_like(heading))),
-            lambda: (zero, jnp.zeros_like(heading)))
-        ssr = ssr.at[jnp.clip(i - 1, 0, 3)].set(at)
+        crossing = jax.lax.cond(
+            ((i == 1) | (i == 2)) & needed,
+            lambda: _crossing(last, jtjs[before], jtrs[before], reduced,
+                              near(last, RACE_ZONE)),
+            lambda: jnp.zeros_like(heading))
         heading = jnp.where(i == 1, crossing, heading)
         kept = kept.at[0].set(jnp.where(i == 2, needed & fits(at, ssr[0])
                                         & ~jnp.any(heading & ~crossing), kept[0]))
@@ -229,18 +229,30 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, loss, proje
                           jnp.where(held, jnp.round(last), last))
         run = jnp.select([i == 0, i == 2, i == 4], [True, jnp.any(heading) & ~kept[0], False],
                          jnp.any(held))
-        end = jax.lax.cond(run, lambda: solve_from(
-            phi0, reduced, solver, max_steps=max_steps, normal_fn=fn, bounds=bounds,
-            held=held, zone=jnp.where(i == 0, RACE_ZONE, NEAR_BOUND))[0],
-            lambda: jnp.where(i == 2, ends[0], last))
-        return ends.at[jnp.minimum(i, 3)].set(end), ssr, heading, kept
+        copied = jnp.where(i == 2, 0, before)  # the end a round that does not run keeps
 
-    state = (jnp.broadcast_to(start, (4, *start.shape)), jnp.zeros(4, start.dtype),
+        def solve():
+            end, _, _, normals = solve_normals(
+                phi0, reduced, solver, max_steps=max_steps, normal_fn=fn, bounds=bounds,
+                held=held, zone=jnp.where(i == 0, RACE_ZONE, NEAR_BOUND))
+            return end, normals
+
+        end, normals = jax.lax.cond(run, solve, lambda: (
+            ends[copied], (jtjs[copied], jtrs[copied], ssr[copied])))
+        at = jnp.minimum(i, 3)
+        return (ends.at[at].set(end),
+                tuple(whole.at[at].set(part) for whole, part in zip((jtjs, jtrs, ssr), normals)),
+                heading, kept)
+
+    size = start.shape[0]
+    state = (jnp.broadcast_to(start, (4, size)),
+             (jnp.zeros((4, size, size), start.dtype), jnp.zeros((4, size), start.dtype),
+              jnp.zeros(4, start.dtype)),
              jnp.zeros(start.shape, bool), jnp.zeros(2, bool))
-    ends, _, _, kept = jax.lax.fori_loop(0, 5, round_, state)
+    ends, (_, _, ssr), _, kept = jax.lax.fori_loop(0, 5, round_, state)
     # the wide hold; else round 3's hold where it fits as well; else round 2's end
-    phi = best(jnp.where(kept[0], ends[1], jnp.where(kept[1], ends[3], ends[2])))
-    return phi, loss(phi)
+    chosen = jnp.where(kept[0], 1, jnp.where(kept[1], 3, 2))
+    return best(ends[chosen]), ssr[chosen]
 
 
 # The race's first solve of each start stops where unit-range parameters this near a bound of

@@ -227,8 +227,8 @@ def solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     phi0, _, _ = solve_from(first, textured(model, start_data), loose_solver,
                             max_steps=max_steps, normal_fn=normal_fn, bounds=bounds)
     full = textured(model, data)
-    phi, result, steps, (jtj, ssr) = solve_normals(phi0, full, solver, max_steps=max_steps,
-                                                   normal_fn=normal_fn, bounds=bounds)
+    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, full, solver, max_steps=max_steps,
+                                                      normal_fn=normal_fn, bounds=bounds)
     return Solved(first, phi, result, steps, jtj, ssr), full
 
 
