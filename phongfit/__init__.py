@@ -3,6 +3,7 @@ known geometry."""
 
 import importlib.metadata
 
+from ._compiled import keep_compiled as keep_compiled
 from ._errors import InputError as InputError
 from ._geometry import ShadingGeometry as ShadingGeometry
 from ._geometry import shading_geometry as shading_geometry

@@ -121,3 +121,59 @@ def test_only_exactly_named_static_values_are_keyed():
     assert _stored._name(functools.partial(_module_function, 2)) is not None
     for unnamed in (local, closure, functools.partial(local, 1), object()):
         assert _stored._name(unnamed) is None
+
+
+_KEPT = """
+import sys
+import jax
+import jax.numpy as jnp
+import numpy as np
+import data_synth as ds
+import phongfit as pf
+from phongfit.fitting import _stored
+
+jax.config.update("jax_enable_x64", True)
+# a cache of the user's own that this process has compiled into before the call
+jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+jax.jit(lambda x: x * 2)(jnp.ones(3)).block_until_ready()
+hits = []
+jax.monitoring.register_event_listener(
+    lambda event, **kw: hits.append(1) if event == "/jax/compilation_cache/cache_hits" else None)
+folder = pf.keep_compiled(sys.argv[1])
+sc = ds.make_scene("sphere", size=12, num_lights=2, seed=1).phongfit_scene()
+truth = pf.PhongParams(ra=0.1, rd=0.6, rs=0.3, h=20.0, Ia=1.0, IL=[0.8, 0.6])
+images = np.asarray(pf.render(truth, sc))
+fit = lambda: pf.fit(sc, images, known={"Ia": 1.0, "IL": [0.8, None]}, compare=False)
+first = fit()
+assert list((folder / "phongfit-solves").glob("*.jaxexport")), "no solve stored"
+assert len([p for p in folder.iterdir() if p.is_file()]) > 1, "no compiled program kept"
+before = len(hits)
+_stored._loaded.clear()
+jax.clear_caches()  # as a new process would start
+
+
+def no_export(*args):
+    raise AssertionError("the stored solve was exported again")
+
+
+_stored._store = no_export
+second = fit()
+assert len(hits) > before, "no compiled program was read back"
+vector = lambda r: np.asarray(pf.get_model("phong").to_vector(r.params))
+np.testing.assert_array_equal(vector(first), vector(second))
+"""
+
+
+def test_keep_compiled_keeps_the_solves_and_programs_for_a_later_process(tmp_path):
+    """`phongfit.keep_compiled` (for notebooks and scripts): a fit stores its solve and
+    XLA's compiled programs in the folder, also in a process that had compiled into a cache
+    folder of its own before the call, and a later fit there (the process's memory of both
+    cleared, as a new process starts) reads them back, to the same result, without
+    exporting again. In a process of its own: the cache is JAX's global set-up."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _KEPT, str(tmp_path / "kept"),
+                           str(tmp_path / "own")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]

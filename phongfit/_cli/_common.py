@@ -16,18 +16,15 @@ EXIT_OK, EXIT_NOT_DETERMINED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def setup_jax(float32: bool) -> Path | None:
-    """Precision and the caches; returns the folder for stored solves (None: no cache)."""
+    """Precision and the caches (`phongfit._compiled`); returns the folder for stored solves
+    (None: no cache)."""
     import jax
 
+    from .._compiled import cache_folder, use_cache
+
     jax.config.update("jax_enable_x64", not float32)
-    cache = os.environ.get("PHONGFIT_CACHE", str(Path.home() / ".cache" / "phongfit" / "jax"))
-    if not cache:
-        return None
-    jax.config.update("jax_compilation_cache_dir", cache)
-    # Every program, the small ones too: each costs more to compile than to read back.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    # Beside XLA's compiled programs, the traced and lowered solves (phongfit.fitting._stored).
-    return Path(cache) / "phongfit-solves"
+    folder = cache_folder()
+    return None if folder is None else use_cache(folder)
 
 
 def parse_known(pairs: list[str]) -> dict:

@@ -41,6 +41,11 @@ _loaded: dict[Path, object] = {}  # stored file -> its jitted call, in this proc
 EXPORT_TRIES = 8  # rounds of naming the custom calls (LAPACK) that the check refuses
 
 
+def keep_in(folder) -> None:
+    """From now on, solves are stored in and read from `folder` (None: not at all)."""
+    _state["folder"] = None if folder is None else Path(folder)
+
+
 @contextlib.contextmanager
 def stored_solves(folder):
     """Within the block, solves are stored in and read from `folder` (None: not at all)."""
