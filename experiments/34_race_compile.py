@@ -1,28 +1,31 @@
-"""The cold fit's compile with the race's rounds reading their ends' normal equations from
-the solves that reached them, against the code before (`BEFORE`), which evaluated each
-round's end and each start's winning end again.
+"""The cold fit: its compile with the race's rounds reading their ends' normal equations
+from the solves that reached them, against the code before (`BEFORE`), which evaluated each
+round's end and each start's winning end again; and a later process's first fit with
+`phongfit.keep_compiled` (its compiled fits kept on disk by an earlier process).
 
 A `jit(_solve)` of GGX or Strauss holds the model's normal equations (a pass over the
 pixels) wherever a solve or a round evaluates them, and XLA compiles each copy in full: on
-GGX's 1-image problem of three lights, thirteen copies, most of the compile of a cold fit.
-The rounds of `phongfit.fitting._starts._settled` now take the loss, J^T J and J^T r at a
-round's end from its solve (`solve_normals`: those of its last point accepted), and the
-projection's three per-channel solves are one mapped solve (`phongfit._project`).
+GGX's 1-image problem of three lights, thirteen copies before, ten now. The rounds of
+`phongfit.fitting._starts._settled` now take the loss, J^T J and J^T r at a round's end from
+its solve (`solve_normals`: those of its last point accepted), and the projection's three
+per-channel solves are one mapped solve (`phongfit._project`).
 
-Both ways run in processes of their own, each importing phongfit from its checkout: this
-tree ("one site per round", as `fit` does now) and `BEFORE` checked out in a temporary git
-worktree ("before"), in turn (which goes first alternating between rounds), `ROUNDS` rounds.
-Per model (GGX and Strauss, whose race the change is in, and Phong, which has no race and
-only carries J^T r along), precision and problem (experiment 11's: 1 image of three lights,
-16 and 128 images of one light each, noise 0.001, `fit`'s default saturation, so the tops
-of the highlights are left out as a user's fit leaves them): the backend compile of
-`jit(_solve)` (JAX's log of compiles), the wall time of the first fit of those shapes in the
-process (tracing, lowering and compiling everything; no persistent cache) and the CPU time
-the process spent in it (every thread; on this shared machine a steadier measure than the
-wall time), the median of 3
-warm fits, the RMS and the parameters.
+Each way runs in processes of its own, importing phongfit from its checkout: this tree
+("now", as `fit` does; no cache), `BEFORE` checked out in a temporary git worktree
+("before"; no cache), and this tree in a later process whose `keep_compiled` folder an
+earlier process of this tree filled ("now, kept"; the folder is filled once per model and
+precision, by a process not timed here). Per round the first two run in turn (which goes
+first alternating between rounds), then the third; `ROUNDS` rounds. Per model (GGX and
+Strauss, whose race the change is in, and Phong, which has no race and only carries J^T r
+along), precision and problem (experiment 11's: 1 image of three lights, 16 and 128 images
+of one light each, noise 0.001, `fit`'s default saturation, so the tops of the highlights
+are left out as a user's fit leaves them): the backend compile of `jit(_solve)` (JAX's log
+of compiles), the wall time of the first fit of those shapes in the process (tracing,
+lowering and compiling everything) and the CPU time the process spent in it (every thread;
+on this shared machine a steadier measure than the wall time), the median of 3 warm fits,
+the RMS and the parameters.
 
-Run: `python experiments/34_race_compile.py` (about 40 minutes); writes
+Run: `python experiments/34_race_compile.py` (about 45 minutes); writes
 experiments/results/34_race_compile.md.
 """
 
@@ -42,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _results import STARTED, publish, scale_cases  # noqa: E402
 
 BEFORE = "7f80749"  # the last commit before the change
-MODES = ("one site per round", "before")
+MODES = ("now", "before", "now, kept")
 MODELS = ("ggx", "strauss", "phong")
 PROBLEMS = ((1, 3), (16, 1), (128, 1))  # (images, lights on in each)
 NOISE = 0.001
@@ -50,9 +53,10 @@ SATURATION = 1.0  # fit's default for images given as arrays
 ROUNDS = 2
 
 
-def worker(model: str, precision: str) -> list:
+def worker(model: str, precision: str, kept: str | None = None) -> list:
     """Per problem: `_solve`'s backend compile, the first fit's wall time, the median of 3
-    warm fits, the RMS, the parameters (in this process, whose phongfit is its way's)."""
+    warm fits, the RMS, the parameters (in this process, whose phongfit is its way's; with
+    its compiled fits kept in the folder `kept`, `phongfit.keep_compiled`)."""
     compiles = []
 
     class Compiles(logging.Handler):
@@ -64,6 +68,11 @@ def worker(model: str, precision: str) -> list:
 
     import jax
 
+    if kept is not None:
+        import phongfit as pf
+
+        jax.config.update("jax_enable_x64", precision == "float64")
+        pf.keep_compiled(kept)
     jax.config.update("jax_log_compiles", True)
     for name in ("jax._src.interpreters.pxla", "jax._src.dispatch"):
         logger = logging.getLogger(name)
@@ -99,9 +108,10 @@ def _median(fit) -> float:
     return statistics.median(times)
 
 
-def _run(checkout: Path, model: str, precision: str) -> list:
+def _run(checkout: Path, model: str, precision: str, kept: Path | None = None) -> list:
     env = {**os.environ, "PYTHONPATH": str(checkout), "JAX_PLATFORMS": "cpu"}
-    done = subprocess.run([sys.executable, __file__, "--worker", model, precision],
+    done = subprocess.run([sys.executable, __file__, "--worker", model, precision,
+                           *([] if kept is None else [str(kept)])],
                           capture_output=True, text=True, env=env, cwd=checkout)
     if done.returncode != 0:
         raise SystemExit(f"{model} {precision} ({checkout}): "
@@ -119,10 +129,13 @@ def main() -> None:
         try:
             for model in MODELS:
                 for precision in ("float64", "float32"):
+                    kept = Path(tmp) / f"kept-{model}-{precision}"
+                    _run(root, model, precision, kept)  # fills the folder
                     for turn in range(ROUNDS):
-                        for mode in MODES[::-1] if turn % 2 else MODES:
-                            checkout = root if mode == MODES[0] else before
-                            rows = _run(checkout, model, precision)
+                        pair = MODES[:2] if turn % 2 == 0 else MODES[1::-1]
+                        for mode in (*pair, MODES[2]):
+                            rows = _run(before if mode == MODES[1] else root, model,
+                                        precision, kept if mode == MODES[2] else None)
                             runs.setdefault((model, precision, mode), []).append(rows)
                             print(model, precision, mode, json.dumps(rows), file=sys.stderr,
                                   flush=True)
@@ -134,38 +147,41 @@ def main() -> None:
 def _table(runs) -> list:
     import numpy as np
 
-    new, old = MODES
-    lines = [f"# One site per round: the cold fit's compile (commit {STARTED} against "
-             f"{BEFORE})", "",
+    now, old, kept = MODES
+    lines = [f"# The cold fit: one site per round, and compiled fits kept (commit {STARTED} "
+             f"against {BEFORE})", "",
              f"Experiment 11's problems, noise {NOISE}, saturation {SATURATION}; {ROUNDS} "
-             "processes per way, in turn. Compile: XLA's backend compile of `jit(_solve)`; "
-             "first fit: its wall time in a process that had compiled no fit of those "
-             "shapes (no persistent cache), and the CPU time of the process's threads in "
-             "it; warm: the median of 3 fits after it. Each cell: "
-             f"{new} / {old}, the median over the processes.", "",
-             "| model | precision | images x lights | compile (s) | first fit (s) | "
-             "first fit, CPU (s) | warm fit (ms) | RMS gap | largest parameter difference "
+             "processes per way. Compile: XLA's backend compile of `jit(_solve)`. First "
+             "fit: its wall time in a process that had fitted no data of those shapes, and "
+             "the CPU time of the process's threads in it; for `now, kept`, a process whose "
+             "`keep_compiled` folder an earlier one filled. Warm: the median of 3 fits after "
+             "it. Each cell: the median over the processes; the RMS gap and the largest "
+             f"parameter difference are {now}'s less {old}'s.", "",
+             f"| model | precision | images x lights | compile (s), {now} / {old} | "
+             f"first fit (s), {now} / {old} / {kept} | first fit, CPU (s), {now} / {old} | "
+             f"warm fit (ms), {now} / {old} | RMS gap | largest parameter difference "
              "(absolute) |", "|---|---|---|---|---|---|---|---|---|"]
     for model in MODELS:
         for precision in ("float64", "float32"):
-            mine, theirs = runs[(model, precision, new)], runs[(model, precision, old)]
+            ways = [runs[(model, precision, mode)] for mode in MODES]
             for at, (count, per_image) in enumerate(PROBLEMS):
-                def both(key, scale=1.0, digits=1):
+                def cells(key, ways, scale=1.0, digits=1):
                     return " / ".join(
                         f"{statistics.median(r[at][key] for r in rows) * scale:.{digits}f}"
-                        for rows in (mine, theirs))
+                        for rows in ways)
 
-                a, b = np.asarray(mine[0][at]["params"]), np.asarray(theirs[0][at]["params"])
-                gap = mine[0][at]["rmse"] - theirs[0][at]["rmse"]
-                difference = float(np.max(np.abs(a - b)))
+                a, b = (np.asarray(ways[i][0][at]["params"]) for i in (0, 1))
+                gap = ways[0][0][at]["rmse"] - ways[1][0][at]["rmse"]
                 lines.append(f"| {model} | {precision} | {count} x {per_image} | "
-                             f"{both('compile_s')} | {both('first_s')} | {both('first_cpu_s')} | "
-                             f"{both('warm_s', 1e3, 0)} | {gap:.1e} | {difference:.1e} |")
+                             f"{cells('compile_s', ways[:2])} | {cells('first_s', ways)} | "
+                             f"{cells('first_cpu_s', ways[:2])} | "
+                             f"{cells('warm_s', ways[:2], 1e3, 0)} | {gap:.1e} | "
+                             f"{float(np.max(np.abs(a - b))):.1e} |")
     return lines
 
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--worker"]:
-        print(json.dumps(worker(*sys.argv[2:4])))
+        print(json.dumps(worker(*sys.argv[2:5])))
     else:
         main()
