@@ -17,16 +17,16 @@ earlier process of this tree filled ("now, kept"; the folder is filled once per 
 precision, by a process not timed here). Per round the first two run in turn (which goes
 first alternating between rounds), then the third; `ROUNDS` rounds. Per model (GGX and
 Strauss, whose race the change is in, and Phong, which has no race and only carries J^T r
-along), precision and problem (experiment 11's: 1 image of three lights, 16 and 128 images
-of one light each, noise 0.001, `fit`'s default saturation, so the tops of the highlights
-are left out as a user's fit leaves them): the backend compile of `jit(_solve)` (JAX's log
-of compiles), the wall time of the first fit of those shapes in the process (tracing,
-lowering and compiling everything) and the CPU time the process spent in it (every thread;
-on this shared machine a steadier measure than the wall time), the median of 3 warm fits,
-the RMS and the parameters.
+along; `CASES`, or `model:precision ...` given), precision and problem (experiment 11's: 1
+image of three lights and 128 images of one light each, noise 0.001, `fit`'s default
+saturation, so the tops of the highlights are left out as a user's fit leaves them): the
+backend compile of `jit(_solve)` (JAX's log of compiles), the wall time of the first fit of
+those shapes in the process (tracing, lowering and compiling everything) and the CPU time
+the process spent in it (every thread; on this shared machine a steadier measure than the
+wall time), the median of 3 warm fits, the RMS and the parameters.
 
-Run: `python experiments/34_race_compile.py` (about 45 minutes); writes
-experiments/results/34_race_compile.md.
+Run: `python experiments/34_race_compile.py [MODEL:PRECISION ...]` (about 40 minutes for
+`CASES`); writes experiments/results/34_race_compile.md.
 """
 
 import json
@@ -46,8 +46,10 @@ from _results import STARTED, publish, scale_cases  # noqa: E402
 
 BEFORE = "7f80749"  # the last commit before the change
 MODES = ("now", "before", "now, kept")
-MODELS = ("ggx", "strauss", "phong")
-PROBLEMS = ((1, 3), (16, 1), (128, 1))  # (images, lights on in each)
+# (model, precision): the default run's, about 40 minutes on 2 cores (every model and
+# precision, `model:precision ...` on the command line, takes about twice as long)
+CASES = (("ggx", "float64"), ("ggx", "float32"), ("strauss", "float64"), ("phong", "float64"))
+PROBLEMS = ((1, 3), (128, 1))  # (images, lights on in each)
 NOISE = 0.001
 SATURATION = 1.0  # fit's default for images given as arrays
 ROUNDS = 2
@@ -119,7 +121,7 @@ def _run(checkout: Path, model: str, precision: str, kept: Path | None = None) -
     return json.loads(done.stdout)
 
 
-def main() -> None:
+def main(cases) -> None:
     root = Path(__file__).resolve().parent.parent
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -127,24 +129,23 @@ def main() -> None:
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(before), BEFORE],
                        check=True, cwd=root)
         try:
-            for model in MODELS:
-                for precision in ("float64", "float32"):
-                    kept = Path(tmp) / f"kept-{model}-{precision}"
-                    _run(root, model, precision, kept)  # fills the folder
-                    for turn in range(ROUNDS):
-                        pair = MODES[:2] if turn % 2 == 0 else MODES[1::-1]
-                        for mode in (*pair, MODES[2]):
-                            rows = _run(before if mode == MODES[1] else root, model,
-                                        precision, kept if mode == MODES[2] else None)
-                            runs.setdefault((model, precision, mode), []).append(rows)
-                            print(model, precision, mode, json.dumps(rows), file=sys.stderr,
-                                  flush=True)
+            for model, precision in cases:
+                kept = Path(tmp) / f"kept-{model}-{precision}"
+                _run(root, model, precision, kept)  # fills the folder
+                for turn in range(ROUNDS):
+                    pair = MODES[:2] if turn % 2 == 0 else MODES[1::-1]
+                    for mode in (*pair, MODES[2]):
+                        rows = _run(before if mode == MODES[1] else root, model, precision,
+                                    kept if mode == MODES[2] else None)
+                        runs.setdefault((model, precision, mode), []).append(rows)
+                        print(model, precision, mode, json.dumps(rows), file=sys.stderr,
+                              flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=root)
-    publish("34_race_compile", _table(runs))
+    publish("34_race_compile", _table(runs, cases))
 
 
-def _table(runs) -> list:
+def _table(runs, cases) -> list:
     import numpy as np
 
     now, old, kept = MODES
@@ -161,22 +162,21 @@ def _table(runs) -> list:
              f"first fit (s), {now} / {old} / {kept} | first fit, CPU (s), {now} / {old} | "
              f"warm fit (ms), {now} / {old} | RMS gap | largest parameter difference "
              "(absolute) |", "|---|---|---|---|---|---|---|---|---|"]
-    for model in MODELS:
-        for precision in ("float64", "float32"):
-            ways = [runs[(model, precision, mode)] for mode in MODES]
-            for at, (count, per_image) in enumerate(PROBLEMS):
-                def cells(key, ways, scale=1.0, digits=1):
-                    return " / ".join(
-                        f"{statistics.median(r[at][key] for r in rows) * scale:.{digits}f}"
-                        for rows in ways)
+    for model, precision in cases:
+        ways = [runs[(model, precision, mode)] for mode in MODES]
+        for at, (count, per_image) in enumerate(PROBLEMS):
+            def cells(key, ways, scale=1.0, digits=1):
+                return " / ".join(
+                    f"{statistics.median(r[at][key] for r in rows) * scale:.{digits}f}"
+                    for rows in ways)
 
-                a, b = (np.asarray(ways[i][0][at]["params"]) for i in (0, 1))
-                gap = ways[0][0][at]["rmse"] - ways[1][0][at]["rmse"]
-                lines.append(f"| {model} | {precision} | {count} x {per_image} | "
-                             f"{cells('compile_s', ways[:2])} | {cells('first_s', ways)} | "
-                             f"{cells('first_cpu_s', ways[:2])} | "
-                             f"{cells('warm_s', ways[:2], 1e3, 0)} | {gap:.1e} | "
-                             f"{float(np.max(np.abs(a - b))):.1e} |")
+            a, b = (np.asarray(ways[i][0][at]["params"]) for i in (0, 1))
+            gap = ways[0][0][at]["rmse"] - ways[1][0][at]["rmse"]
+            lines.append(f"| {model} | {precision} | {count} x {per_image} | "
+                         f"{cells('compile_s', ways[:2])} | {cells('first_s', ways)} | "
+                         f"{cells('first_cpu_s', ways[:2])} | "
+                         f"{cells('warm_s', ways[:2], 1e3, 0)} | {gap:.1e} | "
+                         f"{float(np.max(np.abs(a - b))):.1e} |")
     return lines
 
 
@@ -184,4 +184,4 @@ if __name__ == "__main__":
     if sys.argv[1:2] == ["--worker"]:
         print(json.dumps(worker(*sys.argv[2:5])))
     else:
-        main()
+        main([tuple(case.split(":")) for case in sys.argv[1:]] or CASES)
