@@ -188,7 +188,7 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, project=Non
     Each round reads the loss and normal equations at the ends before it from the solves
     that reached them (`solve_normals`: those of their last point accepted), so that the
     model's normal equations are compiled in the race's solve alone, not again for each
-    round's end (GGX's 1-image fit compiled them in 13 places)."""
+    round's end (GGX's 1-image program held them in 13 places before, 10 now)."""
     reduced = data if project is None else project.reduced(data, start)
     fn = normal_fn if project is None else project
     best = (lambda phi: phi) if project is None else (lambda phi: project.best(phi, data)[0])
@@ -239,10 +239,9 @@ def _settled(start, data, solver, max_steps: int, normal_fn, bounds, project=Non
 
         end, normals = jax.lax.cond(run, solve, lambda: (
             ends[copied], (jtjs[copied], jtrs[copied], ssr[copied])))
-        at = jnp.minimum(i, 3)
-        return (ends.at[at].set(end),
-                tuple(whole.at[at].set(part) for whole, part in zip((jtjs, jtrs, ssr), normals)),
-                heading, kept)
+        slot = jnp.minimum(i, 3)
+        return (ends.at[slot].set(end), tuple(whole.at[slot].set(part) for whole, part in zip(
+            (jtjs, jtrs, ssr), normals)), heading, kept)
 
     size = start.shape[0]
     state = (jnp.broadcast_to(start, (4, size)),
