@@ -32,12 +32,11 @@ minutes on 2 cores).
 import json
 import statistics
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import module, publish, scale_rows, two_way_scale  # noqa: E402
+from _results import module, problems_each_way, publish, scale_rows, two_way_scale  # noqa: E402
 
 NOISE = 1e-3
 SOLVED = 1e-6
@@ -71,25 +70,17 @@ def convergence(count: int) -> tuple[list, list]:
     many.IMAGES = IMAGES
     rows, differ = [], []
     for model in ("ggx", "strauss"):
-        out = {}
-        for mode in MODES:
-            use(mode)
-            out[mode] = {}
-            for seed in range(count):
-                scene, images, known, _ = many.problem(model, seed)
-                options = dict(model=model, known=known, saturation=None, compare=False,
-                               lights=[[k] for k in range(len(images))])
-                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
-                begin = time.perf_counter()
-                result = pf.fit(scene, images, **options)
-                seconds = time.perf_counter() - begin
-                scale = float(np.sqrt(np.mean(np.concatenate(
-                    [np.asarray(image)[np.asarray(scene.gbuffer.mask)] for image in images])
-                    ** 2)))
-                out[mode][seed] = (result.rmse / scale, seconds,
-                                   np.asarray(pf.get_model(model).to_vector(result.params)))
-                print(f"{model} {mode} {seed}: rmse/data {result.rmse / scale:.1e}, "
-                      f"{seconds:.2f} s", flush=True)
+        problems = {seed: many.problem(model, seed)[:3] for seed in range(count)}
+        scale = {seed: float(np.sqrt(np.mean(np.concatenate(
+            [np.asarray(image)[np.asarray(scene.gbuffer.mask)] for image in images]) ** 2)))
+            for seed, (scene, images, _) in problems.items()}
+        fits = problems_each_way(
+            model, MODES, use, count, problems.__getitem__,
+            lambda seed, result: f"rmse/data {result.rmse / scale[seed]:.1e}")
+        out = {mode: {seed: (result.rmse / scale[seed], seconds,
+                             np.asarray(pf.get_model(model).to_vector(result.params)))
+                      for seed, (result, seconds) in fits[mode].items()}
+               for mode in MODES}
         for mode in MODES:
             times = [out[mode][s][1] for s in range(count)]
             solved = sum(out[mode][s][0] < SOLVED for s in range(count))

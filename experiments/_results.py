@@ -220,6 +220,34 @@ def way_rows(runs: dict, modes, cases, digits: int = 1) -> list:
     return lines
 
 
+def problems_each_way(model: str, modes, use, count: int, problem, label) -> dict:
+    """`{mode: {seed: (result, seconds)}}`: the problems `problem(seed)` (a scene, its images
+    of one light each and the known values) for seeds below `count`, fitted by `model` each
+    way of `modes` (`use(mode)` sets one up), `saturation=None`, `compare` off; `seconds`
+    that of a warm fit, after one that compiles where the shapes are new. Each fit prints a
+    line ending with `label(seed, result)`."""
+    import time
+
+    import phongfit as pf
+
+    out = {}
+    for mode in modes:
+        use(mode)
+        out[mode] = {}
+        for seed in range(count):
+            scene, images, known = problem(seed)
+            options = dict(model=model, known=known, saturation=None, compare=False,
+                           lights=[[k] for k in range(len(images))])
+            pf.fit(scene, images, **options)  # compiles (where the shapes are new)
+            begin = time.perf_counter()
+            result = pf.fit(scene, images, **options)
+            seconds = time.perf_counter() - begin
+            out[mode][seed] = (result, seconds)
+            print(f"{model} {mode} {seed}: {label(seed, result)}, {seconds:.2f} s",
+                  flush=True)
+    return out
+
+
 def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner: str):
     """`(rows, differ)`: experiment 22's problems (experiment 20's, 16 images of one light
     each, Gaussian `noise` added from seed 20000 + the problem's) fitted the ways of `modes`
@@ -229,7 +257,6 @@ def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner
     relative; else which is lower, `winner` naming the new way); `differ`: a row for each
     problem whose optima differ."""
     import statistics
-    import time
 
     import jax
 
@@ -239,26 +266,21 @@ def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner
     import phongfit as pf
 
     many = module("many", "20_start_subsample.py")
+
     rows, differ = [], []
     for model in ("ggx", "strauss"):
-        out = {}
-        for mode in modes:
-            use(mode)
-            out[mode] = {}
-            for seed in range(count):
-                scene, images, known, _ = many.problem(model, seed)
-                rng = np.random.default_rng(20_000 + seed)
-                images = [image + noise * rng.standard_normal(image.shape) for image in images]
-                options = dict(model=model, known=known, saturation=None, compare=False,
-                               lights=[[k] for k in range(len(images))])
-                pf.fit(scene, images, **options)  # compiles (where the shapes are new)
-                begin = time.perf_counter()
-                result = pf.fit(scene, images, **options)
-                seconds = time.perf_counter() - begin
-                out[mode][seed] = (result.rmse, seconds,
-                                   np.asarray(pf.get_model(model).to_vector(result.params)))
-                print(f"{model} {mode} {seed}: rmse/noise {result.rmse / noise:.6f}, "
-                      f"{seconds:.2f} s", flush=True)
+        def noisy(seed, model=model):
+            scene, images, known, _ = many.problem(model, seed)
+            rng = np.random.default_rng(20_000 + seed)
+            return scene, [image + noise * rng.standard_normal(image.shape)
+                           for image in images], known
+
+        fits = problems_each_way(model, modes, use, count, noisy,
+                                 lambda _, result: f"rmse/noise {result.rmse / noise:.6f}")
+        out = {mode: {seed: (result.rmse, seconds,
+                             np.asarray(pf.get_model(model).to_vector(result.params)))
+                      for seed, (result, seconds) in fits[mode].items()}
+               for mode in modes}
         alike = lower = higher = 0
         for seed in range(count):
             a, b = out[modes[0]][seed], out[modes[1]][seed]
