@@ -12,12 +12,20 @@ precisions; GGX and Strauss in float64, whose fits of these Phong images are not
 each is compared with the simpler Phong fit (of its own copy of the masked pixels), as every
 `phongfit fit --model ggx` or `--model strauss` of a real capture is. Warm figures and the
 import are medians of 7 rounds (min and max beside), each round running the import and every
-warm fit once, so that the machine's drift falls on all alike. Writes
-experiments/results/cli_wall_time.md.
+warm fit once, so that the machine's drift falls on all alike.
 
-Run: `python experiments/05_cli_wall_time.py` (about twelve minutes).
+Where a warm run's time over the import goes: in a process of its own with the same warm
+caches, each fit's first `phongfit.fit` of the dataset (its compiled programs read from the
+caches), the seconds of it spent reading XLA's compiled programs from the compilation cache
+(`jax._src.compilation_cache.get_executable_and_time`, JAX's own function, timed around each
+call: decompressing and deserialising each program), and the same fit again in that process
+(the fit's own work, nothing read). Each median of 3 processes.
+
+Writes experiments/results/cli_wall_time.md.
+Run: `python experiments/05_cli_wall_time.py` (about ten minutes).
 """
 
+import json
 import os
 import platform
 import shutil
@@ -42,6 +50,55 @@ def timed(command, env) -> float:
 
 def spread(times) -> str:
     return f"{statistics.median(times):.2f} | {min(times):.2f} | {max(times):.2f}"
+
+
+def split(dataset: str, model: str, float32: bool) -> dict:
+    """In this process, with the caches of `PHONGFIT_CACHE` warm: the first fit's seconds,
+    the seconds of it spent reading compiled programs from the compilation cache, and the
+    seconds of the same fit again."""
+    import jax
+
+    jax.config.update("jax_enable_x64", not float32)
+    from jax._src import compilation_cache
+
+    import phongfit as pf
+
+    pf.keep_compiled()
+    reading = []
+    read = compilation_cache.get_executable_and_time
+
+    def timed_read(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return read(*args, **kwargs)
+        finally:
+            reading.append(time.perf_counter() - start)
+
+    compilation_cache.get_executable_and_time = timed_read
+    data = pf.load_dataset(dataset)
+    seconds = []
+    for _ in range(2):
+        start = time.perf_counter()
+        pf.fit(data, model=model)
+        seconds.append(time.perf_counter() - start)
+    return {"first": seconds[0], "reading": sum(reading), "programs": len(reading),
+            "again": seconds[1]}
+
+
+def splits(dataset, env) -> list:
+    """Rows: per fit, the medians over 3 processes of `split`."""
+    rows = []
+    for name, model, float32 in (("float64", "phong", False), ("float32", "phong", True),
+                                 ("ggx, float64", "ggx", False),
+                                 ("strauss, float64", "strauss", False)):
+        runs = [json.loads(subprocess.run(
+            [sys.executable, __file__, "--split", str(dataset), model, str(float32)],
+            check=True, env=env, capture_output=True, text=True).stdout.splitlines()[-1])
+            for _ in range(3)]
+        median = {key: statistics.median(run[key] for run in runs) for key in runs[0]}
+        rows.append(f"| {name} | {median['first']:.2f} | {median['reading']:.2f} "
+                    f"({median['programs']:.0f} programs) | {median['again']:.2f} |")
+    return rows
 
 
 def main() -> None:
@@ -85,6 +142,7 @@ def main() -> None:
                      (f"{name}: warm, `--quiet`", spread(times[f"{name} quiet"])),
                      (f"{name}: XLA cache warm, stored solves removed, progress on",
                       f"{timed(fit, env):.2f} | - | -")]
+        split_rows = splits(dataset, env)
         over = {(name, base): statistics.median(times[f"{name} progress"])
                 - statistics.median(times[base]) for name in fits for base in ("import",
                                                                                 "at once")}
@@ -96,8 +154,17 @@ def main() -> None:
         "Warm, progress on, over the import's median (the import as it is; ending at once): "
         + ", ".join(f"{name} {over[name, 'import']:+.2f} s; {over[name, 'at once']:+.2f} s"
                     for name in fits)
-        + f" (medians of {REPEATS} rounds, each running the import and every warm fit once)."])
+        + f" (medians of {REPEATS} rounds, each running the import and every warm fit once).",
+        "", "Where a warm run's time goes: `phongfit.fit` of the dataset in a process with the "
+        "same warm caches (s, medians of 3 processes): its first fit, the part of it spent "
+        "reading XLA's compiled programs from the compilation cache (decompressing and "
+        "deserialising them), and the same fit again in that process (its own work).", "",
+        "| fit | first fit | of which reading compiled programs | the same fit again |",
+        "|---|---|---|---|", *split_rows])
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) > 1 and sys.argv[1] == "--split":
+        print(json.dumps(split(sys.argv[2], sys.argv[3], sys.argv[4] == "True")))
+    else:
+        main()
