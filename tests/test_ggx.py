@@ -3,6 +3,8 @@ here in NumPy, recovery across metalness, the ambient gauge, bad input and the C
 model shares (gradients, normal equations, no recompilation, float32) is in
 test_protocol.py."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -284,6 +286,53 @@ def test_the_starts_race_on_the_coarse_subsample_and_the_winner_ends_at_the_full
     assert float(loss(raced, data)) > float(loss(staged, data)) * (1 + 1e-6)
     np.testing.assert_allclose(loss(staged, data), loss(polished(staged), data), rtol=1e-10)
     np.testing.assert_allclose(staged, whole, rtol=1e-6, atol=1e-9)
+    # without the refinement (`refine=False`: where the subsample is most of the pixels,
+    # the solve on every pixel goes on from the winner), the race's own winner
+    unrefined, _ = race(starts, data, solver, 64, normal_fn, GGX.bounds(3),
+                        coarse_values=most, refine=False)
+    np.testing.assert_allclose(unrefined, raced, rtol=1e-12, atol=1e-14)
+
+
+def test_the_race_winner_is_refined_on_the_start_subsample_only_where_it_is_a_small_part():
+    """`refines` (from the shapes alone): the start's subsample is refined on where every
+    pixel holds more than `REFINE_OVER` times its pixel-images; `fit`'s solve asks it (the
+    refinement's solve is traced into `_solve` exactly where it says so)."""
+    import equinox as eqx
+
+    from phongfit._solve import make_solver
+    from phongfit.fitting import _fit, _starts
+
+    truth = _params(metallic=0.6)
+    data = _start_problem(truth, {"Ia": 0.3, "IL": [np.asarray(truth.IL[0]).tolist(), None,
+                                                    None]}, noise=1e-3)
+    pixels = data.observed.shape[1]
+    part = eqx.tree_at(lambda d: (d.observed, d.weight), data,
+                       (data.observed[:, : pixels // 4], data.weight[:, : pixels // 4]))
+    most = eqx.tree_at(lambda d: (d.observed, d.weight), data,
+                       (data.observed[:, : pixels // 2 + 1], data.weight[:, : pixels // 2 + 1]))
+    assert _starts.REFINE_OVER == 2
+    assert _starts.refines(data, part) and not _starts.refines(data, most)
+    assert not _starts.refines(data, data)
+
+    calls = []
+    solve_from = _starts.solve_from
+
+    def counted(*args, **kwargs):
+        calls.append(args[1].observed.shape)
+        return solve_from(*args, **kwargs)
+
+    solver = make_solver("lm", 1e-10, 1e-12)
+    for over, refined in ((2, False), (0, True)):
+        calls.clear()
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(_starts, "solve_from", counted)
+            patch.setattr(_starts, "REFINE_OVER", over)
+            # the race's subsample coarser than the start's, so that there is a refinement
+            patch.setattr(_fit, "best_start", functools.partial(
+                _starts.best_start, coarse_values=_starts.values(data) // 4))
+            jax.eval_shape(lambda d, s: _fit._solve.__wrapped__(GGX, d, s, solver, solver, 64),
+                           data, data)
+        assert calls == ([data.observed.shape] if refined else []), over
 
 
 def test_the_colour_search_with_every_intensity_known_recovers_the_truth():

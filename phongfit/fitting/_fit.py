@@ -38,7 +38,7 @@ from ._result import FitResult
 from ._robust import robust_scale, robust_weights
 from ._shard import device_count, put_like, shard_pixels, to_host
 from ._simpler import comparison_inputs, is_exact, sample_rmse, simpler_fit, simpler_warning
-from ._starts import best_start, start_lights, starts_of
+from ._starts import best_start, refines, start_lights, starts_of
 from ._views import fit_data
 
 
@@ -263,7 +263,8 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=
 @eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None, few=None) -> Solved:
-    """From the model's start (several: `best_start`), solved on every pixel; the normal
+    """From the model's start (several: `best_start`, the winner refined on the start's
+    subsample where it is a small part of the pixels), solved on every pixel; the normal
     equations there. `few`: the images and lights the starts are made from
     (`start_lights`; None: every one)."""
     normal_fn = NormalEquations(model)
@@ -272,7 +273,7 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     starts = starts_of(model, start_data, few, project)
     phi0 = starts[0] if starts.shape[0] == 1 else best_start(
         starts, start_data, loose_solver, max_steps, normal_fn, bounds,
-        highlight=model.highlight, project=project)[0]
+        highlight=model.highlight, project=project, refine=refines(data, start_data))[0]
     phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
                                                       callback=callback, normal_fn=normal_fn,
                                                       bounds=bounds)

@@ -1,5 +1,5 @@
 """Choosing among a model's starts: each refined on a coarse subsample, the best kept and
-refined on the start's subsample.
+refined on the start's subsample (where that is a small part of the pixels: `refines`).
 
 The starts are refined one after another (`lax.scan`, not `vmap`: a vmapped solve runs every
 start for the slowest one's steps), best first by their loss as they stand. Once a refined
@@ -18,9 +18,11 @@ pixel-images, a quarter of them its brightest by the model's highlight score (a 
 highlight shows in few pixels) and every `k`-th of the rest. Each start needs about as many
 steps there as on the whole subsample (a step moves along the same landscape, sampled more
 thinly), and each step costs the pixels it reads. The winner is then refined on the whole
-start's subsample, from near its optimum there. On experiment 22's 30 noisy 16-image problems
-GGX's fits took 55.3 s in all against 241.5 s with the starts raced on the whole subsample,
-Strauss's 17.6 s against 46.6 s, every one to the same optimum both ways.
+start's subsample, from near its optimum there, where that subsample is a small part of the
+pixels (else the solve on every pixel goes on from the winner: `refines`). On experiment
+22's 30 noisy 16-image problems GGX's fits took 55.3 s in all against 241.5 s with the
+starts raced on the whole subsample, Strauss's 17.6 s against 46.6 s, every one to the same
+optimum both ways.
 
 For a model linear in its lights (GGX, Strauss) the race solves for the material alone, the
 intensities that fit best at each of its points found by a linear solve (`project`:
@@ -68,6 +70,13 @@ from ._simpler import EXACT
 REFINE_MULTIPLE = 4
 REFINE_STEPS = 512
 REFINE_WORK = REFINE_STEPS * START_VALUES
+# The winner of the race is refined on the start's subsample only where every pixel holds
+# more than this many times its pixel-images. Where the subsample is most of the pixels (a
+# small image: 8192 of a 128² sphere's 12.9k), that refinement is the solve on every pixel
+# done twice, at nearly its cost and with a second copy of the model's pass to compile: the
+# solve on every pixel goes on from the race's winner instead (experiment 35).
+REFINE_OVER = 2
+
 # The coarse subsample the starts race on: 4096 pixel-images (512 pixels of each of 8 images,
 # 32 of each of 128). Data no larger than this is raced on as it is.
 COARSE_VALUES = 4096
@@ -127,19 +136,26 @@ def coarse(data: ModelData, most: int = COARSE_VALUES, highlight=None) -> ModelD
                        (eqx.combine(terms, static), observed, weight))
 
 
+def refines(data: ModelData, start_data: ModelData) -> bool:
+    """Whether the race's winner is refined on `start_data` before the solve on every pixel
+    of `data` (static: from their shapes; `REFINE_OVER`)."""
+    return values(data) > REFINE_OVER * values(start_data)
+
+
 def best_start(starts, start_data, solver, max_steps: int, normal_fn, bounds,
-               coarse_values: int = COARSE_VALUES, highlight=None, project=None):
+               coarse_values: int = COARSE_VALUES, highlight=None, project=None,
+               refine: bool = True):
     """`(phi, refined)`: of `starts` `(S, p)`, the one whose refinement has the least loss on
     the coarse subsample of `start_data` (`coarse`: at most `coarse_values` pixel-images,
-    the brightest by the model's `highlight` among them), refined on `start_data`; and how
-    many starts were refined. Each refinement is by `solver`, for at most
-    `refine_steps(start_data, max_steps)` steps (traced: call it inside a jitted solve).
-    `project`: a `phongfit._project.Projected` of the intensities, with which the race
-    solves for the material alone."""
+    the brightest by the model's `highlight` among them), refined on `start_data` where
+    `refine` (`refines`); and how many starts were refined. Each refinement is by
+    `solver`, for at most `refine_steps(start_data, max_steps)` steps (traced: call it
+    inside a jitted solve). `project`: a `phongfit._project.Projected` of the intensities,
+    with which the race solves for the material alone."""
     thin = coarse(start_data, coarse_values, highlight)
     steps = refine_steps(start_data, max_steps)
     phi, refined = _race(starts, thin, solver, steps, normal_fn, bounds, project)
-    if thin is not start_data:
+    if refine and thin is not start_data:
         phi, _, _ = solve_from(phi, start_data, solver, max_steps=steps, normal_fn=normal_fn,
                                bounds=bounds)
     return phi, refined
