@@ -55,10 +55,11 @@ SATURATION = 1.0  # fit's default for images given as arrays
 ROUNDS = 2
 
 
-def worker(model: str, precision: str, kept: str | None = None) -> list:
-    """Per problem: `_solve`'s backend compile, the first fit's wall time, the median of 3
-    warm fits, the RMS, the parameters (in this process, whose phongfit is its way's; with
-    its compiled fits kept in the folder `kept`, `phongfit.keep_compiled`)."""
+def worker(model: str, precision: str, problems: str, kept: str | None = None) -> list:
+    """Per problem of `problems` ("1x3,128x1": images x lights on in each): `_solve`'s
+    backend compile, the first fit's wall time, the median of 3 warm fits, the RMS, the
+    parameters (in this process, whose phongfit is its way's; with its compiled fits kept
+    in the folder `kept`, `phongfit.keep_compiled`)."""
     compiles = []
 
     class Compiles(logging.Handler):
@@ -82,7 +83,7 @@ def worker(model: str, precision: str, kept: str | None = None) -> list:
         logger.setLevel(logging.DEBUG)
         logger.propagate = False
     rows = []
-    for count, per_image in PROBLEMS:
+    for count, per_image in (map(int, p.split("x")) for p in problems.split(",")):
         for row, fit, vector in scale_cases(model, precision, [count], NOISE, per_image,
                                             SATURATION):
             compiles.clear()
@@ -110,9 +111,10 @@ def _median(fit) -> float:
     return statistics.median(times)
 
 
-def _run(checkout: Path, model: str, precision: str, kept: Path | None = None) -> list:
+def _run(checkout: Path, model: str, precision: str, problems, kept: Path | None = None):
     env = {**os.environ, "PYTHONPATH": str(checkout), "JAX_PLATFORMS": "cpu"}
-    done = subprocess.run([sys.executable, __file__, "--worker", model, precision,
+    named = ",".join(f"{count}x{per_image}" for count, per_image in problems)
+    done = subprocess.run([sys.executable, __file__, "--worker", model, precision, named,
                            *([] if kept is None else [str(kept)])],
                           capture_output=True, text=True, env=env, cwd=checkout)
     if done.returncode != 0:
@@ -121,36 +123,39 @@ def _run(checkout: Path, model: str, precision: str, kept: Path | None = None) -
     return json.loads(done.stdout)
 
 
-def main(cases) -> None:
+def main(cases, before_commit: str = BEFORE, problems=PROBLEMS, stem: str = "34_race_compile",
+         heading: str = "The cold fit: one site per round, and compiled fits kept") -> None:
+    """Every way of `MODES` on `cases` and `problems`, "before" at `before_commit`; the
+    table written to results/`stem`.md under `heading` (experiment 35 runs it too)."""
     root = Path(__file__).resolve().parent.parent
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         before = Path(tmp) / "before"
-        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(before), BEFORE],
+        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(before),
+                        before_commit],
                        check=True, cwd=root)
         try:
             for model, precision in cases:
                 kept = Path(tmp) / f"kept-{model}-{precision}"
-                _run(root, model, precision, kept)  # fills the folder
+                _run(root, model, precision, problems, kept)  # fills the folder
                 for turn in range(ROUNDS):
                     pair = MODES[:2] if turn % 2 == 0 else MODES[1::-1]
                     for mode in (*pair, MODES[2]):
                         rows = _run(before if mode == MODES[1] else root, model, precision,
-                                    kept if mode == MODES[2] else None)
+                                    problems, kept if mode == MODES[2] else None)
                         runs.setdefault((model, precision, mode), []).append(rows)
                         print(model, precision, mode, json.dumps(rows), file=sys.stderr,
                               flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=root)
-    publish("34_race_compile", _table(runs, cases))
+    publish(stem, _table(runs, cases, before_commit, problems, heading))
 
 
-def _table(runs, cases) -> list:
+def _table(runs, cases, before_commit, problems, heading) -> list:
     import numpy as np
 
     now, old, kept = MODES
-    lines = [f"# The cold fit: one site per round, and compiled fits kept (commit {STARTED} "
-             f"against {BEFORE})", "",
+    lines = [f"# {heading} (commit {STARTED} against {before_commit})", "",
              f"Experiment 11's problems, noise {NOISE}, saturation {SATURATION}; {ROUNDS} "
              "processes per way. Compile: XLA's backend compile of `jit(_solve)`. First "
              "fit: its wall time in a process that had fitted no data of those shapes, and "
@@ -164,7 +169,7 @@ def _table(runs, cases) -> list:
              "(absolute) |", "|---|---|---|---|---|---|---|---|---|"]
     for model, precision in cases:
         ways = [runs[(model, precision, mode)] for mode in MODES]
-        for at, (count, per_image) in enumerate(PROBLEMS):
+        for at, (count, per_image) in enumerate(problems):
             def cells(key, ways, scale=1.0, digits=1):
                 return " / ".join(
                     f"{statistics.median(r[at][key] for r in rows) * scale:.{digits}f}"
@@ -182,6 +187,6 @@ def _table(runs, cases) -> list:
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--worker"]:
-        print(json.dumps(worker(*sys.argv[2:5])))
+        print(json.dumps(worker(*sys.argv[2:6])))
     else:
         main([tuple(case.split(":")) for case in sys.argv[1:]] or CASES)
