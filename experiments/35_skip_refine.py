@@ -21,19 +21,101 @@ float64; GGX in float32.
 
 Run: `python experiments/35_skip_refine.py [MODEL:PRECISION ...]` (about 35 minutes);
 writes experiments/results/35_skip_refine.md.
+
+The compiled program's size, which this machine's drift does not move: `--sizes` compiles
+`jit(_solve)` for the same cases and the two problems the change is in, both ways in one
+process of this tree (`REFINE_OVER` 2, as `fit` does, and 0, which refines wherever the race
+ran on a coarser subsample, as before), and records its fused kernels (in the optimised
+HLO), its serialised executable's size (what a later process reads from the compilation
+cache) and a fit's steps on every pixel. Run: `python experiments/35_skip_refine.py --sizes`
+(about five minutes); writes experiments/results/35_skip_refine_sizes.md.
 """
 
+import json
+import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _results import module  # noqa: E402
+from _results import STARTED, module, publish, scale_cases  # noqa: E402
 
 BEFORE = "425ed49"  # the last commit before the change
 CASES = (("ggx", "float64"), ("strauss", "float64"), ("ggx", "float32"))
 PROBLEMS = ((1, 3), (8, 1), (128, 1))  # (images, lights on in each)
 
+CHANGED = PROBLEMS[:2]  # the problems the change is in
+WAYS = ((2, "now"), (0, "before"))  # REFINE_OVER
+
+
+def size_worker(model: str, precision: str) -> list:
+    """Per problem of `CHANGED` and way of `WAYS`: `jit(_solve)`'s fused kernels and
+    serialised size, and a fit's steps on every pixel (in this process)."""
+    import jax
+    from jax.experimental import serialize_executable
+
+    from phongfit.fitting import _fit, _starts, _stored
+
+    rows = []
+    for count, per_image in CHANGED:
+        for row, fit, _ in scale_cases(model, precision, [count], 0.001, per_image, 1.0):
+            for over, way in WAYS:
+                _starts.REFINE_OVER = over
+                jax.clear_caches()
+                solves, call = [], _stored.call
+
+                def grab(fn, args, template, call=call, solves=solves):
+                    if fn is _fit._solve:
+                        solves.append(args)
+                    return call(fn, args, template)
+
+                _stored.call = grab
+                try:
+                    steps = fit().steps
+                finally:
+                    _stored.call = call
+                spec, data, start_data, *rest = solves[0]
+                compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(
+                    spec, d, s, *rest)).lower(data, start_data).compile()
+                rows.append({"count": count, "per_image": per_image, "way": way,
+                             "refines": _starts.refines(data, start_data),
+                             "fusions": compiled.as_text().count(" fusion("),
+                             "bytes": len(serialize_executable.serialize(compiled)[0]),
+                             "steps": int(steps)})
+    return rows
+
+
+def sizes(cases) -> None:
+    lines = [f"# The race's winner straight to the solve on every pixel: the program's size "
+             f"(commit {STARTED})", "",
+             "`jit(_solve)` compiled for experiment 11's problems (noise 0.001, saturation "
+             "1.0) in one process per case, now (`REFINE_OVER` = 2) and before (0: the "
+             "winner refined on the start's subsample wherever the race ran on a coarser "
+             "one): fused kernels in the optimised HLO, the serialised executable (MB), and "
+             "the steps of a fit's solve on every pixel.", "",
+             "| model | precision | images x lights | refined now | fused kernels, now / "
+             "before | executable (MB), now / before | steps on every pixel, now / before |",
+             "|---|---|---|---|---|---|---|"]
+    for model, precision in cases:
+        done = subprocess.run([sys.executable, __file__, "--size-worker", model, precision],
+                              capture_output=True, text=True, check=True)
+        rows = json.loads(done.stdout.splitlines()[-1])
+        for count, per_image in CHANGED:
+            now, old = (next(r for r in rows if (r["count"], r["per_image"], r["way"])
+                             == (count, per_image, way)) for _, way in WAYS)
+            lines.append(f"| {model} | {precision} | {count} x {per_image} | "
+                         f"{now['refines']} | {now['fusions']} / {old['fusions']} | "
+                         f"{now['bytes'] / 1e6:.2f} / {old['bytes'] / 1e6:.2f} | "
+                         f"{now['steps']} / {old['steps']} |")
+    publish("35_skip_refine_sizes", lines)
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--size-worker"]:
+        print(json.dumps(size_worker(*sys.argv[2:4])))
+        raise SystemExit
+    if sys.argv[1:2] == ["--sizes"]:
+        sizes(CASES)
+        raise SystemExit
     race_compile = module("race_compile", "34_race_compile.py")
     race_compile.main([tuple(case.split(":")) for case in sys.argv[1:]] or CASES,
                       before_commit=BEFORE, problems=PROBLEMS, stem="35_skip_refine",
