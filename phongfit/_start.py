@@ -164,11 +164,12 @@ def golden_section(cost, low, high, steps: int = GOLDEN_STEPS):
     return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
 
 
-def start(data: ModelData) -> jax.Array:
-    """The default starting parameter vector (physical values, known entries as given)."""
+def start(data: ModelData, search: ModelData | None = None) -> jax.Array:
+    """The default starting parameter vector (physical values, known entries as given); h
+    searched on `search` (a thinner sample of `data`; default `data`)."""
     free = np.asarray(data.free)
     known = data.known
-    h = best_h(data) if free[H_INDEX] else known[H_INDEX]
+    h = best_h(data if search is None else search) if free[H_INDEX] else known[H_INDEX]
     x, _ = _linear_solve(data, h)
     phi = _factor(x, data, h)
     phi = jnp.where(jnp.asarray(free), phi, known)

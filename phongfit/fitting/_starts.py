@@ -352,9 +352,10 @@ def _spread(count: int) -> list[int]:
 def starts_of(model, data: ModelData, few, project):
     """The model's starts `(S, p)` on `data` (its start's subsample): from every image
     (`few` None), or from the images and lights `few` (`start_lights`), each start's
-    material with the intensities that fit it best over every image (`project.best`)."""
+    material with the intensities that fit it best over every image (`project.best`). The
+    shape parameters are searched on the coarse subsample (`coarse`, as the race reads)."""
     if few is None:
-        return model.starts(flat_views(data))
+        return model.starts(flat_views(data), _search(model, data))
     images, lights = (np.asarray(part) for part in few)
     layout = _layout(model, lights, data.num_lights)
     inverse = np.zeros(data.num_lights, np.int32)
@@ -366,7 +367,7 @@ def starts_of(model, data: ModelData, few, project):
         lights_on=data.lights_on[images][:, lights], slots=jnp.asarray(inverse)[slots],
         slot_weight=data.slot_weight[images], known=data.known[layout],
         free=tuple(bool(f) for f in np.asarray(data.free)[layout]))
-    starts = model.starts(some)
+    starts = model.starts(some, _search(model, some))
     il = model.index("IL", data.num_lights)
     rest = np.setdiff1d(il[np.setdiff1d(np.arange(data.num_lights), lights)].ravel(),
                         np.flatnonzero(~np.asarray(data.free)))
@@ -379,6 +380,12 @@ def starts_of(model, data: ModelData, few, project):
         return project.best(phi, data)[0]
 
     return jax.lax.map(widen, starts)
+
+
+def _search(model, data: ModelData) -> ModelData:
+    """The coarse subsample of `data`, on which a model's starts search their shape
+    parameters (`model.starts`): each trial is a linear fit, whose cost is its pixels'."""
+    return flat_views(coarse(data, COARSE_VALUES, model.highlight))
 
 
 def _layout(model, lights: np.ndarray, num_lights: int) -> np.ndarray:

@@ -89,8 +89,11 @@ class AbstractReflectanceModel(eqx.Module):
         """Colours `(images, pixels, 3)` at the terms' pixels; `lights_on` `(images, M)`."""
 
     @abc.abstractmethod
-    def starts(self, data):
-        """Starting physical parameter vectors `(starts, params)` from the data."""
+    def starts(self, data, search=None):
+        """Starting physical parameter vectors `(starts, params)` from the data. `search`: a
+        thinner sample of `data` (`phongfit.fitting._starts.coarse`) on which the shape
+        parameters (h, roughness, smoothness) are searched, each trial a linear fit; the
+        fits that factor the starts read `data` (default: `data` for both)."""
 
     # Everything below follows from the parameter pytree and `ranges`.
 

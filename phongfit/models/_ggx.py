@@ -157,14 +157,14 @@ class GGX(AbstractReflectanceModel):
         f = (1 - fresnel) * c_diff * diffuse[..., None] + fresnel * specular[..., None]
         return params.ra, f
 
-    def starts(self, data):
+    def starts(self, data, search=None):
         grid = grid_starts(self, data, _start_features, colour="base_color",
                            shape=("roughness", ROUGHNESS_GRID),
-                           second=("metallic", METALLIC_GRID))
+                           second=("metallic", METALLIC_GRID), search=search)
         # Its search of the roughness reaches the top of the range (1: the grid's 0.9 ends
         # short of it, which the grid's starts leave to their refinement).
         fresnel = fresnel_start(self, data, lobes, _start_features, (*ROUGHNESS_GRID, 1.0),
-                                DIELECTRIC_F0)
+                                DIELECTRIC_F0, search)
         return jnp.concatenate([grid, fresnel.astype(grid.dtype)])
 
     def highlight(self, terms: GGXTerms):

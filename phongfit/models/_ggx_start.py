@@ -34,9 +34,10 @@ from ._linear_start import (
 )
 
 
-def fresnel_start(model, data, lobes, features, grid, dielectric: float):
+def fresnel_start(model, data, lobes, features, grid, dielectric: float, search=None):
     """One starting vector `(1, params)`: the roughness of least linear-fit residual (on
-    the metallic-free basis; `grid` its search grid), then metallic and the base colour
+    the metallic-free basis; `grid` its search grid; on `search`, a thinner sample of
+    `data`, default `data`), then metallic and the base colour
     from that fit's coefficients (`_metallic_and_colour`), the free intensities by least
     squares given them, and `Ia ra` from the fit. `lobes(terms, roughness, metallic)` and
     `features(terms, roughness, metallic)` are GGX's (`_ggx.lobes`, `_ggx._start_features`);
@@ -45,13 +46,15 @@ def fresnel_start(model, data, lobes, features, grid, dielectric: float):
     free = model.split(np.asarray(data.free), num_lights)
     known = model.split(data.known, num_lights)
 
-    def basis(roughness):
-        diffuse, specular, schlick = lobes(data.terms, roughness, 0.0)
+    search = data if search is None else search
+
+    def basis(roughness, on=data):
+        diffuse, specular, schlick = lobes(on.terms, roughness, 0.0)
         return [jnp.ones_like(diffuse[:, :1]), (1 - schlick) * diffuse,
                 (1 - schlick) * specular, schlick * specular]
 
     if free["roughness"]:
-        roughness = shape_search(lambda a: linear_fit(data, basis(a))[1],
+        roughness = shape_search(lambda a: linear_fit(search, basis(a, search))[1],
                                  jnp.asarray(grid, data.observed.dtype))
     else:
         roughness = known["roughness"]

@@ -36,9 +36,11 @@ def linear_fit(data, u):
     return _linear_fit(data, u[0], u[1:])
 
 
-def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tuple):
+def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tuple,
+                search=None):
     """The starting vectors, an array `(starts, params)`: per value of `second`'s grid one,
-    or two where some intensities are known and some free (`_alternated`).
+    or two where some intensities are known and some free (`_alternated`); the shape value
+    searched on `search` (a thinner sample of `data`; default `data`).
 
     `features(terms, shape_value, second_value)` gives `(u0, u1, ..., u2)`: `(pixels, 1)`
     and `(pixels, lights)` blocks, the features of `Ia ra`, `IL_k colour`, any others (such
@@ -51,14 +53,15 @@ def grid_starts(model, data, features, *, colour: str, shape: tuple, second: tup
     grid = jnp.asarray(shape_grid, data.observed.dtype)
     lights_known = not np.any(free["IL"])
     some_known = not lights_known and not np.all(free["IL"])
+    search = data if search is None else search
     if lights_known:
-        fit = lambda u: known_lights_fit(data, u, known["IL"])  # noqa: E731
+        fit = lambda u, on=data: known_lights_fit(on, u, known["IL"])  # noqa: E731
     else:
-        fit = lambda u: linear_fit(data, u)  # noqa: E731
+        fit = lambda u, on=data: linear_fit(on, u)  # noqa: E731
 
     def for_second(b):
         if free[shape_name]:
-            a = shape_search(lambda a: fit(features(data.terms, a, b))[1], grid)
+            a = shape_search(lambda a: fit(features(search.terms, a, b), search)[1], grid)
         else:
             a = known[shape_name]
         u = features(data.terms, a, b)

@@ -58,8 +58,8 @@ class _PhongFamily(AbstractReflectanceModel):
     def with_pixels(self, terms: ShadingGeometry, index) -> ShadingGeometry:
         return eqx.tree_at(lambda t: t.index, terms, index)
 
-    def starts(self, data: ModelData):
-        return start(data)[None]
+    def starts(self, data: ModelData, search=None):
+        return start(data, search)[None]
 
     def normal_equations(self, phi, data: ModelData):
         return normal_equations(phi, data)

@@ -62,9 +62,10 @@ class Strauss(AbstractReflectanceModel):
     def highlight(self, terms: StraussGeometry):
         return terms.spec_weight.astype(terms.log_rv.dtype), terms.log_rv
 
-    def starts(self, data: ModelData):
+    def starts(self, data: ModelData, search: ModelData | None = None):
         """One start per metalness of the grid: the smoothness of least linear-fit residual
-        (grid, then golden section in the log of the exponent 3 / (1 - s)), factored. The
+        on `search` (grid, then golden section in the log of the exponent 3 / (1 - s)),
+        factored from the linear fit on `data`. The
         linear fit tells s well (it sets the lobe's width) but m hardly (the IL, free per
         channel, absorb most of the highlight's colour), so every m is kept as a start."""
         num_lights = data.num_lights
@@ -72,14 +73,15 @@ class Strauss(AbstractReflectanceModel):
         known = self.split(data.known, num_lights)
         t = jnp.where(free["t"], 0.05, known["t"])
         grid = jnp.asarray(GRID_S, data.known.dtype)
+        search = data if search is None else search
 
         def for_metalness(m):
             if free["s"]:
-                ssr = jax.lax.map(lambda s: _linear_fit(data, s, m, t)[1], grid)
+                ssr = jax.lax.map(lambda s: _linear_fit(search, s, m, t)[1], grid)
                 best = jnp.argmin(ssr)
                 low = _log_exponent(grid[jnp.maximum(best - 1, 0)])
                 high = _log_exponent(grid[jnp.minimum(best + 1, grid.size - 1)])
-                cost = lambda e: _linear_fit(data, _smoothness(e), m, t)[1]  # noqa: E731
+                cost = lambda e: _linear_fit(search, _smoothness(e), m, t)[1]  # noqa: E731
                 s = _smoothness(golden_section(cost, low, high, GOLDEN_S_STEPS)[0])
             else:
                 s = known["s"]
