@@ -39,7 +39,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
-from _results import noisy_same_optimum, publish, scale_rows, two_way_scale  # noqa: E402
+from _results import (  # noqa: E402
+    convergence_lines,
+    noisy_same_optimum,
+    publish,
+    scale_rows,
+    two_way_scale,
+)
 
 NOISE = 1e-3
 SAME = 1e-9
@@ -92,19 +98,8 @@ def main(count: int) -> None:
     scale = scale_rows(__file__, MODES)
     rows, differ = convergence(count)
     lines = [f"# The race's hopeless stop (commit {commit})", "",
-             f"## Convergence: {count} random problems per model, with noise", "",
-             "Experiment 22's problems (experiment 20's 64² shapes, 16 images of one "
-             f"directional light each, Ia and IL[0] known), Gaussian noise {NOISE:g}, "
-             f"float64. The same optimum: RMS residuals within {SAME:g} of each other "
-             "(relative). Warm fit times (one each, after a fit that compiled it).", "",
-             "| model | race | median s | min s | max s | total s |",
-             "|---|---|---|---|---|---|", *rows, ""]
-    if differ:
-        lines += ["Problems whose optima differ (RMS residual over the noise):", "",
-                  "| model | seed | hopeless stop | every start | relative gap | largest "
-                  "parameter difference |", "|---|---|---|---|---|---|", *differ, ""]
-    else:
-        lines += ["Every problem reached the same optimum both ways.", ""]
+             *convergence_lines(count, rows, differ, "race", ("hopeless stop", "every start"),
+                                NOISE, SAME)]
     lines += ["## Scale: experiment 11's problems", "", *_scale_table(scale, 1)]
     publish("33_hopeless_stop", lines)
 

@@ -303,6 +303,26 @@ def noisy_same_optimum(count: int, modes, use, noise: float, same: float, winner
     return rows, differ
 
 
+def convergence_lines(count: int, rows, differ, way: str, names, noise: float,
+                      same: float) -> list:
+    """The convergence section of a results file, for `noisy_same_optimum`'s `rows` and
+    `differ` on `count` problems per model: its table (`way` the column naming each row's
+    way), then the problems whose optima differ (`names`: the new and the old way's
+    columns) or a line that none do."""
+    lines = [f"## Convergence: {count} random problems per model, with noise", "",
+             "Experiment 22's problems (experiment 20's 64² shapes, 16 images of one "
+             f"directional light each, Ia and IL[0] known), Gaussian noise {noise:g}, "
+             f"float64. The same optimum: RMS residuals within {same:g} of each other "
+             "(relative). Warm fit times (one each, after a fit that compiled it).", "",
+             f"| model | {way} | median s | min s | max s | total s |",
+             "|---|---|---|---|---|---|", *rows, ""]
+    if differ:
+        return lines + ["Problems whose optima differ (RMS residual over the noise):", "",
+                        f"| model | seed | {names[0]} | {names[1]} | relative gap | largest "
+                        "parameter difference |", "|---|---|---|---|---|---|", *differ, ""]
+    return lines + ["Every problem reached the same optimum both ways.", ""]
+
+
 def two_way_scale(model: str, precision: str, counts, noise: float, modes, use,
                   per_image: int = 1, saturation=None) -> list:
     """A `scale_rows` worker's rows: per image count of `scale_cases`, the render time, and
