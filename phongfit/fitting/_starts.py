@@ -22,7 +22,7 @@ start's subsample, from near its optimum there, where that subsample is a small 
 pixels (else the solve on every pixel goes on from the winner: `refines`). On experiment
 22's 30 noisy 16-image problems GGX's fits took 55.3 s in all against 241.5 s with the
 starts raced on the whole subsample, Strauss's 17.6 s against 46.6 s, every one to the same
-optimum both ways.
+optimum both ways. The starts search their shape parameter on it too (`_search`).
 
 For a model linear in its lights (GGX, Strauss) the race solves for the material alone, the
 intensities that fit best at each of its points found by a linear solve (`project`:
@@ -352,8 +352,7 @@ def _spread(count: int) -> list[int]:
 def starts_of(model, data: ModelData, few, project):
     """The model's starts `(S, p)` on `data` (its start's subsample): from every image
     (`few` None), or from the images and lights `few` (`start_lights`), each start's
-    material with the intensities that fit it best over every image (`project.best`). The
-    shape parameters are searched on the coarse subsample (`coarse`, as the race reads)."""
+    material with the intensities that fit it best over every image (`project.best`)."""
     if few is None:
         return model.starts(flat_views(data), _search(model, data))
     images, lights = (np.asarray(part) for part in few)
@@ -384,7 +383,8 @@ def starts_of(model, data: ModelData, few, project):
 
 def _search(model, data: ModelData) -> ModelData:
     """The coarse subsample of `data`, on which a model's starts search their shape
-    parameters (`model.starts`): each trial is a linear fit, whose cost is its pixels'."""
+    parameters (`model.starts`): each trial is a linear fit, whose cost is its pixels'
+    (experiment 36: the same optima on its problems, most fits of 1-8 images faster)."""
     return flat_views(coarse(data, COARSE_VALUES, model.highlight))
 
 
