@@ -25,10 +25,15 @@ eighth of the start's 49k there. Data no larger than the coarse subsample (exper
 
 `compare` is off (the Phong yardstick fit is not timed).
 
+With `--sizes`, what the drift of this machine's timings does not move: `jit(_solve)`'s fused
+kernels and serialised executable both ways (the search's linear fits on a second shape are
+a second copy of their code in the program).
+
 Writes experiments/results/36_start_search.md (with `--lights 3`,
-36_start_search_3_lights.md).
+36_start_search_3_lights.md; with `--sizes`, 36_start_search_sizes.md).
 Run: `python experiments/36_start_search.py [PROBLEMS]` (default 30 per model; about 40
-minutes on 2 cores), `python experiments/36_start_search.py --lights 3` (about 20).
+minutes on 2 cores), `python experiments/36_start_search.py --lights 3` (about 25),
+`python experiments/36_start_search.py --sizes` (a few minutes).
 """
 
 import json
@@ -41,6 +46,7 @@ from _results import (  # noqa: E402
     convergence_lines,
     noisy_same_optimum,
     publish,
+    scale_cases,
     scale_rows,
     two_way_scale,
 )
@@ -105,7 +111,76 @@ def main_lights(per_image: int) -> None:
         *_scale_table(scale, per_image)])
 
 
+SIZE_PROBLEMS = ((1, 3), (8, 1))  # (images, lights on in each)
+SIZE_CASES = (("ggx", "float64"), ("strauss", "float64"), ("phong", "float64"))
+
+
+def size_worker(model: str, precision: str) -> list:
+    """Per problem of `SIZE_PROBLEMS` and way of `MODES`: `jit(_solve)`'s fused kernels and
+    serialised size (what a later process reads from the compilation cache), in this
+    process."""
+    import jax
+    from jax.experimental import serialize_executable
+
+    from phongfit.fitting import _fit, _stored
+
+    rows = []
+    for count, per_image in SIZE_PROBLEMS:
+        for row, fit, _ in scale_cases(model, precision, [count], NOISE, per_image):
+            for mode in MODES:
+                use(mode)
+                solves, call = [], _stored.call
+
+                def grab(fn, args, template, call=call, solves=solves):
+                    if fn is _fit._solve:
+                        solves.append(args)
+                    return call(fn, args, template)
+
+                _stored.call = grab
+                try:
+                    fit()
+                finally:
+                    _stored.call = call
+                spec, data, start_data, *rest = solves[0]
+                compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(
+                    spec, d, s, *rest)).lower(data, start_data).compile()
+                rows.append({"count": count, "per_image": per_image, "mode": mode,
+                             "fusions": compiled.as_text().count(" fusion("),
+                             "bytes": len(serialize_executable.serialize(compiled)[0])})
+    return rows
+
+
+def sizes() -> None:
+    import subprocess
+
+    lines = [f"# The starts' search on the coarse subsample: the program's size (commit "
+             f"{results_commit()})", "",
+             "`jit(_solve)` compiled for experiment 11's problems (noise "
+             f"{NOISE:g}) in one process per case, the search on the coarse subsample (as "
+             "`fit` does) and on the start's (before): fused kernels in the optimised HLO "
+             "and the serialised executable (MB).", "",
+             "| model | precision | images x lights | fused kernels, coarse / before | "
+             "executable (MB), coarse / before |", "|---|---|---|---|---|"]
+    for model, precision in SIZE_CASES:
+        done = subprocess.run([sys.executable, __file__, "--size-worker", model, precision],
+                              capture_output=True, text=True, check=True)
+        rows = json.loads(done.stdout.splitlines()[-1])
+        for count, per_image in SIZE_PROBLEMS:
+            now, old = (next(r for r in rows if (r["count"], r["per_image"], r["mode"])
+                             == (count, per_image, mode)) for mode in MODES)
+            lines.append(f"| {model} | {precision} | {count} x {per_image} | "
+                         f"{now['fusions']} / {old['fusions']} | {now['bytes'] / 1e6:.2f} / "
+                         f"{old['bytes'] / 1e6:.2f} |")
+    publish("36_start_search_sizes", lines)
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--size-worker"]:
+        print(json.dumps(size_worker(*sys.argv[2:4])))
+        raise SystemExit
+    if sys.argv[1:2] == ["--sizes"]:
+        sizes()
+        raise SystemExit
     if len(sys.argv) > 1 and sys.argv[1] == "--scale":
         print(json.dumps(scale_worker(sys.argv[2], sys.argv[3], *map(int, sys.argv[4:]))))
     elif len(sys.argv) > 2 and sys.argv[1] == "--lights":
