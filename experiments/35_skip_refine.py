@@ -37,7 +37,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _results import STARTED, module, publish, scale_cases  # noqa: E402
+from _results import STARTED, module, publish, scale_cases, solve_size  # noqa: E402
 
 BEFORE = "425ed49"  # the last commit before the change
 CASES = (("ggx", "float64"), ("strauss", "float64"), ("ggx", "float32"))
@@ -51,9 +51,8 @@ def size_worker(model: str, precision: str) -> list:
     """Per problem of `CHANGED` and way of `WAYS`: `jit(_solve)`'s fused kernels and
     serialised size, and a fit's steps on every pixel (in this process)."""
     import jax
-    from jax.experimental import serialize_executable
 
-    from phongfit.fitting import _fit, _starts, _stored
+    from phongfit.fitting import _starts
 
     rows = []
     for count, per_image in CHANGED:
@@ -61,26 +60,10 @@ def size_worker(model: str, precision: str) -> list:
             for over, way in WAYS:
                 _starts.REFINE_OVER = over
                 jax.clear_caches()
-                solves, call = [], _stored.call
-
-                def grab(fn, args, template, call=call, solves=solves):
-                    if fn is _fit._solve:
-                        solves.append(args)
-                    return call(fn, args, template)
-
-                _stored.call = grab
-                try:
-                    steps = fit().steps
-                finally:
-                    _stored.call = call
-                spec, data, start_data, *rest = solves[0]
-                compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(
-                    spec, d, s, *rest)).lower(data, start_data).compile()
+                result, size, data, start_data = solve_size(fit)
                 rows.append({"count": count, "per_image": per_image, "way": way,
-                             "refines": _starts.refines(data, start_data),
-                             "fusions": compiled.as_text().count(" fusion("),
-                             "bytes": len(serialize_executable.serialize(compiled)[0]),
-                             "steps": int(steps)})
+                             "refines": _starts.refines(data, start_data), **size,
+                             "steps": int(result.steps)})
     return rows
 
 

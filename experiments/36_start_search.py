@@ -48,6 +48,7 @@ from _results import (  # noqa: E402
     publish,
     scale_cases,
     scale_rows,
+    solve_size,
     two_way_scale,
 )
 
@@ -119,34 +120,13 @@ def size_worker(model: str, precision: str) -> list:
     """Per problem of `SIZE_PROBLEMS` and way of `MODES`: `jit(_solve)`'s fused kernels and
     serialised size (what a later process reads from the compilation cache), in this
     process."""
-    import jax
-    from jax.experimental import serialize_executable
-
-    from phongfit.fitting import _fit, _stored
-
     rows = []
     for count, per_image in SIZE_PROBLEMS:
         for row, fit, _ in scale_cases(model, precision, [count], NOISE, per_image):
             for mode in MODES:
                 use(mode)
-                solves, call = [], _stored.call
-
-                def grab(fn, args, template, call=call, solves=solves):
-                    if fn is _fit._solve:
-                        solves.append(args)
-                    return call(fn, args, template)
-
-                _stored.call = grab
-                try:
-                    fit()
-                finally:
-                    _stored.call = call
-                spec, data, start_data, *rest = solves[0]
-                compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(
-                    spec, d, s, *rest)).lower(data, start_data).compile()
                 rows.append({"count": count, "per_image": per_image, "mode": mode,
-                             "fusions": compiled.as_text().count(" fusion("),
-                             "bytes": len(serialize_executable.serialize(compiled)[0])})
+                             **solve_size(fit)[1]})
     return rows
 
 

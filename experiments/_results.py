@@ -323,6 +323,35 @@ def convergence_lines(count: int, rows, differ, way: str, names, noise: float,
     return lines + ["Every problem reached the same optimum both ways.", ""]
 
 
+def solve_size(fit):
+    """`(result, sizes, data, start_data)`: `fit()`'s result, and `jit(_solve)` compiled for
+    the solve that fit made (its own arguments, taken from its call), in this process as it
+    is set up: `sizes` = {"fusions": fused kernels in the optimised HLO, "bytes": the
+    serialised executable, what a later process reads from the compilation cache}."""
+    import jax
+    from jax.experimental import serialize_executable
+
+    from phongfit.fitting import _fit, _stored
+
+    solves, call = [], _stored.call
+
+    def grab(fn, args, template):
+        if fn is _fit._solve:
+            solves.append(args)
+        return call(fn, args, template)
+
+    _stored.call = grab
+    try:
+        result = fit()
+    finally:
+        _stored.call = call
+    spec, data, start_data, *rest = solves[0]
+    compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(spec, d, s, *rest)).lower(
+        data, start_data).compile()
+    return result, {"fusions": compiled.as_text().count(" fusion("),
+                    "bytes": len(serialize_executable.serialize(compiled)[0])}, data, start_data
+
+
 def two_way_scale(model: str, precision: str, counts, noise: float, modes, use,
                   per_image: int = 1, saturation=None) -> list:
     """A `scale_rows` worker's rows: per image count of `scale_cases`, the render time, and
