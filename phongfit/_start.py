@@ -144,23 +144,35 @@ def best_h(data: ModelData):
 
 def golden_section(cost, low, high, steps: int = GOLDEN_STEPS):
     """`(x, cost(x))`: the least of `cost` found in [low, high] by golden-section steps (one
-    new evaluation per step: the surviving interior point keeps its value)."""
+    new evaluation per step: the surviving interior point keeps its value).
 
-    def step(_, state):
-        low, high, left, right, f_left, f_right = state
-        keep_left = f_left < f_right
-        low, high = jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
-        probe = jnp.where(keep_left, high - _INV_PHI * (high - low),
-                          low + _INV_PHI * (high - low))
-        f_probe = cost(probe)
-        return (low, high,
-                jnp.where(keep_left, probe, right), jnp.where(keep_left, left, probe),
-                jnp.where(keep_left, f_probe, f_right), jnp.where(keep_left, f_left, f_probe))
-
+    Every evaluation, the first two interior points' as well, is the one call of `cost` in
+    the body of one loop (rounds 0 and 1 evaluate those points, then the steps follow), so
+    that the compiled program holds `cost` once rather than three times: a linear fit over
+    the subsample with its pseudo-inverse, for each golden section of every model's starts
+    (experiment 37)."""
     left = high - _INV_PHI * (high - low)
     right = low + _INV_PHI * (high - low)
-    state = (low, high, left, right, cost(left), cost(right))
-    _, _, left, right, f_left, f_right = jax.lax.fori_loop(0, steps, step, state)
+
+    def round_(i, state):
+        low, high, left, right, f_left, f_right = state
+        keep_left = f_left < f_right
+        new_low, new_high = jnp.where(keep_left, low, left), jnp.where(keep_left, right, high)
+        probe = jnp.where(keep_left, new_high - _INV_PHI * (new_high - new_low),
+                          new_low + _INV_PHI * (new_high - new_low))
+        value = cost(jnp.where(i == 0, left, jnp.where(i == 1, right, probe)))
+        stepped = (new_low, new_high,
+                   jnp.where(keep_left, probe, right), jnp.where(keep_left, left, probe),
+                   jnp.where(keep_left, value, f_right), jnp.where(keep_left, f_left, value))
+        return jax.tree_util.tree_map(
+            lambda first, second, later: jnp.where(i == 0, first, jnp.where(i == 1, second,
+                                                                            later)),
+            (*state[:4], value, f_right), (*state[:4], f_left, value), stepped)
+
+    shape = jax.eval_shape(cost, left)
+    unknown = jnp.zeros(shape.shape, shape.dtype)  # the costs until rounds 0 and 1 give them
+    state = (low, high, left, right, unknown, unknown)
+    _, _, left, right, f_left, f_right = jax.lax.fori_loop(0, steps + 2, round_, state)
     return jnp.where(f_left < f_right, left, right), jnp.minimum(f_left, f_right)
 
 
