@@ -326,8 +326,12 @@ def convergence_lines(count: int, rows, differ, way: str, names, noise: float,
 def solve_size(fit):
     """`(result, sizes, data, start_data)`: `fit()`'s result, and `jit(_solve)` compiled for
     the solve that fit made (its own arguments, taken from its call), in this process as it
-    is set up: `sizes` = {"fusions": fused kernels in the optimised HLO, "bytes": the
-    serialised executable, what a later process reads from the compilation cache}."""
+    is set up: `sizes` = {"fusions": fused kernels in the optimised HLO, "instructions": its
+    instructions, "bytes": the serialised executable, what a later process reads from the
+    compilation cache, "compile_s": XLA's compile of it, "load_s": the median of 3 loads of
+    the serialised executable (XLA deserialising it, as a warm process does)}."""
+    import time
+
     import jax
     from jax.experimental import serialize_executable
 
@@ -346,10 +350,19 @@ def solve_size(fit):
     finally:
         _stored.call = call
     spec, data, start_data, *rest = solves[0]
-    compiled = jax.jit(lambda d, s: _fit._solve.__wrapped__(spec, d, s, *rest)).lower(
-        data, start_data).compile()
-    return result, {"fusions": compiled.as_text().count(" fusion("),
-                    "bytes": len(serialize_executable.serialize(compiled)[0])}, data, start_data
+    lowered = jax.jit(lambda d, s: _fit._solve.__wrapped__(spec, d, s, *rest)).lower(
+        data, start_data)
+    begin = time.perf_counter()
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - begin
+    text = compiled.as_text()
+    payload = serialize_executable.serialize(compiled)
+    return result, {"fusions": text.count(" fusion("),
+                    "instructions": sum(" = " in line for line in text.splitlines()),
+                    "bytes": len(payload[0]), "compile_s": compile_s,
+                    "load_s": median_time(
+                        lambda: serialize_executable.deserialize_and_load(*payload), 3)}, \
+        data, start_data
 
 
 def two_way_scale(model: str, precision: str, counts, noise: float, modes, use,
