@@ -5,13 +5,24 @@ file, take the ordinary path."""
 
 import functools
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import scene
 
 import phongfit as pf
 from phongfit.fitting import _stored
+
+
+@pytest.fixture(autouse=True)
+def _nothing_left_reading():
+    """Each test starts with no read ahead left by another (a read a fit did not call)."""
+    yield
+    for reading in list(_stored._reading.values()):
+        reading.result()
+    _stored._reading.clear()
 
 
 @pytest.fixture
@@ -75,6 +86,93 @@ def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
         second = fit()
     np.testing.assert_array_equal(_vector(first), _vector(second))
     assert second.identifiability.gauges == first.identifiability.gauges
+    # the first solve was recorded under the fit's arguments, the two after it beside it,
+    # and all three were read ahead
+    (after,) = tmp_path.glob("*.after")
+    assert len(after.read_text().split()) == 2 and len(list(tmp_path.glob("*.first"))) == 1
+    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 3
+
+
+@eqx.filter_jit
+def _doubled(x):
+    return 2 * x
+
+
+@eqx.filter_jit
+def _shifted(x, by: int):
+    return x + by
+
+
+def test_the_solves_after_a_fits_first_are_read_ahead(tmp_path):
+    """A fit's stored calls after its first are recorded beside the first's file; a later
+    fit reads them while its first runs, and calls what it read."""
+    x = jnp.arange(3.0)
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        _stored.call(_doubled, (x,), x)
+        _stored.call(_shifted, (x, 1), x)
+        _stored.call(_doubled, (x,), x)  # the first again: not after itself
+    (after,) = tmp_path.glob("*.after")
+    (key,) = after.read_text().split()
+    _stored._loaded.clear()  # as a new process would start
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        np.testing.assert_array_equal(_stored.call(_doubled, (x,), x), 2 * x)
+        assert set(_stored._reading) == {tmp_path / f"{key}.jaxexport"}
+        np.testing.assert_array_equal(_stored.call(_shifted, (x, 1), x), x + 1)
+    assert not _stored._reading
+    assert isinstance(_stored._loaded[tmp_path / f"{key}.jaxexport"], jax.stages.Compiled)
+    # outside a fit, nothing is recorded or read ahead
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path):
+        _stored.call(_doubled, (x,), x)
+    assert not _stored._reading
+
+
+_SEEN = []  # what `_toy_fit` found read ahead before its first call
+
+
+@_stored.in_one_fit
+def _toy_fit(x, by: int):
+    _SEEN.append(set(_stored._reading))
+    _stored.call(_doubled, (x,), x)
+    return _stored.call(_shifted, (x, by), x)
+
+
+def test_a_fit_reads_ahead_what_a_fit_of_the_same_arguments_called(tmp_path):
+    """The fit's first solve is recorded under its arguments' key (their shapes and values,
+    not their contents), so that a later fit of the same record reads it and the ones after
+    it before it calls any; one of other arguments reads nothing ahead."""
+    x, seen = jnp.arange(3.0), _SEEN
+    with _stored.stored_solves(tmp_path):
+        _toy_fit(x, 1)
+    keys = {p.stem for p in tmp_path.glob("*.jaxexport")}
+    assert len(keys) == 2 and len(list(tmp_path.glob("*.first"))) == 1
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path):
+        np.testing.assert_array_equal(_toy_fit(x + 1, 1), x + 2)  # other contents
+    assert {p.stem for p in seen[-1]} == keys
+    assert all(isinstance(_stored._loaded[tmp_path / f"{k}.jaxexport"], jax.stages.Compiled)
+               for k in keys)
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path):
+        _toy_fit(jnp.arange(4.0), 1)  # other shapes: another record
+        _toy_fit(x, 2)  # another value
+    assert seen[-2:] == [set(), set()]
+    assert len(list(tmp_path.glob("*.first"))) == 3
+
+
+def test_a_damaged_record_reads_nothing_ahead(tmp_path):
+    x = jnp.arange(3.0)
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        _stored.call(_doubled, (x,), x)
+        _stored.call(_shifted, (x, 1), x)
+    (after,) = tmp_path.glob("*.after")
+    after.write_bytes(b"\xff\xfe not keys")
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        _stored.call(_doubled, (x,), x)
+        assert not _stored._reading
+        np.testing.assert_array_equal(_stored.call(_shifted, (x, 1), x), x + 1)
+    assert len(after.read_text().split()) == 1  # recorded again
 
 
 def test_new_static_options_are_a_new_key(problem, tmp_path):

@@ -42,6 +42,7 @@ from ._starts import best_start, refines, start_lights, starts_of
 from ._views import fit_data
 
 
+@_stored.in_one_fit
 def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, mask=None,
         solver: str = "lm", gauge: bool = True, saturation="auto",
         loss: str = "linear", loss_scale: float | None = None, max_steps: int = 1024,

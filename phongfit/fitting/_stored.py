@@ -10,6 +10,16 @@ the device, the static parts of the arguments and the shapes and dtypes of the a
 process with the same key deserialises it and calls it (the compile itself then comes from the
 compilation cache).
 
+Within one `fit` (`one_fit`), the stored solves it calls are recorded: its first one under
+the fit's arguments (their shapes and values, not their pixels), the others (the polishes at
+a bound, the simpler model's fit) beside the first one's file. A later fit with arguments
+of the same record reads them back ahead of their calls, on threads of their own, while it
+prepares its data and then runs: XLA's reading of a compiled program (its deserialising)
+takes one core, and on GGX's warm `phongfit fit` it was most of what the run added to the
+import (experiment 05). A record that no longer holds (other pixels, the same shapes) costs
+a read that is not used, never a wrong solve: each call still finds its solve by its own
+key.
+
 Only a plain solve is stored: one device, one process, no host callback, and static arguments
 that can be named exactly (numbers, strings, enumerations, module-level functions). Anything
 else, and any failure to store or to read a stored file, takes the ordinary `jax.jit` path;
@@ -18,6 +28,7 @@ a stored solve computes exactly what that path computes.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import enum
 import functools
@@ -37,7 +48,12 @@ import numpy as np
 _lock = threading.Lock()
 _state = {"folder": None}
 _loaded: dict[Path, object] = {}  # stored file -> its jitted call, in this process
+_reading: dict[Path, concurrent.futures.Future] = {}  # stored file -> its read ahead
+_local = threading.local()  # this thread's fit (`one_fit`): its first key, the ones after
+_ahead = concurrent.futures.ThreadPoolExecutor(max_workers=2,
+                                               thread_name_prefix="phongfit-read-ahead")
 
+_KEY = re.compile(r"[0-9a-f]{32}")  # what `_key` gives
 EXPORT_TRIES = 8  # rounds of naming the custom calls (LAPACK) that the check refuses
 
 
@@ -57,6 +73,74 @@ def stored_solves(folder):
         _state["folder"] = previous
 
 
+@contextlib.contextmanager
+def one_fit(arguments=None):
+    """Within the block, one fit (with the fits it makes inside it, such as the simpler
+    model's): the stored solves it calls are recorded when it ends (its first under
+    `arguments`, a key of the fit's arguments, `_arguments_key`; the rest beside the first's
+    file), and those recorded before for the same `arguments`, and after its first, are
+    read ahead of their calls, on threads of their own."""
+    if getattr(_local, "fit", None) is not None:  # a fit inside a fit: part of the outer one
+        yield
+        return
+    folder = _state["folder"]
+    _local.fit = {"first": None, "after": [], "arguments": arguments, "folder": folder}
+    if folder is not None and arguments is not None:
+        with contextlib.suppress(OSError, UnicodeDecodeError):
+            _read_ahead(folder, _first_path(folder, arguments).read_text().strip(),
+                        itself=True)
+    try:
+        yield
+    finally:
+        fit, _local.fit = _local.fit, None
+        _record(fit)
+
+
+def in_one_fit(fn):
+    """`fn`, each call of it one fit (`one_fit`) under its arguments' key."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        arguments = None
+        if _state["folder"] is not None:
+            arguments = _arguments_key(fn, args, kwargs)
+        with one_fit(arguments):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+def _arguments_key(fn, args, kwargs) -> str | None:
+    """A key of a fit's arguments: their structure, the shapes and types of their arrays,
+    and their other values (with the sources, versions, precision and device), or None where
+    they cannot be described (a fit too unusual to read ahead)."""
+    try:
+        described = _describe((args, kwargs))
+    except RecursionError:
+        return None
+    device = jax.devices()[0]
+    text = repr((_sources(), _versions(), fn.__module__, fn.__qualname__,
+                 bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
+                 described))
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _describe(value, depth: int = 0):
+    """`value`'s structure and its arrays' shapes and types, not their contents."""
+    if hasattr(value, "shape") and hasattr(value, "dtype"):
+        return ("array", tuple(value.shape), str(value.dtype))
+    if value is None or isinstance(value, (bool, int, float, complex, str, bytes, Path)):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return (type(value).__name__, [_describe(v, depth + 1) for v in value])
+    if isinstance(value, dict):
+        return ("dict", sorted((repr(k), _describe(v, depth + 1)) for k, v in value.items()))
+    inner = getattr(value, "__dict__", None)
+    if inner is not None and depth < 6 and not callable(value):
+        return (type(value).__qualname__, _describe(inner, depth + 1))
+    return type(value).__qualname__
+
+
 def call(fn, args: tuple, template):
     """`fn(*args)`, from the disk store where it can be. `fn` is an `eqx.filter_jit`ted
     function; `template` is any output of its structure (its leaves are not used)."""
@@ -68,11 +152,80 @@ def call(fn, args: tuple, template):
     key = _key(fn, treedef, static, leaves)
     if key is None:
         return fn(*args)
+    _note(folder, key)
     out_tree = jax.tree_util.tree_structure(template)
     stored = _load(folder, key) or _store(folder, key, fn, treedef, static, leaves)
     if stored is None:
         return fn(*args)
     return jax.tree_util.tree_unflatten(out_tree, stored(*leaves))
+
+
+def _note(folder: Path, key: str) -> None:
+    """In a fit (`one_fit`): the first key reads ahead what was recorded after it (where
+    the fit's arguments did not already); the others are recorded."""
+    fit = getattr(_local, "fit", None)
+    if fit is None or fit["folder"] != folder:
+        return
+    if fit["first"] is None:
+        fit["first"] = key
+        _read_ahead(folder, key)
+    elif key != fit["first"] and key not in fit["after"]:
+        fit["after"].append(key)
+
+
+def _after_path(folder: Path, key: str) -> Path:
+    return folder / f"{key}.after"
+
+
+def _first_path(folder: Path, arguments: str) -> Path:
+    return folder / f"{arguments}.first"
+
+
+def _record(fit) -> None:
+    """A fit's first key under its arguments' key, and the keys it called after its first
+    beside the first's file (each where it differs from what is there)."""
+    if fit["first"] is None:
+        return
+    records = [(_after_path(fit["folder"], fit["first"]),
+                "".join(f"{key}\n" for key in fit["after"]))]
+    if fit["arguments"] is not None:
+        records.append((_first_path(fit["folder"], fit["arguments"]), f"{fit['first']}\n"))
+    for path, text in records:
+        with contextlib.suppress(OSError, UnicodeDecodeError):
+            if path.is_file() and path.read_text() == text:
+                continue
+        _write(path, text.encode())
+
+
+def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
+    """Read the stored solves recorded after the solve `key` (with `itself`, that solve
+    too) that are on disk and not read yet, on the read-ahead threads."""
+    if not _KEY.fullmatch(key):  # a damaged record
+        return
+    try:
+        keys = _after_path(folder, key).read_text().split()
+    except (OSError, UnicodeDecodeError):
+        keys = []
+    for each in [key] * itself + keys:
+        if not _KEY.fullmatch(each):
+            continue
+        path = folder / f"{each}.jaxexport"
+        with _lock:
+            if path in _loaded or path in _reading or not path.is_file():
+                continue
+            _reading[path] = _ahead.submit(_read_compiled, path)
+
+
+def _read_compiled(path: Path):
+    """The stored solve at `path`, deserialised and compiled for its own argument types (the
+    compile read back from the compilation cache), or None where that fails."""
+    try:
+        exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        types = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
+                 for a in exported.in_avals]
+        return jax.jit(exported.call).lower(*types).compile()
+    except Exception:  # the call then reads it itself
+        return None
 
 
 def _key(fn, treedef, static, leaves) -> str | None:
@@ -148,6 +301,11 @@ def _load(folder: Path, key: str):
     with _lock:
         if path in _loaded:
             return _loaded[path]
+        reading = _reading.pop(path, None)
+    if reading is not None and (compiled := reading.result()) is not None:
+        with _lock:
+            _loaded[path] = compiled
+        return compiled
     if not path.is_file():
         return None
     try:
@@ -196,12 +354,20 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
     else:
         return None
     path = folder / f"{key}.jaxexport"
-    try:
-        blob = exported.serialize()
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, suffix=".tmp", delete=False) as handle:
-            handle.write(blob)
-        os.replace(handle.name, path)  # whole or not at all, also with several writers
-    except Exception:  # unwritable, full, or no flatbuffers: this process uses it all the same
-        pass
+    with contextlib.suppress(Exception):  # no flatbuffers: this process uses it all the same
+        _write(path, exported.serialize())
     return _remember(path, exported)
+
+
+def _write(path: Path, blob: bytes) -> None:
+    """`blob` to `path`, whole or not at all, also with several writers; nothing where the
+    folder is unwritable or full."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp",
+                                         delete=False) as handle:
+            handle.write(blob)
+        os.replace(handle.name, path)
+    except OSError:
+        with contextlib.suppress(OSError, UnboundLocalError):
+            os.unlink(handle.name)
