@@ -1,0 +1,103 @@
+"""Reading a fit's later stored solves ahead (as `phongfit` does,
+`phongfit.fitting._stored.one_fit`), against reading each when it is called (before).
+
+A warm `phongfit fit` reads its compiled programs back from the compilation cache, and
+XLA's deserialising of a program takes one core for a time that grows with its size: for
+GGX, most of what a warm run adds to the import (experiment 05). Each fit records its
+first stored solve under a key of its arguments, and the solves it called after it (GGX's
+and Strauss's polishes at a bound, the simpler Phong fit they are compared with) beside the
+first; a later fit of the same record reads them all back on two threads of their own
+while it prepares its data and runs.
+
+This experiment times `phongfit fit` on experiment 05's dataset (256², 3 lights) from
+process start to exit, warm (the compilation cache, the stored solves and their records
+filled by earlier runs), progress on, float64, both ways, for Phong, GGX and Strauss (GGX
+and Strauss compared with the simpler Phong fit, as every such CLI fit is), beside
+`python -c "import jax, optimistix, phongfit"`. Each way runs the CLI through the same
+wrapper (`--cli`), the earlier way with the read-ahead switched off. Medians of `ROUNDS`
+rounds, each running the import and every fit once each way, so that the machine's drift
+falls on all alike.
+
+Writes experiments/results/38_read_ahead.md.
+Run: `python experiments/38_read_ahead.py` (about 8 minutes on 2 cores).
+"""
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _results import commit as results_commit  # noqa: E402
+from _results import publish  # noqa: E402
+
+ROUNDS = 7
+MODELS = ("phong", "ggx", "strauss")
+WAYS = ("read ahead (as phongfit does)", "each read when called (before)")
+
+
+def cli(way: str, argv) -> None:
+    """`phongfit` with `argv`, the read-ahead switched off for the earlier way."""
+    from phongfit import _cli
+    from phongfit.fitting import _stored
+
+    if way == "before":
+        _stored._read_ahead = lambda folder, key, itself=False: None
+    sys.argv = ["phongfit", *argv]
+    _cli.run()  # as the `phongfit` program: it ends the process at once
+
+
+def timed(command, env) -> float:
+    begin = time.perf_counter()
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    return time.perf_counter() - begin
+
+
+def main() -> None:
+    commit = results_commit()
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PHONGFIT_CACHE": str(Path(tmp) / "cache")}
+        dataset = Path(tmp) / "sphere"
+        subprocess.run([sys.executable, "-m", "phongfit", "synth", "sphere", "--lights", "3",
+                        "--size", "256", "--seed", "0", "--out", str(dataset)], check=True,
+                       env=env, capture_output=True)
+        runs = {"import": [sys.executable, "-c", "import jax, optimistix, phongfit"]}
+        for model in MODELS:
+            argv = ["fit", str(dataset), "--model", model, "--out",
+                    str(Path(tmp) / f"{model}.json")]
+            for way in ("now", "before"):
+                runs[(model, way)] = [sys.executable, __file__, "--cli", way, *argv]
+            timed(runs[(model, "now")], env)  # compiles, stores and records
+            timed(runs[(model, "now")], env)
+        times = {key: [] for key in runs}
+        for _ in range(ROUNDS):
+            for key, command in runs.items():
+                times[key].append(timed(command, env))
+                print(key, f"{times[key][-1]:.2f}", file=sys.stderr, flush=True)
+    median = {key: statistics.median(values) for key, values in times.items()}
+    imports = median["import"]
+    lines = [f"# Reading a fit's later stored solves ahead (commit {commit})", "",
+             "`phongfit fit` on 256², 3 lights, float64, progress on, warm (compilation "
+             "cache, stored solves and their records filled), from process start to exit; "
+             f"medians of {ROUNDS} rounds taken in turns (min-max beside), and each over "
+             f"the import's median ({imports:.2f} s, "
+             f"{min(times['import']):.2f}-{max(times['import']):.2f}).", "",
+             f"| model | {WAYS[0]} (s) | over the import | {WAYS[1]} (s) | over the import |",
+             "|---|---|---|---|---|"]
+    for model in MODELS:
+        cells = []
+        for way in ("now", "before"):
+            each = times[(model, way)]
+            cells.append(f"{median[(model, way)]:.2f} ({min(each):.2f}-{max(each):.2f}) | "
+                         f"+{median[(model, way)] - imports:.2f}")
+        lines.append(f"| {model} | {' | '.join(cells)} |")
+    publish("38_read_ahead", lines)
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--cli"]:
+        cli(sys.argv[2], sys.argv[3:])
+    main()
