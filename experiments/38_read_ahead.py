@@ -16,10 +16,12 @@ and Strauss compared with the simpler Phong fit, as every such CLI fit is), besi
 `python -c "import jax, optimistix, phongfit"`. Each way runs the CLI through the same
 wrapper (`--cli`), the earlier way with the read-ahead switched off. Medians of `ROUNDS`
 rounds, each running the import and every fit once each way, so that the machine's drift
-falls on all alike.
+falls on all alike; and, as this machine's timings wander by up to 2x within minutes, the
+median of each round's difference between the two ways and in how many rounds the read-ahead
+was the faster.
 
 Writes experiments/results/38_read_ahead.md.
-Run: `python experiments/38_read_ahead.py` (about 8 minutes on 2 cores).
+Run: `python experiments/38_read_ahead.py` (about 10 minutes on 2 cores).
 """
 
 import os
@@ -34,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _results import commit as results_commit  # noqa: E402
 from _results import publish  # noqa: E402
 
-ROUNDS = 7
+ROUNDS = 11
 MODELS = ("phong", "ggx", "strauss")
 WAYS = ("read ahead (as phongfit does)", "each read when called (before)")
 
@@ -85,14 +87,17 @@ def main() -> None:
              f"medians of {ROUNDS} rounds taken in turns (min-max beside), and each over "
              f"the import's median ({imports:.2f} s, "
              f"{min(times['import']):.2f}-{max(times['import']):.2f}).", "",
-             f"| model | {WAYS[0]} (s) | over the import | {WAYS[1]} (s) | over the import |",
-             "|---|---|---|---|---|"]
+             f"| model | {WAYS[0]} (s) | over the import | {WAYS[1]} (s) | over the import | "
+             "difference in each round, median (s) | rounds the read-ahead was faster |",
+             "|---|---|---|---|---|---|---|"]
     for model in MODELS:
         cells = []
         for way in ("now", "before"):
             each = times[(model, way)]
             cells.append(f"{median[(model, way)]:.2f} ({min(each):.2f}-{max(each):.2f}) | "
                          f"+{median[(model, way)] - imports:.2f}")
+        gaps = [a - b for a, b in zip(times[(model, "now")], times[(model, "before")])]
+        cells.append(f"{statistics.median(gaps):+.2f} | {sum(g < 0 for g in gaps)} of {ROUNDS}")
         lines.append(f"| {model} | {' | '.join(cells)} |")
     publish("38_read_ahead", lines)
 
