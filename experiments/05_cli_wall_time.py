@@ -16,10 +16,12 @@ warm fit once, so that the machine's drift falls on all alike.
 
 Where a warm run's time over the import goes: in a process of its own with the same warm
 caches, each fit's first `phongfit.fit` of the dataset (its compiled programs read from the
-caches), the seconds of it spent reading XLA's compiled programs from the compilation cache
+caches), the seconds spent reading XLA's compiled programs from the compilation cache
 (`jax._src.compilation_cache.get_executable_and_time`, JAX's own function, timed around each
-call: decompressing and deserialising each program), and the same fit again in that process
-(the fit's own work, nothing read). Each median of 3 processes.
+call: decompressing and deserialising each program; summed over the threads that call it,
+as the stored solves a fit calls after its first are read ahead beside it,
+`phongfit.fitting._stored`), and the same fit again in that process (the fit's own work,
+nothing read). Each median of 3 processes.
 
 Writes experiments/results/cli_wall_time.md.
 Run: `python experiments/05_cli_wall_time.py` (about ten minutes).
@@ -156,10 +158,12 @@ def main() -> None:
                     for name in fits)
         + f" (medians of {REPEATS} rounds, each running the import and every warm fit once).",
         "", "Where a warm run's time goes: `phongfit.fit` of the dataset in a process with the "
-        "same warm caches (s, medians of 3 processes): its first fit, the part of it spent "
+        "same warm caches (s, medians of 3 processes): its first fit, the time spent "
         "reading XLA's compiled programs from the compilation cache (decompressing and "
-        "deserialising them), and the same fit again in that process (its own work).", "",
-        "| fit | first fit | of which reading compiled programs | the same fit again |",
+        "deserialising them; summed over the threads that read them: the stored solves "
+        "recorded after a fit's first are read ahead on threads of their own, beside the "
+        "fit), and the same fit again in that process (its own work).", "",
+        "| fit | first fit | reading compiled programs (all threads) | the same fit again |",
         "|---|---|---|---|", *split_rows])
 
 
