@@ -160,6 +160,21 @@ def test_a_fit_reads_ahead_what_a_fit_of_the_same_arguments_called(tmp_path):
     assert len(list(tmp_path.glob("*.first"))) == 3
 
 
+def test_a_read_ahead_that_does_not_fit_the_call_is_read_again(tmp_path, monkeypatch):
+    """A read-ahead compiled for other argument types (or devices) than the call's: the
+    call reads the stored solve itself and gives its result."""
+    x = jnp.arange(3.0)
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        _stored.call(_doubled, (x,), x)
+        _stored.call(_shifted, (x, 1), x)
+    _stored._loaded.clear()
+    other = jax.jit(lambda y: y).lower(jnp.ones(5)).compile()
+    monkeypatch.setattr(_stored, "_read_compiled", lambda path: other)
+    with _stored.stored_solves(tmp_path), _stored.one_fit():
+        np.testing.assert_array_equal(_stored.call(_doubled, (x,), x), 2 * x)
+        np.testing.assert_array_equal(_stored.call(_shifted, (x, 1), x), x + 1)
+
+
 def test_a_damaged_record_reads_nothing_ahead(tmp_path):
     x = jnp.arange(3.0)
     with _stored.stored_solves(tmp_path), _stored.one_fit():

@@ -157,7 +157,15 @@ def call(fn, args: tuple, template):
     stored = _load(folder, key) or _store(folder, key, fn, treedef, static, leaves)
     if stored is None:
         return fn(*args)
-    return jax.tree_util.tree_unflatten(out_tree, stored(*leaves))
+    try:
+        out = stored(*leaves)
+    except (TypeError, ValueError):  # a read-ahead compiled for other argument types or
+        if not isinstance(stored, jax.stages.Compiled):  # devices: read it again to call
+            raise
+        with _lock:
+            _loaded.pop(folder / f"{key}.jaxexport", None)
+        out = _load(folder, key)(*leaves)
+    return jax.tree_util.tree_unflatten(out_tree, out)
 
 
 def _note(folder: Path, key: str) -> None:
