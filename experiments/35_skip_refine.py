@@ -32,12 +32,18 @@ cache) and a fit's steps on every pixel. Run: `python experiments/35_skip_refine
 """
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _results import STARTED, module, publish, scale_cases, solve_size  # noqa: E402
+from _results import (  # noqa: E402
+    STARTED,
+    module,
+    publish,
+    scale_cases,
+    solve_size,
+    worker_pairs,
+)
 
 BEFORE = "425ed49"  # the last commit before the change
 CASES = (("ggx", "float64"), ("strauss", "float64"), ("ggx", "float32"))
@@ -78,17 +84,12 @@ def sizes(cases) -> None:
              "| model | precision | images x lights | refined now | fused kernels, now / "
              "before | executable (MB), now / before | steps on every pixel, now / before |",
              "|---|---|---|---|---|---|---|"]
-    for model, precision in cases:
-        done = subprocess.run([sys.executable, __file__, "--size-worker", model, precision],
-                              capture_output=True, text=True, check=True)
-        rows = json.loads(done.stdout.splitlines()[-1])
-        for count, per_image in CHANGED:
-            now, old = (next(r for r in rows if (r["count"], r["per_image"], r["way"])
-                             == (count, per_image, way)) for _, way in WAYS)
-            lines.append(f"| {model} | {precision} | {count} x {per_image} | "
-                         f"{now['refines']} | {now['fusions']} / {old['fusions']} | "
-                         f"{now['bytes'] / 1e6:.2f} / {old['bytes'] / 1e6:.2f} | "
-                         f"{now['steps']} / {old['steps']} |")
+    for model, precision, count, per_image, now, old in worker_pairs(
+            __file__, cases, CHANGED, [way for _, way in WAYS], key="way"):
+        lines.append(f"| {model} | {precision} | {count} x {per_image} | "
+                     f"{now['refines']} | {now['fusions']} / {old['fusions']} | "
+                     f"{now['bytes'] / 1e6:.2f} / {old['bytes'] / 1e6:.2f} | "
+                     f"{now['steps']} / {old['steps']} |")
     publish("35_skip_refine_sizes", lines)
 
 

@@ -50,6 +50,7 @@ from _results import (  # noqa: E402
     scale_rows,
     solve_size,
     two_way_scale,
+    worker_pairs,
 )
 
 NOISE = 1e-3
@@ -131,8 +132,6 @@ def size_worker(model: str, precision: str) -> list:
 
 
 def sizes() -> None:
-    import subprocess
-
     lines = [f"# The starts' search on the coarse subsample: the program's size (commit "
              f"{results_commit()})", "",
              "`jit(_solve)` compiled for experiment 11's problems (noise "
@@ -141,16 +140,11 @@ def sizes() -> None:
              "and the serialised executable (MB).", "",
              "| model | precision | images x lights | fused kernels, coarse / before | "
              "executable (MB), coarse / before |", "|---|---|---|---|---|"]
-    for model, precision in SIZE_CASES:
-        done = subprocess.run([sys.executable, __file__, "--size-worker", model, precision],
-                              capture_output=True, text=True, check=True)
-        rows = json.loads(done.stdout.splitlines()[-1])
-        for count, per_image in SIZE_PROBLEMS:
-            now, old = (next(r for r in rows if (r["count"], r["per_image"], r["mode"])
-                             == (count, per_image, mode)) for mode in MODES)
-            lines.append(f"| {model} | {precision} | {count} x {per_image} | "
-                         f"{now['fusions']} / {old['fusions']} | {now['bytes'] / 1e6:.2f} / "
-                         f"{old['bytes'] / 1e6:.2f} |")
+    for model, precision, count, per_image, now, old in worker_pairs(
+            __file__, SIZE_CASES, SIZE_PROBLEMS, MODES):
+        lines.append(f"| {model} | {precision} | {count} x {per_image} | "
+                     f"{now['fusions']} / {old['fusions']} | {now['bytes'] / 1e6:.2f} / "
+                     f"{old['bytes'] / 1e6:.2f} |")
     publish("36_start_search_sizes", lines)
 
 

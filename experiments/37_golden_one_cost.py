@@ -29,7 +29,6 @@ Run: `python experiments/37_golden_one_cost.py [PROBLEMS]` (default 30 per model
 """
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from _results import (  # noqa: E402
     publish,
     scale_cases,
     solve_size,
+    worker_pairs,
 )
 
 NOISE = 1e-3
@@ -120,21 +120,16 @@ def size_lines() -> list:
              "| model | precision | images x lights | fused kernels | instructions | "
              "executable (MB) | compile (s) | load (s) | parameter difference |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for model, precision in SIZE_CASES:
-        done = subprocess.run([sys.executable, __file__, "--size-worker", model, precision],
-                              capture_output=True, text=True, check=True)
-        rows = json.loads(done.stdout.splitlines()[-1])
-        for count, per_image in SIZE_PROBLEMS:
-            now, old = (next(r for r in rows if (r["count"], r["per_image"], r["mode"])
-                             == (count, per_image, mode)) for mode in MODES)
-            gap = max(abs(a - b) for a, b in zip(now["params"], old["params"]))
-            lines.append(
-                f"| {model} | {precision} | {count} x {per_image} | {now['fusions']} / "
-                f"{old['fusions']} | {now['instructions']} / {old['instructions']} | "
-                f"{now['bytes'] / 1e6:.2f} / {old['bytes'] / 1e6:.2f} | "
-                f"{now['compile_s']:.1f} / {old['compile_s']:.1f} | {now['load_s']:.2f} / "
-                f"{old['load_s']:.2f} | {gap:.1e} |")
-            print(lines[-1], file=sys.stderr, flush=True)
+    for model, precision, count, per_image, now, old in worker_pairs(
+            __file__, SIZE_CASES, SIZE_PROBLEMS, MODES):
+        gap = max(abs(a - b) for a, b in zip(now["params"], old["params"]))
+        lines.append(
+            f"| {model} | {precision} | {count} x {per_image} | {now['fusions']} / "
+            f"{old['fusions']} | {now['instructions']} / {old['instructions']} | "
+            f"{now['bytes'] / 1e6:.2f} / {old['bytes'] / 1e6:.2f} | "
+            f"{now['compile_s']:.1f} / {old['compile_s']:.1f} | {now['load_s']:.2f} / "
+            f"{old['load_s']:.2f} | {gap:.1e} |")
+        print(lines[-1], file=sys.stderr, flush=True)
     return lines + [""]
 
 

@@ -323,6 +323,25 @@ def convergence_lines(count: int, rows, differ, way: str, names, noise: float,
     return lines + ["Every problem reached the same optimum both ways.", ""]
 
 
+def worker_pairs(script: str, cases, problems, ways, key: str = "mode"):
+    """Per `(model, precision)` of `cases`, the rows that `script --size-worker MODEL
+    PRECISION` prints (a JSON list, in a process of its own), paired: per `(count,
+    per_image)` of `problems`, `(model, precision, count, per_image, first, second)`, the
+    rows of `ways`' first and second way (each row names its way under `key`)."""
+    import json
+    import subprocess
+    import sys
+
+    for model, precision in cases:
+        done = subprocess.run([sys.executable, script, "--size-worker", model, precision],
+                              capture_output=True, text=True, check=True)
+        rows = json.loads(done.stdout.splitlines()[-1])
+        for count, per_image in problems:
+            first, second = (next(r for r in rows if (r["count"], r["per_image"], r[key])
+                                  == (count, per_image, way)) for way in ways[:2])
+            yield model, precision, count, per_image, first, second
+
+
 def solve_size(fit):
     """`(result, sizes, data, start_data)`: `fit()`'s result, and `jit(_solve)` compiled for
     the solve that fit made (its own arguments, taken from its call), in this process as it
