@@ -306,18 +306,27 @@ def test_a_default_cli_fit_lands_in_the_persistent_compilation_cache(dataset_dir
     `jit_call` of the stored export, is cached. A second process reads both and gives the
     same result (a stored solve must work in a new process, not only in the one that wrote
     it: a serialised executable, tried once, gave the same fit there and died with SIGSEGV in
-    the next)."""
+    the next).
+
+    The folder is bounded: the first run finds it over its limit (`PHONGFIT_CACHE_MAX_MB`)
+    with an old entry, and as it ends removes that entry and keeps its own."""
     cache = tmp_path / "cache"
-    env = {**os.environ, "PHONGFIT_CACHE": str(cache)}
+    cache.mkdir()
+    old = cache / "jit_old-0123-cache"
+    with open(old, "wb") as handle:
+        handle.truncate(64 * 2**20)  # sparse: a size, no disk
+    os.utime(old, (1e9, 1e9))
     results = []
-    for run in ("first", "second"):
+    for run, limit in (("first", "48"), ("second", "")):
         out = tmp_path / f"{run}.json"
+        env = {**os.environ, "PHONGFIT_CACHE": str(cache), "PHONGFIT_CACHE_MAX_MB": limit}
         proc = subprocess.run([sys.executable, "-m", "phongfit", "fit", str(dataset_dir),
                                "--out", str(out)], capture_output=True, text=True,
                               timeout=300, env=env)
         assert proc.returncode == 0, (run, proc.returncode, proc.stderr)
         results.append(json.loads(out.read_text()))
         assert len(list((cache / "phongfit-solves").glob("*.jaxexport"))) == 1
+        assert not old.exists()
     assert any(p.name.startswith("jit_call-") for p in cache.iterdir()), sorted(
         p.name for p in cache.iterdir())
     assert results[0]["params"] == results[1]["params"]

@@ -38,14 +38,14 @@ def main(argv=None) -> int:
     if not getattr(args, "run", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    solves = setup_jax(args.float32)
+    from .._compiled import trim_watched
     from .._errors import InputError
     from ..fitting._stored import stored_solves
 
     previous = {sig: signal.signal(sig, Interrupts.handle)
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with stored_solves(solves):
+        with stored_solves(setup_jax(args.float32)):
             return interruptible(args.run, args)
     except InputError as error:
         print(f"phongfit: error: {error}", file=sys.stderr)
@@ -53,6 +53,7 @@ def main(argv=None) -> int:
     finally:  # an in-process caller gets its own handlers back
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        trim_watched()  # the cache folder to its limit (`run` ends before atexit would)
 
 
 def run() -> None:
