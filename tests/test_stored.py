@@ -282,11 +282,21 @@ def test_keep_compiled_keeps_the_solves_and_programs_for_a_later_process(tmp_pat
     XLA's compiled programs in the folder, also in a process that had compiled into a cache
     folder of its own before the call, and a later fit there (the process's memory of both
     cleared, as a new process starts) reads them back, to the same result, without
-    exporting again. In a process of its own: the cache is JAX's global set-up."""
+    exporting again. In a process of its own: the cache is JAX's global set-up. The folder
+    starts over its limit with an old entry, which the process removes as it ends, keeping
+    its own."""
+    import os
     import subprocess
     import sys
 
+    old = tmp_path / "kept" / "jit_old-0123-cache"
+    old.parent.mkdir()
+    with open(old, "wb") as handle:
+        handle.truncate(64 * 2**20)  # sparse: a size, no disk
+    os.utime(old, (1e9, 1e9))
     done = subprocess.run([sys.executable, "-c", _KEPT, str(tmp_path / "kept"),
-                           str(tmp_path / "own")],
-                          capture_output=True, text=True, timeout=300)
+                           str(tmp_path / "own")], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PHONGFIT_CACHE_MAX_MB": "48"})
     assert done.returncode == 0, done.stderr[-3000:]
+    assert not old.exists()
+    assert list((tmp_path / "kept" / "phongfit-solves").glob("*.jaxexport"))
