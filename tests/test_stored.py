@@ -300,3 +300,16 @@ def test_keep_compiled_keeps_the_solves_and_programs_for_a_later_process(tmp_pat
     assert done.returncode == 0, done.stderr[-3000:]
     assert not old.exists()
     assert list((tmp_path / "kept" / "phongfit-solves").glob("*.jaxexport"))
+
+
+def test_a_stored_solve_names_no_source_frames(problem, tmp_path):
+    """The export's locations hold its operations' names, not the Python frames that made
+    them, which a later process would parse to lower its call (`_stored._no_locations`); the
+    fit is the same (the first test). Other programs of the process keep their frames."""
+    with _stored.stored_solves(tmp_path):
+        _fit_it(problem)
+    (path,) = tmp_path.glob("*.jaxexport")
+    text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
+    assert "_solve" in text  # the operations' names
+    assert ".py" not in text, text[text.index(".py") - 200:][:400]
+    assert ".py" in jax.jit(lambda x: x + 1).lower(1.0).as_text(debug_info=True)

@@ -44,6 +44,7 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import numpy as np
+from jax._src import config as jax_config  # the thread-local form of a config flag
 
 _lock = threading.Lock()
 _state = {"folder": None}
@@ -350,7 +351,8 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
     checks = []
     for _ in range(EXPORT_TRIES):
         try:
-            exported = jax.export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
+            with _no_locations():
+                exported = jax.export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
             break
         except ValueError as error:
             # A local store has no use for the cross-version guarantee that LAPACK's custom
@@ -365,6 +367,18 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
     with contextlib.suppress(Exception):  # no flatbuffers: this process uses it all the same
         _write(path, exported.serialize())
     return _remember(path, exported)
+
+
+def _no_locations():
+    """Within the block (this thread only), lowered programs name no Python source frames in
+    their locations, only their operations' names. By default each operation names up to 100
+    frames of the trace that made it, and a later process parses all of them to lower the
+    stored call: GGX's solve of 256², 3 lights exports 237 kB against 325 kB, its text 1.96 MB
+    against 2.57 MB, and lowering it takes about a third less (0.36-0.43 s against
+    0.54-0.71 s by hand, on a loaded machine). An error inside the program still names its
+    operation."""
+    limit = getattr(jax_config, "traceback_in_locations_limit", None)
+    return contextlib.nullcontext() if limit is None else limit(0)
 
 
 def _write(path: Path, blob: bytes) -> None:
