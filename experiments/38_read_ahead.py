@@ -24,17 +24,12 @@ Writes experiments/results/38_read_ahead.md.
 Run: `python experiments/38_read_ahead.py` (about 10 minutes on 2 cores).
 """
 
-import os
-import statistics
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _results import cli_in_turns, cli_turn_lines, publish  # noqa: E402
 from _results import commit as results_commit  # noqa: E402
-from _results import publish  # noqa: E402
 
 ROUNDS = 11
 MODELS = ("phong", "ggx", "strauss")
@@ -52,54 +47,14 @@ def cli(way: str, argv) -> None:
     _cli.run()  # as the `phongfit` program: it ends the process at once
 
 
-def timed(command, env) -> float:
-    begin = time.perf_counter()
-    subprocess.run(command, check=True, env=env, capture_output=True)
-    return time.perf_counter() - begin
-
-
 def main() -> None:
     commit = results_commit()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "PHONGFIT_CACHE": str(Path(tmp) / "cache")}
-        dataset = Path(tmp) / "sphere"
-        subprocess.run([sys.executable, "-m", "phongfit", "synth", "sphere", "--lights", "3",
-                        "--size", "256", "--seed", "0", "--out", str(dataset)], check=True,
-                       env=env, capture_output=True)
-        runs = {"import": [sys.executable, "-c", "import jax, optimistix, phongfit"]}
-        for model in MODELS:
-            argv = ["fit", str(dataset), "--model", model, "--out",
-                    str(Path(tmp) / f"{model}.json")]
-            for way in ("now", "before"):
-                runs[(model, way)] = [sys.executable, __file__, "--cli", way, *argv]
-            timed(runs[(model, "now")], env)  # compiles, stores and records
-            timed(runs[(model, "now")], env)
-        times = {key: [] for key in runs}
-        for _ in range(ROUNDS):
-            for key, command in runs.items():
-                times[key].append(timed(command, env))
-                print(key, f"{times[key][-1]:.2f}", file=sys.stderr, flush=True)
-    median = {key: statistics.median(values) for key, values in times.items()}
-    imports = median["import"]
-    lines = [f"# Reading a fit's later stored solves ahead (commit {commit})", "",
-             "`phongfit fit` on 256², 3 lights, float64, progress on, warm (compilation "
-             "cache, stored solves and their records filled), from process start to exit; "
-             f"medians of {ROUNDS} rounds taken in turns (min-max beside), and each over "
-             f"the import's median ({imports:.2f} s, "
-             f"{min(times['import']):.2f}-{max(times['import']):.2f}).", "",
-             f"| model | {WAYS[0]} (s) | over the import | {WAYS[1]} (s) | over the import | "
-             "difference in each round, median (s) | rounds the read-ahead was faster |",
-             "|---|---|---|---|---|---|---|"]
-    for model in MODELS:
-        cells = []
-        for way in ("now", "before"):
-            each = times[(model, way)]
-            cells.append(f"{median[(model, way)]:.2f} ({min(each):.2f}-{max(each):.2f}) | "
-                         f"+{median[(model, way)] - imports:.2f}")
-        gaps = [a - b for a, b in zip(times[(model, "now")], times[(model, "before")])]
-        cells.append(f"{statistics.median(gaps):+.2f} | {sum(g < 0 for g in gaps)} of {ROUNDS}")
-        lines.append(f"| {model} | {' | '.join(cells)} |")
-    publish("38_read_ahead", lines)
+    times, _ = cli_in_turns(__file__, MODELS, ROUNDS)
+    publish("38_read_ahead", [
+        f"# Reading a fit's later stored solves ahead (commit {commit})", "",
+        "`phongfit fit` on 256², 3 lights, float64, progress on, warm (compilation cache, "
+        "stored solves and their records filled), from process start to exit.", "",
+        *cli_turn_lines(times, MODELS, WAYS, "the read-ahead")])
 
 
 if __name__ == "__main__":

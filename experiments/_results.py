@@ -2,6 +2,7 @@
 under experiments/results/, with where it came from (the commit, machine, JAX and date)."""
 
 import datetime
+import json
 import os
 import platform
 from pathlib import Path
@@ -403,3 +404,96 @@ def two_way_scale(model: str, precision: str, counts, noise: float, modes, use,
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return rows
+
+
+def _timed(command, env) -> float:
+    import subprocess
+    import time
+
+    begin = time.perf_counter()
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    return time.perf_counter() - begin
+
+
+def cli_in_turns(script: str, models, rounds: int, separate: bool = False, inspect=None):
+    """`(times, found)`: warm `phongfit fit` on experiment 05's dataset (256², 3 lights,
+    float64, progress on) from process start to exit, each model both ways ("now" and
+    "before": `script --cli WAY ARGV...` runs the CLI that way), beside `import jax,
+    optimistix, phongfit` (key "import"); `rounds` rounds in turns after two runs of each
+    (the first compiles, stores and records). With `separate`, each way has a cache folder
+    of its own (where the ways store different files under the same keys). `found[way]`:
+    the bytes of its folder's stored solves ("exports") and of all of it ("all"), each
+    model's fitted parameters ("params", from its last run) and, with `inspect`, what
+    `inspect(folder)` returns ("inspect"), called once the runs are done."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folders = {way: Path(tmp) / (f"cache-{way}" if separate else "cache")
+                   for way in ("now", "before")}
+        dataset = Path(tmp) / "sphere"
+        subprocess.run([sys.executable, "-m", "phongfit", "synth", "sphere", "--lights", "3",
+                        "--size", "256", "--seed", "0", "--out", str(dataset)], check=True,
+                       env={**os.environ, "PHONGFIT_CACHE": str(folders["now"])},
+                       capture_output=True)
+        runs = {"import": ([sys.executable, "-c", "import jax, optimistix, phongfit"],
+                           folders["now"])}
+        for model in models:
+            for way in ("now", "before"):
+                argv = ["fit", str(dataset), "--model", model, "--out",
+                        str(Path(tmp) / f"{model}-{way}.json")]
+                runs[(model, way)] = ([sys.executable, script, "--cli", way, *argv],
+                                      folders[way])
+                for _ in range(2):
+                    _timed(runs[(model, way)][0], _cache_env(folders[way]))
+        times = {key: [] for key in runs}
+        for _ in range(rounds):
+            for key, (command, folder) in runs.items():
+                times[key].append(_timed(command, _cache_env(folder)))
+                print(key, f"{times[key][-1]:.2f}", file=sys.stderr, flush=True)
+        found = {}
+        for way, folder in folders.items():
+            found[way] = {**_folder_sizes(folder), "params": {
+                model: json.loads((Path(tmp) / f"{model}-{way}.json").read_text())["params"]
+                for model in models}}
+            if inspect is not None:
+                found[way]["inspect"] = inspect(folder)
+    return times, found
+
+
+def _cache_env(folder: Path) -> dict:
+    return {**os.environ, "PHONGFIT_CACHE": str(folder)}
+
+
+def _folder_sizes(folder: Path) -> dict:
+    """Bytes of the stored solves (`.jaxexport`) and of the whole folder."""
+    files = [p for p in folder.rglob("*") if p.is_file()]
+    return {"exports": sum(p.stat().st_size for p in files if p.suffix == ".jaxexport"),
+            "all": sum(p.stat().st_size for p in files)}
+
+
+def cli_turn_lines(times: dict, models, ways, faster: str) -> list:
+    """The table of `cli_in_turns`'s times: per model the medians (min-max) of each way and
+    over the import's median, the median of each round's difference (now - before), and in
+    how many rounds `faster` (the way now) was the faster."""
+    import statistics
+
+    median = {key: statistics.median(values) for key, values in times.items()}
+    imports, rounds = median["import"], len(times["import"])
+    lines = [f"Medians of {rounds} rounds taken in turns (min-max beside), and each over the "
+             f"import's median ({imports:.2f} s, {min(times['import']):.2f}-"
+             f"{max(times['import']):.2f}).", "",
+             f"| model | {ways[0]} (s) | over the import | {ways[1]} (s) | over the import | "
+             f"difference in each round, median (s) | rounds {faster} was faster |",
+             "|---|---|---|---|---|---|---|"]
+    for model in models:
+        cells = []
+        for way in ("now", "before"):
+            each = times[(model, way)]
+            cells.append(f"{median[(model, way)]:.2f} ({min(each):.2f}-{max(each):.2f}) | "
+                         f"+{median[(model, way)] - imports:.2f}")
+        gaps = [a - b for a, b in zip(times[(model, "now")], times[(model, "before")])]
+        cells.append(f"{statistics.median(gaps):+.2f} | {sum(g < 0 for g in gaps)} of {rounds}")
+        lines.append(f"| {model} | {' | '.join(cells)} |")
+    return lines
