@@ -160,6 +160,25 @@ def test_a_fit_reads_ahead_what_a_fit_of_the_same_arguments_called(tmp_path):
     assert len(list(tmp_path.glob("*.first"))) == 3
 
 
+def test_a_fit_of_large_arrays_reads_its_first_solve_when_it_calls_it(tmp_path, monkeypatch):
+    """Where the fit's arrays hold more than `READ_AHEAD_BYTES`, nothing is read while it
+    prepares its data (the programs' memory would add to that peak); its first solve is read
+    when called, and the ones after it are read ahead beside it. The arguments' bytes are
+    their arrays' (24 for three float64s)."""
+    x, seen = jnp.arange(3.0, dtype=jnp.float64), _SEEN
+    with _stored.stored_solves(tmp_path):
+        _toy_fit(x, 1)
+    assert _stored._arguments_key(_toy_fit, (x, 1), {})[1] == 24
+    monkeypatch.setattr(_stored, "READ_AHEAD_BYTES", 23)
+    _stored._loaded.clear()
+    with _stored.stored_solves(tmp_path):
+        np.testing.assert_array_equal(_toy_fit(x, 1), x + 1)
+    assert seen[-1] == set()
+    (after,) = tmp_path.glob("*.after")
+    (key,) = after.read_text().split()
+    assert isinstance(_stored._loaded[tmp_path / f"{key}.jaxexport"], jax.stages.Compiled)
+
+
 def test_a_read_ahead_that_does_not_fit_the_call_is_read_again(tmp_path, monkeypatch):
     """A read-ahead compiled for other argument types (or devices) than the call's: the
     call reads the stored solve itself and gives its result."""

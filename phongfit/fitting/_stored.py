@@ -2,23 +2,21 @@
 `phongfit fit` of data of the same shapes neither traces nor lowers the fit again.
 
 JAX's persistent compilation cache saves only XLA's compile: every new process still traces
-the solve (optimistix's Levenberg-Marquardt around the model's normal equations) and lowers it
-to StableHLO before it can look the compiled program up, about two seconds for one fit. Here
-the lowered solve is serialised with `jax.export` under a key of everything it was built
-from: the phongfit sources, the versions of JAX and the solver libraries, the precision and
-the device, the static parts of the arguments and the shapes and dtypes of the arrays. A later
-process with the same key deserialises it and calls it (the compile itself then comes from the
-compilation cache).
+the solve and lowers it to StableHLO before it can look the compiled program up, about two
+seconds for one fit. Here the lowered solve is serialised with `jax.export` under a key of
+everything it was built from: the phongfit sources, the versions of JAX and the solver
+libraries, the precision and the device, the static parts of the arguments and the shapes and
+dtypes of the arrays. A later process with the same key deserialises it and calls it (the
+compile itself then comes from the compilation cache).
 
 Within one `fit` (`one_fit`), the stored solves it calls are recorded: its first one under
 the fit's arguments (their shapes and values, not their pixels), the others (the polishes at
 a bound, the simpler model's fit) beside the first one's file. A later fit with arguments
 of the same record reads them back ahead of their calls, on threads of their own, while it
-prepares its data and then runs: XLA's reading of a compiled program (its deserialising)
-takes one core, and on GGX's warm `phongfit fit` it was most of what the run added to the
-import (experiment 05). A record that no longer holds (other pixels, the same shapes) costs
-a read that is not used, never a wrong solve: each call still finds its solve by its own
-key.
+prepares its data and then runs: XLA's deserialising of a program takes one core, and on
+GGX's warm `phongfit fit` it was most of what the run added to the import (experiment 05). A
+record that no longer holds costs a read that is not used, never a wrong solve: each call
+still finds its solve by its own key.
 
 Only a plain solve is stored: one device, one process, no host callback, and static arguments
 that can be named exactly (numbers, strings, enumerations, module-level functions). Anything
@@ -74,21 +72,29 @@ def stored_solves(folder):
         _state["folder"] = previous
 
 
+# A fit whose arrays hold more than this reads its first stored solve when it calls it, not
+# while it prepares its data, where the programs read (XLA holds some 250 MB for Strauss's
+# solve) add to the preparation's peak: Strauss at 4096², 3 lights, float64, 2280 MB with it,
+# 1919 MB without (by hand; experiment 16). The solves after the first are read beside it.
+READ_AHEAD_BYTES = 256 * 2**20
+
+
 @contextlib.contextmanager
-def one_fit(arguments=None):
+def one_fit(arguments=None, size: int = 0):
     """Within the block, one fit (with the fits it makes inside it, such as the simpler
     model's): the stored solves it calls are recorded when it ends (its first under
     `arguments`, a key of the fit's arguments, `_arguments_key`; the rest beside the first's
     file), and those recorded before for the same `arguments`, and after its first, are
-    read ahead of their calls, on threads of their own."""
+    read ahead of their calls, on threads of their own (the first only where the fit's
+    arrays hold `size` bytes, at most `READ_AHEAD_BYTES`)."""
     if getattr(_local, "fit", None) is not None:  # a fit inside a fit: part of the outer one
         yield
         return
     folder = _state["folder"]
     _local.fit = {"first": None, "after": [], "arguments": arguments, "folder": folder}
-    if folder is not None and arguments is not None:
+    if folder is not None and arguments is not None and size <= READ_AHEAD_BYTES:
         with contextlib.suppress(OSError, UnicodeDecodeError):
-            _read_ahead(folder, _first_path(folder, arguments).read_text().strip(),
+            _read_ahead(folder, (folder / f"{arguments}.first").read_text().strip(),
                         itself=True)
     try:
         yield
@@ -102,43 +108,49 @@ def in_one_fit(fn):
 
     @functools.wraps(fn)
     def wrapped(*args, **kwargs):
-        arguments = None
+        arguments, size = None, 0
         if _state["folder"] is not None:
-            arguments = _arguments_key(fn, args, kwargs)
-        with one_fit(arguments):
+            arguments, size = _arguments_key(fn, args, kwargs)
+        with one_fit(arguments, size):
             return fn(*args, **kwargs)
 
     return wrapped
 
 
-def _arguments_key(fn, args, kwargs) -> str | None:
-    """A key of a fit's arguments: their structure, the shapes and types of their arrays,
-    and their other values (with the sources, versions, precision and device), or None where
-    they cannot be described (a fit too unusual to read ahead)."""
+def _arguments_key(fn, args, kwargs) -> tuple[str | None, int]:
+    """`(key, bytes)`: a key of a fit's arguments (their structure, the shapes and types of
+    their arrays, and their other values, with the sources, versions, precision and device),
+    or None where they cannot be described (a fit too unusual to read ahead); and the bytes
+    their arrays hold."""
+    sizes: list[int] = []
     try:
-        described = _describe((args, kwargs))
+        described = _describe((args, kwargs), sizes=sizes)
     except RecursionError:
-        return None
+        return None, 0
     device = jax.devices()[0]
     text = repr((_sources(), _versions(), fn.__module__, fn.__qualname__,
                  bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
                  described))
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    return hashlib.sha256(text.encode()).hexdigest()[:32], sum(sizes)
 
 
-def _describe(value, depth: int = 0):
-    """`value`'s structure and its arrays' shapes and types, not their contents."""
+def _describe(value, depth: int = 0, sizes: list | None = None):
+    """`value`'s structure and its arrays' shapes and types, not their contents (each
+    array's bytes appended to `sizes`)."""
     if hasattr(value, "shape") and hasattr(value, "dtype"):
+        if sizes is not None:
+            sizes.append(int(getattr(value, "nbytes", 0)))
         return ("array", tuple(value.shape), str(value.dtype))
     if value is None or isinstance(value, (bool, int, float, complex, str, bytes, Path)):
         return repr(value)
     if isinstance(value, (list, tuple)):
-        return (type(value).__name__, [_describe(v, depth + 1) for v in value])
+        return (type(value).__name__, [_describe(v, depth + 1, sizes) for v in value])
     if isinstance(value, dict):
-        return ("dict", sorted((repr(k), _describe(v, depth + 1)) for k, v in value.items()))
+        return ("dict", sorted((repr(k), _describe(v, depth + 1, sizes))
+                               for k, v in value.items()))
     inner = getattr(value, "__dict__", None)
     if inner is not None and depth < 6 and not callable(value):
-        return (type(value).__qualname__, _describe(inner, depth + 1))
+        return (type(value).__qualname__, _describe(inner, depth + 1, sizes))
     return type(value).__qualname__
 
 
@@ -182,23 +194,15 @@ def _note(folder: Path, key: str) -> None:
         fit["after"].append(key)
 
 
-def _after_path(folder: Path, key: str) -> Path:
-    return folder / f"{key}.after"
-
-
-def _first_path(folder: Path, arguments: str) -> Path:
-    return folder / f"{arguments}.first"
-
-
 def _record(fit) -> None:
     """A fit's first key under its arguments' key, and the keys it called after its first
     beside the first's file (each where it differs from what is there)."""
     if fit["first"] is None:
         return
-    records = [(_after_path(fit["folder"], fit["first"]),
+    records = [(fit["folder"] / f"{fit['first']}.after",
                 "".join(f"{key}\n" for key in fit["after"]))]
     if fit["arguments"] is not None:
-        records.append((_first_path(fit["folder"], fit["arguments"]), f"{fit['first']}\n"))
+        records.append((fit["folder"] / f"{fit['arguments']}.first", f"{fit['first']}\n"))
     for path, text in records:
         with contextlib.suppress(OSError, UnicodeDecodeError):
             if path.is_file() and path.read_text() == text:
@@ -212,7 +216,7 @@ def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
     if not _KEY.fullmatch(key):  # a damaged record
         return
     try:
-        keys = _after_path(folder, key).read_text().split()
+        keys = (folder / f"{key}.after").read_text().split()
     except (OSError, UnicodeDecodeError):
         keys = []
     for each in [key] * itself + keys:
@@ -327,9 +331,8 @@ def _load(folder: Path, key: str):
 
 
 # Keeping the compiled executable as well (jax.experimental.serialize_executable, JAX 0.10.2)
-# would skip the call wrapper's tracing and lowering (some 0.2 s a process). It was tried:
-# loaded and called in the process that wrote it, it gave the same fit; in a new process the
-# fit died with SIGSEGV, which no fallback can catch. So only the export is kept.
+# was tried: it gave the same fit in the process that wrote it, and in a new one died with
+# SIGSEGV, which no fallback can catch. So only the export is kept.
 def _remember(path: Path, exported):
     stored = jax.jit(exported.call)
     with _lock:
@@ -370,13 +373,10 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
 
 
 def _no_locations():
-    """Within the block (this thread only), lowered programs name no Python source frames in
-    their locations, only their operations' names. By default each operation names up to 100
-    frames of the trace that made it, and a later process parses all of them to lower the
-    stored call: GGX's solve of 256², 3 lights exports 237 kB against 325 kB, its text 1.96 MB
-    against 2.57 MB, and lowering it takes about a third less (0.36-0.43 s against
-    0.54-0.71 s by hand, on a loaded machine). An error inside the program still names its
-    operation."""
+    """Within the block (this thread only), lowered programs name their operations but no
+    Python frames (by default up to 100 each), which a later process parses to lower the
+    stored call: GGX's solve of 256², 3 lights exports 237 kB against 325 kB, and lowering it
+    took 0.36-0.43 s against 0.54-0.71 s (by hand, a loaded machine; experiment 39)."""
     limit = getattr(jax_config, "traceback_in_locations_limit", None)
     return contextlib.nullcontext() if limit is None else limit(0)
 
