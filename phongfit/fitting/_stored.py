@@ -42,7 +42,6 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import numpy as np
-from jax._src import config as jax_config  # the thread-local form of a config flag
 
 _lock = threading.Lock()
 _state = {"folder": None}
@@ -374,10 +373,15 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
 
 def _no_locations():
     """Within the block (this thread only), lowered programs name their operations but no
-    Python frames (by default up to 100 each), which a later process parses to lower the
-    stored call: GGX's solve of 256², 3 lights exports 237 kB against 325 kB, and lowering it
-    took 0.36-0.43 s against 0.54-0.71 s (by hand, a loaded machine; experiment 39)."""
-    limit = getattr(jax_config, "traceback_in_locations_limit", None)
+    Python frames (by default up to 100 each): the stored solves of experiment 39's three
+    fits take 665 kB on disk against 935 kB. Lowering them in a later process, and its warm
+    fits, take the same time either way (0.40 s; by hand on a loaded machine it had seemed
+    a third less)."""
+    try:
+        from jax._src import config  # the thread-local form of a config flag
+    except ImportError:
+        return contextlib.nullcontext()
+    limit = getattr(config, "traceback_in_locations_limit", None)
     return contextlib.nullcontext() if limit is None else limit(0)
 
 
