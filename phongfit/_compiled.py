@@ -8,7 +8,7 @@ every new process, each restarted kernel, pays that again.
 The folder is bounded (`cache_limit`): a process that added to it removes, as it ends, the
 entries used least recently once the folder holds more than the limit. Every new version of
 phongfit, JAX or Python keys its programs anew (its old ones are then never read again), and
-each new shape of dataset adds its own (GGX's some 15 MB), so an unbounded folder only grows:
+each new shape of dataset adds its own, so an unbounded folder only grows:
 the test suite alone left 223 MB and 3890 entries in it."""
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ LIMIT_MB = 2048
 KEEP = 0.75
 # A temporary file younger than this may be another process's write in progress.
 WRITING_S = 3600
+SOLVES = "phongfit-solves"  # the stored solves' folder, inside the cache folder
 
 _watched: dict[Path, tuple] = {}  # folder -> (its limit in bytes, its folders' state)
 
@@ -72,8 +73,6 @@ def use_cache(folder: Path) -> Path:
     compilation_cache.reset_cache()
     return folder / SOLVES
 
-
-SOLVES = "phongfit-solves"
 
 
 def watch(folder: Path, limit: int | None = None) -> None:
