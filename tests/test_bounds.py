@@ -1,6 +1,6 @@
-"""Settling a unit-range parameter at a bound of its range (`phongfit.fitting._bounds`):
-fixed there where the data want it there or past it, and solved for where its optimum lies
-inside the range near the bound."""
+"""Settling a parameter at a bound of its range (`phongfit.fitting._bounds`): fixed there
+where the data want it there or past it, and solved for where its optimum lies inside the
+range near the bound."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -49,6 +49,40 @@ def test_a_solve_stopped_at_a_bound_settles_at_the_optimum(metallic, settled):
     np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-6, atol=1e-9)
     assert float(out.phi[where]) == pytest.approx(settled, rel=1e-6, abs=1e-12)
     assert bool(sentences) == (settled == 0.0), sentences
+
+
+def test_an_intensity_held_at_0_is_released_and_metallic_stays_at_its_bound():
+    """A solve that ended with a light's blue intensity at softplus's floor (1e-12, where
+    the start's linear solve put it and no step moves it: experiment 10's GGX seed 599) and
+    metallic at 1e-9, the rest at the truth: the check at the bound takes the intensity
+    back to its optimum, while metallic, whose optimum is the bound, stays held there and is
+    said so."""
+    spec, data, truth = _data(0.0)
+    blue, where = spec.index("IL", 3)[1, 2], spec.index("metallic", 3)
+    stopped = jnp.asarray(truth).at[blue].set(1e-12).at[where].set(1e-9)
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    out, kept, sentences, _ = _bounds.settle_bounds(spec, solved, data,
+                                                    make_solver("lm", rtol, atol, polish=True),
+                                                    rtol, 64)
+    np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-8, atol=1e-12)
+    assert float(out.phi[where]) == 0.0 and not kept.free[where] and kept.free[blue]
+    assert len(sentences) == 1 and sentences[0].startswith("metallic = 0"), sentences
+
+
+def test_the_check_at_a_bound_steps_only_as_far_as_lowers_the_loss():
+    """Metallic held at 1 where the truth is 0, the rest at the truth: the Gauss-Newton
+    step from there takes metallic to 0 and the rest past their optimum (a sum of squares
+    near 1e4, from 13.6 at the bound); the start of the solve after the check is the point
+    along the step that fits best (metallic 0.94 here), which fits better than the bound."""
+    spec, data, truth = _data(0.0)
+    where = spec.index("metallic", 3)
+    at = jnp.asarray(truth).at[where].set(1.0)
+    start, back = _bounds.inward(spec, at, data, jnp.zeros(truth.size, bool).at[where].set(True))
+    loss = NormalEquations(spec)
+    assert bool(back[where]) and 0 < float(start[where]) < 1
+    assert float(loss(start, data)[2]) < float(loss(at, data)[2])
 
 
 def test_the_solve_at_a_bound_and_the_free_solve_after_it_are_one_program(monkeypatch):

@@ -1,6 +1,10 @@
-"""Settling unit-range parameters at a bound of their range: where the fit ends with one
+"""Settling parameters at a bound of their range: where the fit ends with a unit-range one
 within `NEAR_BOUND` of 0 or 1 (a dielectric's metallic = 0, a colour channel at 1), it is
-fixed there and the rest solved again, which is kept where it fits at least as well.
+fixed there and the rest solved again, which is kept where it fits at least as well. So is
+one on a softplus map within `NEAR_BOUND**3` of its lower bound, where the map's slope holds
+it however the data pull: a light's intensity in a channel that the start's linear solve
+held at 0 (experiment 10's GGX seed 599: two blue intensities of 0.18 and 0.15 at 1e-12,
+the blue base colour and ambient making up for them, 1.9e-4 of the data's RMS left).
 
 The fit's solve stops near such a bound, or crawls toward it with solvers other than `lm`
 (`phongfit._lookahead`, the bound stop), so its point is not itself the answer: the polish at
@@ -15,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -25,7 +30,14 @@ from .._solve import Solved, holds, inside_unit, solve_normals
 from ..models import ModelData, NormalEquations
 from . import _stored
 from ._identify import null_tolerance
-from ._report import at_bound, bound_notes, covariance
+from ._report import at_bound, bound_notes, bound_of, covariance
+
+# The check's step is taken as far as lowers the sum of squares most, of 1, 1/2, ... 1/64 of
+# it (one pass over every pixel each): a full step can land where the solve after it crawls
+# back toward the bound. Strauss on experiment 16's 48 images of 512² (by hand): the full
+# step of c.r and c.g from 1 to 0.54 and 0.04 started a solve of 170 steps, 1/64 of the
+# step of every free entry one of 44.
+HALVINGS = 6
 
 # The structure of what a solve returns, for a solve read from the disk store.
 SOLVED = Solved(*[np.zeros(())] * 2, optx.RESULTS.successful, *[np.zeros(())] * 3)
@@ -48,25 +60,41 @@ def polish(model, phi0, data: ModelData, solver, max_steps: int, normal_fn=None,
 
 @eqx.filter_jit
 def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
-    """`(start, any)`: from the polish at the bound `at_bound_phi` (the `hit` entries, a
-    mask, fixed at their bound), the Gauss-Newton step of every free entry there, taken
-    where it takes some `hit` entries back inside their range (`any`; the start of the free
-    solve after it), else `at_bound_phi`."""
+    """`(start, back)`: from the polish at the bound `at_bound_phi` (the `hit` entries, a
+    mask, fixed at their bound), the Gauss-Newton step of every free entry there, with the
+    `hit` entries it does not take back inside their range (`back`, a mask) left at their
+    bound: the start of the solve after it, as far along the step as `HALVINGS` says."""
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
     free = np.flatnonzero(np.asarray(data.free))
+    unit = np.asarray(model.bounds(data.num_lights).unit)
     jtj, jtr, _ = normal_fn(at_bound_phi, data)
     step = -jnp.linalg.lstsq(jtj[free][:, free], jtr[free])[0]
     full = jnp.zeros_like(at_bound_phi).at[free].set(step)
-    back = hit & jnp.where(at_bound_phi < 0.5, full > 0, full < 0)
-    moved = inside_unit(jnp.clip(at_bound_phi + full, NEAR_BOUND**3, 1 - NEAR_BOUND**3))
-    return jnp.where(back, moved, at_bound_phi), jnp.any(back)
+    back = hit & jnp.where(unit & (at_bound_phi > 0.5), full < 0, full > 0)
+    lower = jnp.asarray(model.bounds(data.num_lights).lower, at_bound_phi.dtype)
+
+    def along(t):  # inside every range, a released entry at least just inside its bound;
+        moved = at_bound_phi + t * full  # those held stay at it
+        inside = jnp.where(back, jnp.clip(moved, NEAR_BOUND**3, 1 - NEAR_BOUND**3), moved)
+        return jnp.where(~np.asarray(data.free) | (hit & ~back), at_bound_phi, jnp.where(
+            unit, inside_unit(inside),
+            jnp.maximum(moved, lower + jnp.where(back, NEAR_BOUND**3, 0))))
+
+    fractions = 0.5 ** jnp.arange(HALVINGS + 1, dtype=at_bound_phi.dtype)
+    losses = jax.lax.map(lambda t: normal_fn(along(t), data)[2], fractions)
+    return along(fractions[jnp.argmin(losses)]), back
 
 
 def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
-    """Free unit-range parameters at a bound of their map (c = 1, metallic = 0) are fixed
-    there and the rest solved again; that is kept if it fits as well, and said (module
+    """Free parameters at a bound of their map (c = 1, metallic = 0, an intensity at 0) are
+    fixed there and the rest solved again; that is kept if it fits as well, and said (module
     docstring). `(solved, data, gauge sentences, warnings)`. `normal_fn`: the solve's
-    (default the model's)."""
+    (default the model's).
+
+    The check at the bound releases only the entries whose step goes back inside; the
+    others stay held in the solve after it (an active set), and where its end has more to
+    release, the solve after that frees them all. Of the ends (the fit's own among them),
+    the one with the most entries held that fits within rounding of the best is kept."""
     phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
     free = np.asarray(data.free)
     if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
@@ -79,32 +107,44 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
         hit &= np.isfinite(variance)
     if not hit.any():
         return solved, data, (), []
-    fixed = jnp.asarray(np.where(hit, np.round(phi), phi), data.known.dtype)
+    fixed = jnp.asarray(np.where(hit, bound_of(model, phi, data.num_lights), phi),
+                        data.known.dtype)
     bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     # From the disk store, as the solve is: a warm process neither traces nor lowers them.
-    # Both solves are one program (`polish`'s traced mask), on the data with `hit` free,
-    # where the solver can hold entries (`holds`); else the first fixes them in its data.
-    on, held = (data, jnp.asarray(hit)) if holds(optimiser) else (bounded, None)
-    polished = _stored.call(polish, (model, fixed, on, optimiser, max_steps, normal_fn, held),
-                            SOLVED)
-    start, back_inside = _stored.call(inward, (model, polished.phi, data, jnp.asarray(hit),
-                                               normal_fn), (fixed, jnp.zeros((), bool)))
-    if bool(back_inside):
-        back = _stored.call(polish, (model, start, data, optimiser, max_steps, normal_fn,
-                                     jnp.zeros(hit.shape, bool)), SOLVED)
-    else:  # no solve: |r|^2 infinite
-        back = Solved(start, start, optx.RESULTS.successful, 0, None, np.inf)
+    # The solves are one program (`polish`'s traced mask), on the data with `hit` free,
+    # where the solver can hold entries (`holds`); else the first fixes them in its data
+    # and the one after it frees them all.
+    on, mask = (data, jnp.asarray(hit)) if holds(optimiser) else (bounded, None)
+    at = _stored.call(polish, (model, fixed, on, optimiser, max_steps, normal_fn, mask),
+                      SOLVED)
+    ends, held = [(solved, np.zeros_like(hit)), (at, hit)], hit
+    for last in (not holds(optimiser), True):
+        if not held.any():
+            break
+        start, back = _stored.call(inward, (model, at.phi, data, jnp.asarray(held),
+                                            normal_fn), (fixed, jnp.zeros(hit.shape, bool)))
+        back = np.asarray(back)
+        if not back.any():
+            break
+        held = held & ~back if not last else np.zeros_like(hit)
+        at = _stored.call(polish, (model, start, data, optimiser, max_steps, normal_fn,
+                                   jnp.asarray(held)), SOLVED)
+        ends.append((at, held))
+    steps = int(solved.steps) + sum(int(end.steps) for end, _ in ends[1:])
     floor = rtol**2 * float(weighted_energy(data)[0])
-    best_free = min(float(solved.ssr), float(back.ssr))
-    if not float(polished.ssr) <= best_free * (1 + 1e-6) + floor:
-        if float(back.ssr) < float(solved.ssr):
-            solved = Solved(solved.start, back.phi, back.result,
-                            solved.steps + polished.steps + back.steps, back.jtj, back.ssr)
+    best = min(float(end.ssr) for end, _ in ends)
+    fits = [(int(h.sum()), -float(end.ssr), k) for k, (end, h) in enumerate(ends)
+            if float(end.ssr) <= best * (1 + 1e-6) + floor]
+    end, held = ends[max(fits)[2]]
+    if end is solved:
         return solved, data, (), []
-    names = np.asarray(model.names(data.num_lights))[hit]
+    kept = Solved(solved.start, end.phi, end.result, steps, end.jtj, end.ssr)
+    if not held.any():
+        return kept, data, (), []
+    names = np.asarray(model.names(data.num_lights))[held]
     sentences = tuple(f"{n} = {v:g} (at the bound of its range, where the fit with it free "
-                      "was heading)" for n, v in zip(names, np.round(phi[hit])))
-    polished = Solved(solved.start, polished.phi, polished.result,
-                      solved.steps + polished.steps, polished.jtj, polished.ssr)
-    return polished, bounded, sentences, bound_notes(model, np.round(phi), hit,
-                                                     data.num_lights)
+                      "was heading)" for n, v in zip(names, np.asarray(fixed)[held]))
+    bounded = dataclasses.replace(data, known=jnp.where(jnp.asarray(held), fixed, end.phi),
+                                  free=tuple(bool(f) for f in free & ~held))
+    return kept, bounded, sentences, bound_notes(model, np.asarray(fixed), held,
+                                                 data.num_lights)

@@ -172,9 +172,20 @@ def _failed(model, phi, free, names, ssr, values_used, warnings) -> Report:
 
 
 def at_bound(model, phi, free, num_lights: int) -> np.ndarray:
-    """Free unit-range entries within `NEAR_BOUND` of 0 or 1."""
-    unit = np.asarray(model.bounds(num_lights).unit)
-    return free & unit & ((phi < NEAR_BOUND) | (phi > 1 - NEAR_BOUND))
+    """Free unit-range entries within `NEAR_BOUND` of 0 or 1, and free entries on a softplus
+    map within `NEAR_BOUND**3` of its lower bound, where its slope is too small for a solve
+    to move them: a light's intensity that the projection's linear solve held at 0."""
+    bounds = model.bounds(num_lights)
+    unit, lower = np.asarray(bounds.unit), np.asarray(bounds.lower)
+    return free & np.where(unit, (phi < NEAR_BOUND) | (phi > 1 - NEAR_BOUND),
+                           phi - lower < NEAR_BOUND**3)
+
+
+def bound_of(model, phi, num_lights: int) -> np.ndarray:
+    """The bound each entry at one lies at (`at_bound`): 0 or 1 on the unit range, else the
+    softplus map's lower bound."""
+    bounds = model.bounds(num_lights)
+    return np.where(np.asarray(bounds.unit), np.round(phi), np.asarray(bounds.lower))
 
 
 def bound_notes(model, phi, fitted, num_lights: int) -> list[str]:
