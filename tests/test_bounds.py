@@ -71,6 +71,33 @@ def test_an_intensity_held_at_0_is_released_and_metallic_stays_at_its_bound():
     assert len(sentences) == 1 and sentences[0].startswith("metallic = 0"), sentences
 
 
+def test_an_entry_the_first_check_could_not_judge_is_judged_at_the_end_it_reaches():
+    """A Phong solve that ended with rd.g, rs.g and light 1's green intensity at 0 (the
+    floor): that intensity reaches the image only through rd.g and rs.g, so at the end it
+    is undetermined and the first check leaves it; once rd.g and rs.g are released and
+    solved for, the check at the end they reach takes it back to the truth too
+    (experiment 10's Phong seed 93)."""
+    sc = scene(size=10)
+    truth = pf.PhongParams([0.2, 0.3, 0.2], [0.8, 0.5, 0.3], [0.5, 0.4, 0.3], 10.0, 0.3,
+                           LIGHTS)
+    images = [np.nan_to_num(np.asarray(pf.render(truth, sc, lights=[k]))) for k in range(3)]
+    spec = get_model("phong")
+    known = {"Ia": 0.3, "IL": [LIGHTS[0], None, None]}
+    values, free = spec.parse_known(known, 3)
+    data = fit_data(spec, sc, as_images(images, sc.gbuffer.shape),
+                    lights_per_image([[0], [1], [2]], 3, 3), values, free, None, None,
+                    spec.ties(known, 3))[0]
+    vector = np.asarray(spec.to_vector(truth))
+    green = [spec.index("rd", 3)[1], spec.index("rs", 3)[1], spec.index("IL", 3)[1, 1]]
+    stopped = jnp.asarray(vector).at[np.asarray(green)].set(1e-12)
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    out, _, _, _ = _bounds.settle_bounds(spec, solved, data,
+                                         make_solver("lm", rtol, atol, polish=True), rtol, 64)
+    np.testing.assert_allclose(np.asarray(out.phi), vector, rtol=1e-8, atol=1e-12)
+
+
 def test_the_check_at_a_bound_steps_only_as_far_as_lowers_the_loss():
     """Metallic held at 1 where the truth is 0, the rest at the truth: the Gauss-Newton
     step from there takes metallic to 0 and the rest past their optimum (a sum of squares

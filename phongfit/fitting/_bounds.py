@@ -85,7 +85,8 @@ def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
     return along(fractions[jnp.argmin(losses)]), back
 
 
-def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None):
+def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=None,
+                  again=True):
     """Free parameters at a bound of their map (c = 1, metallic = 0, an intensity at 0) are
     fixed there and the rest solved again; that is kept if it fits as well, and said (module
     docstring). `(solved, data, gauge sentences, warnings)`. `normal_fn`: the solve's
@@ -94,7 +95,10 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
     The check at the bound releases only the entries whose step goes back inside; the
     others stay held in the solve after it (an active set), and where its end has more to
     release, the solve after that frees them all. Of the ends (the fit's own among them),
-    the one with the most entries held that fits within rounding of the best is kept."""
+    the one with the most entries held that fits within rounding of the best is kept. Where
+    that is a free end with entries at a bound that were not (an intensity that reaches the
+    image only through a colour channel held at 0 is undetermined until that is released:
+    experiment 10's Phong seed 93), it is settled once more (`again`)."""
     phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
     free = np.asarray(data.free)
     if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
@@ -140,6 +144,10 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
         return solved, data, (), []
     kept = Solved(solved.start, end.phi, end.result, steps, end.jtj, end.ssr)
     if not held.any():
+        if again and (at_bound(model, np.asarray(end.phi, dtype=float), free,
+                               data.num_lights) & ~hit).any():
+            return settle_bounds(model, kept, data, optimiser, rtol, max_steps, normal_fn,
+                                 again=False)
         return kept, data, (), []
     names = np.asarray(model.names(data.num_lights))[held]
     sentences = tuple(f"{n} = {v:g} (at the bound of its range, where the fit with it free "
