@@ -31,6 +31,16 @@ def _data(metallic):
                     spec.ties({"Ia": 0.3}, 3))[0]
     return spec, data, np.asarray(spec.to_vector(truth))
 
+
+def _settle(spec, data, stopped, solver="lm"):
+    """`settle_bounds` on a solve that ended at `stopped` (64 steps at most)."""
+    jtj, _, ssr = NormalEquations(spec)(stopped, data)
+    rtol, atol = default_tolerances(data.observed.dtype)
+    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
+    return _bounds.settle_bounds(spec, solved, data,
+                                 make_solver(solver, rtol, atol, polish=True), rtol, 64)
+
+
 @pytest.mark.parametrize("metallic, settled", [(2e-4, 2e-4), (0.0, 0.0)])
 def test_a_solve_stopped_at_a_bound_settles_at_the_optimum(metallic, settled):
     """A solve that ended with metallic at 1e-9 (where the bound stop, or a crawl, leaves
@@ -40,12 +50,7 @@ def test_a_solve_stopped_at_a_bound_settles_at_the_optimum(metallic, settled):
     spec, data, truth = _data(metallic)
     where = spec.index("metallic", 3)
     stopped = jnp.asarray(truth).at[where].set(1e-9)
-    jtj, _, ssr = NormalEquations(spec)(stopped, data)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
-    out, kept, sentences, _ = _bounds.settle_bounds(spec, solved, data,
-                                                    make_solver("lm", rtol, atol, polish=True),
-                                                    rtol, 64)
+    out, kept, sentences, _ = _settle(spec, data, stopped)
     np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-6, atol=1e-9)
     assert float(out.phi[where]) == pytest.approx(settled, rel=1e-6, abs=1e-12)
     assert bool(sentences) == (settled == 0.0), sentences
@@ -60,12 +65,7 @@ def test_an_intensity_held_at_0_is_released_and_metallic_stays_at_its_bound():
     spec, data, truth = _data(0.0)
     blue, where = spec.index("IL", 3)[1, 2], spec.index("metallic", 3)
     stopped = jnp.asarray(truth).at[blue].set(1e-12).at[where].set(1e-9)
-    jtj, _, ssr = NormalEquations(spec)(stopped, data)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
-    out, kept, sentences, _ = _bounds.settle_bounds(spec, solved, data,
-                                                    make_solver("lm", rtol, atol, polish=True),
-                                                    rtol, 64)
+    out, kept, sentences, _ = _settle(spec, data, stopped)
     np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-8, atol=1e-12)
     assert float(out.phi[where]) == 0.0 and not kept.free[where] and kept.free[blue]
     assert len(sentences) == 1 and sentences[0].startswith("metallic = 0"), sentences
@@ -90,11 +90,7 @@ def test_an_entry_the_first_check_could_not_judge_is_judged_at_the_end_it_reache
     vector = np.asarray(spec.to_vector(truth))
     green = [spec.index("rd", 3)[1], spec.index("rs", 3)[1], spec.index("IL", 3)[1, 1]]
     stopped = jnp.asarray(vector).at[np.asarray(green)].set(1e-12)
-    jtj, _, ssr = NormalEquations(spec)(stopped, data)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
-    out, _, _, _ = _bounds.settle_bounds(spec, solved, data,
-                                         make_solver("lm", rtol, atol, polish=True), rtol, 64)
+    out = _settle(spec, data, stopped)[0]
     np.testing.assert_allclose(np.asarray(out.phi), vector, rtol=1e-8, atol=1e-12)
 
 
@@ -124,9 +120,6 @@ def test_the_solve_at_a_bound_and_the_free_solve_after_it_are_one_program(monkey
     spec, data, truth = _data(2e-4)
     where = spec.index("metallic", 3)
     stopped = jnp.asarray(truth).at[where].set(1e-9)
-    jtj, _, ssr = NormalEquations(spec)(stopped, data)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solver = make_solver("lm", rtol, atol, polish=True)
     calls, checks, real = [], [], _bounds.polish
 
     def polish(*args):
@@ -142,8 +135,7 @@ def test_the_solve_at_a_bound_and_the_free_solve_after_it_are_one_program(monkey
     real_inward = _bounds.inward
     monkeypatch.setattr(_bounds, "polish", polish)
     monkeypatch.setattr(_bounds, "inward", inward)
-    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
-    out, _, sentences, _ = _bounds.settle_bounds(spec, solved, data, solver, rtol, 64)
+    out, _, sentences, _ = _settle(spec, data, stopped)
     assert not sentences and float(out.phi[where]) == pytest.approx(2e-4, rel=1e-6)
     assert len(calls) == 2 and calls[0] == calls[1]
     assert len(checks) == 1 and "while" not in checks[0]
@@ -156,11 +148,7 @@ def test_solvers_without_damping_settle_at_a_bound_too():
     spec, data, truth = _data(0.0)
     where = spec.index("metallic", 3)
     stopped = jnp.asarray(truth).at[where].set(1e-9).at[0].mul(1.01)
-    jtj, _, ssr = NormalEquations(spec)(stopped, data)
-    rtol, atol = default_tolerances(data.observed.dtype)
-    solved = Solved(stopped, stopped, None, jnp.asarray(1), jtj, ssr)
-    out, kept, sentences, _ = _bounds.settle_bounds(
-        spec, solved, data, make_solver("gauss-newton", rtol, atol, polish=True), rtol, 64)
+    out, kept, sentences, _ = _settle(spec, data, stopped, "gauss-newton")
     assert sentences and not kept.free[where]
     assert out.result == optx.RESULTS.successful, out.result
     np.testing.assert_allclose(np.asarray(out.phi), truth, rtol=1e-8, atol=1e-12)
