@@ -113,12 +113,12 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
         return solved, data, (), []
     fixed = jnp.asarray(np.where(hit, bound_of(model, phi, data.num_lights), phi),
                         data.known.dtype)
-    bounded = dataclasses.replace(data, known=fixed, free=tuple(bool(f) for f in free & ~hit))
     # From the disk store, as the solve is: a warm process neither traces nor lowers them.
     # The solves are one program (`polish`'s traced mask), on the data with `hit` free,
     # where the solver can hold entries (`holds`); else the first fixes them in its data
     # and the one after it frees them all.
-    on, mask = (data, jnp.asarray(hit)) if holds(optimiser) else (bounded, None)
+    on, mask = (data, jnp.asarray(hit)) if holds(optimiser) else (_fixing(data, hit, fixed),
+                                                                  None)
     at = _stored.call(polish, (model, fixed, on, optimiser, max_steps, normal_fn, mask),
                       SOLVED)
     ends, held = [(solved, np.zeros_like(hit)), (at, hit)], hit
@@ -152,7 +152,12 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
     names = np.asarray(model.names(data.num_lights))[held]
     sentences = tuple(f"{n} = {v:g} (at the bound of its range, where the fit with it free "
                       "was heading)" for n, v in zip(names, np.asarray(fixed)[held]))
-    bounded = dataclasses.replace(data, known=jnp.where(jnp.asarray(held), fixed, end.phi),
-                                  free=tuple(bool(f) for f in free & ~held))
-    return kept, bounded, sentences, bound_notes(model, np.asarray(fixed), held,
-                                                 data.num_lights)
+    known = jnp.where(jnp.asarray(held), fixed, end.phi)
+    return kept, _fixing(data, held, known), sentences, bound_notes(
+        model, np.asarray(fixed), held, data.num_lights)
+
+
+def _fixing(data, held, known):
+    """`data` with the `held` entries known, at `known`'s values."""
+    return dataclasses.replace(data, known=known,
+                               free=tuple(bool(f) for f in np.asarray(data.free) & ~held))
