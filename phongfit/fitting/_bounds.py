@@ -96,9 +96,10 @@ def settle_bounds(model, solved, data, optimiser, rtol, max_steps, normal_fn=Non
     others stay held in the solve after it (an active set), and where its end has more to
     release, the solve after that frees them all. Of the ends (the fit's own among them),
     the one with the most entries held that fits within rounding of the best is kept. Where
-    that is a free end with entries at a bound that were not (an intensity that reaches the
-    image only through a colour channel held at 0 is undetermined until that is released:
-    experiment 10's Phong seed 93), it is settled once more (`again`)."""
+    that is a free end with entries at a bound that were not (an entry undetermined at the
+    fit's end, which the check leaves, can be determined where the release leads: experiment
+    10's Phong seed 93, a green intensity at 0 with ra.g and rs.g), it is settled once more
+    (`again`)."""
     phi, jtj = np.asarray(solved.phi, dtype=float), np.asarray(solved.jtj, dtype=float)
     free = np.asarray(data.free)
     if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(jtj))):
