@@ -66,12 +66,13 @@ def inward(model, at_bound_phi, data: ModelData, hit, normal_fn=None):
     bound: the start of the solve after it, as far along the step as `HALVINGS` says."""
     normal_fn = NormalEquations(model) if normal_fn is None else normal_fn
     free = np.flatnonzero(np.asarray(data.free))
-    unit = np.asarray(model.bounds(data.num_lights).unit)
+    bounds = model.bounds(data.num_lights)
+    unit = np.asarray(bounds.unit)
     jtj, jtr, _ = normal_fn(at_bound_phi, data)
     step = -jnp.linalg.lstsq(jtj[free][:, free], jtr[free])[0]
     full = jnp.zeros_like(at_bound_phi).at[free].set(step)
     back = hit & jnp.where(unit & (at_bound_phi > 0.5), full < 0, full > 0)
-    lower = jnp.asarray(model.bounds(data.num_lights).lower, at_bound_phi.dtype)
+    lower = jnp.asarray(bounds.lower, at_bound_phi.dtype)
 
     def along(t):  # inside every range, a released entry at least just inside its bound;
         moved = at_bound_phi + t * full  # those held stay at it
