@@ -179,9 +179,29 @@ def test_a_fit_of_large_arrays_reads_its_first_solve_when_it_calls_it(tmp_path, 
     assert isinstance(_stored._loaded[tmp_path / f"{key}.jaxexport"], jax.stages.Compiled)
 
 
-def test_a_read_ahead_that_does_not_fit_the_call_is_read_again(tmp_path, monkeypatch):
+def test_a_stored_solve_compiles_once_for_arguments_committed_to_the_device_or_not(tmp_path):
+    """The store's call is compiled for the export's own argument types, once: a solve's
+    output (committed to its device) and an array made on the host (not committed) take
+    the same program. A `jax.jit` of the export's call compiled it again for the other."""
+    compiles, outs = [], []
+    listener = lambda event, *args, **kwargs: compiles.append(event)  # noqa: E731
+    free, committed = jnp.arange(7.0), jax.device_put(jnp.arange(7.0), jax.devices()[0])
+    assert committed.committed and not free.committed
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        with _stored.stored_solves(tmp_path):
+            outs = [_stored.call(_doubled, (x,), x) for x in (free, committed, free)]
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert len([e for e in compiles if "compile" in e and "backend" in e]) == 1, compiles
+    for out in outs:
+        np.testing.assert_array_equal(out, 2 * np.arange(7.0))
+
+
+def test_a_read_ahead_that_does_not_fit_the_call_takes_the_ordinary_path(tmp_path,
+                                                                           monkeypatch):
     """A read-ahead compiled for other argument types (or devices) than the call's: the
-    call reads the stored solve itself and gives its result."""
+    call takes the ordinary path and gives its result."""
     x = jnp.arange(3.0)
     with _stored.stored_solves(tmp_path), _stored.one_fit():
         _stored.call(_doubled, (x,), x)

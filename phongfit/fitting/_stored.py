@@ -171,12 +171,8 @@ def call(fn, args: tuple, template):
         return fn(*args)
     try:
         out = stored(*leaves)
-    except (TypeError, ValueError):  # a read-ahead compiled for other argument types or
-        if not isinstance(stored, jax.stages.Compiled):  # devices: read it again to call
-            raise
-        with _lock:
-            _loaded.pop(folder / f"{key}.jaxexport", None)
-        out = _load(folder, key)(*leaves)
+    except (TypeError, ValueError):  # compiled for other devices (the key holds the types)
+        return fn(*args)
     return jax.tree_util.tree_unflatten(out_tree, out)
 
 
@@ -229,13 +225,9 @@ def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
 
 
 def _read_compiled(path: Path):
-    """The stored solve at `path`, deserialised and compiled for its own argument types (the
-    compile read back from the compilation cache), or None where that fails."""
+    """The stored solve at `path` compiled (`_compiled`), or None where that fails."""
     try:
-        exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        types = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
-                 for a in exported.in_avals]
-        return jax.jit(exported.call).lower(*types).compile()
+        return _compiled(jax.export.deserialize(bytearray(path.read_bytes())))
     except Exception:  # the call then reads it itself
         return None
 
@@ -329,14 +321,23 @@ def _load(folder: Path, key: str):
     return _remember(path, exported)
 
 
-# Keeping the compiled executable as well (jax.experimental.serialize_executable, JAX 0.10.2)
-# was tried: it gave the same fit in the process that wrote it, and in a new one died with
-# SIGSEGV, which no fallback can catch. So only the export is kept.
+# Keeping the compiled executable too (jax.experimental.serialize_executable, JAX 0.10.2) gave
+# the same fit in the process that wrote it, and died with SIGSEGV in a new one: not kept.
 def _remember(path: Path, exported):
-    stored = jax.jit(exported.call)
+    stored = _compiled(exported)
     with _lock:
         _loaded[path] = stored
     return stored
+
+
+def _compiled(exported) -> jax.stages.Compiled:
+    """`exported`'s call compiled for its own argument types: what a later process's
+    read-ahead compiles (one key of the compilation cache), taking arguments committed to
+    the device or not. A `jax.jit` of the call compiled anew for each, under keys a later
+    process did not look up (GGX's second `phongfit fit` compiled three programs again)."""
+    types = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
+             for a in exported.in_avals]
+    return jax.jit(exported.call).lower(*types).compile()
 
 
 def _store(folder: Path, key: str, fn, treedef, static, leaves):
