@@ -47,7 +47,7 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     with _stored.stored_solves(tmp_path):
         first = _fit_it(problem)
     files = list(tmp_path.glob("*.jaxexport"))
-    assert len(files) == 1
+    assert len(files) == 2  # the start and the solve from it
     _stored._loaded.clear()  # as a new process would start
 
     def no_export(*args):
@@ -61,12 +61,12 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     assert second.steps == plain.steps and second.converged
 
 
-@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, three exported
+@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, four exported
 def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     """A GGX dielectric: metallic heads for 0, so the fit solves again with metallic held
     there (`phongfit.fitting._bounds.polish`) and checks the bound there
-    (`phongfit.fitting._bounds.inward`). Both are stored beside the solve, and a later
-    process reads all three back (nothing exported again) to the same fit."""
+    (`phongfit.fitting._bounds.inward`). Both are stored beside the start and the solve, and
+    a later process reads all four back (nothing exported again) to the same fit."""
     sc = scene(size=10)
     truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, 0.0, [0.1, 0.1, 0.1], 0.3,
                          [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]])
@@ -79,18 +79,18 @@ def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     with _stored.stored_solves(tmp_path):
         first = fit()
     assert any(g.startswith("metallic = 0 (at the bound") for g in first.identifiability.gauges)
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 3
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 4
     _stored._loaded.clear()
     monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
     with _stored.stored_solves(tmp_path):
         second = fit()
     np.testing.assert_array_equal(_vector(first), _vector(second))
     assert second.identifiability.gauges == first.identifiability.gauges
-    # the first solve was recorded under the fit's arguments, the two after it beside it,
-    # and all three were read ahead
+    # the start was recorded under the fit's arguments, the three after it beside it, and
+    # all four were read ahead
     (after,) = tmp_path.glob("*.after")
-    assert len(after.read_text().split()) == 2 and len(list(tmp_path.glob("*.first"))) == 1
-    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 3
+    assert len(after.read_text().split()) == 3 and len(list(tmp_path.glob("*.first"))) == 1
+    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 4
 
 
 @eqx.filter_jit
@@ -234,26 +234,31 @@ def test_new_static_options_are_a_new_key(problem, tmp_path):
         _fit_it(problem)
         _fit_it(problem, max_steps=512)
         _fit_it(problem, max_steps=512)
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 2
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 4  # the start and the solve, each way
 
 
 def test_a_damaged_file_is_built_again(problem, tmp_path):
     with _stored.stored_solves(tmp_path):
         expected = _vector(_fit_it(problem))
-    (path,) = tmp_path.glob("*.jaxexport")
-    path.write_bytes(b"not an export")
+    paths = list(tmp_path.glob("*.jaxexport"))
+    for path in paths:
+        path.write_bytes(b"not an export")
     _stored._loaded.clear()
     with _stored.stored_solves(tmp_path):
         again = _vector(_fit_it(problem))
     np.testing.assert_array_equal(expected, again)
-    jax.export.deserialize(bytearray(path.read_bytes()))  # a good file took its place
+    for path in paths:  # a good file took each one's place
+        jax.export.deserialize(bytearray(path.read_bytes()))
 
 
 def test_a_progress_callback_takes_the_ordinary_path(problem, tmp_path):
+    """The solve that calls back is not stored; the start before it, which does not, is."""
     losses = []
     with _stored.stored_solves(tmp_path):
         _fit_it(problem, callback=losses.append)
-    assert losses and not list(tmp_path.glob("*.jaxexport"))
+    (path,) = tmp_path.glob("*.jaxexport")
+    assert losses and len(
+        jax.export.deserialize(bytearray(path.read_bytes())).out_avals) == 1  # the start alone
 
 
 def _module_function(x):
@@ -347,8 +352,8 @@ def test_a_stored_solve_names_no_source_frames(problem, tmp_path):
     fit is the same (the first test). Other programs of the process keep their frames."""
     with _stored.stored_solves(tmp_path):
         _fit_it(problem)
-    (path,) = tmp_path.glob("*.jaxexport")
-    text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
-    assert "_solve" in text  # the operations' names
-    assert ".py" not in text, text[text.index(".py") - 200:][:400]
+    for path in tmp_path.glob("*.jaxexport"):  # the start and the solve
+        text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
+        assert "solve" in text  # the operations' names
+        assert ".py" not in text, text[text.index(".py") - 200:][:400]
     assert ".py" in jax.jit(lambda x: x + 1).lower(1.0).as_text(debug_info=True)

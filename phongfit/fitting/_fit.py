@@ -172,8 +172,7 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     optimiser = make_solver(solver, rtol, atol, polish=True)
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
     few = start_lights(spec, lights_on, free, ties, views)
-    solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
-                                   callback, few), SOLVED)
+    solved = _solve(spec, data, start_data, optimiser, loose, max_steps, callback, few)
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
@@ -261,23 +260,41 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=
             None if views is None else list(views))
 
 
-@eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None, few=None) -> Solved:
     """From the model's start (several: `best_start`, the winner refined on the start's
     subsample where it is a small part of the pixels), solved on every pixel; the normal
     equations there. `few`: the images and lights the starts are made from
-    (`start_lights`; None: every one)."""
+    (`start_lights`; None: every one).
+
+    The start and the solve are two programs, each stored (`_stored.call`): a later
+    process reads them back on two threads at once, where one program of both took one
+    thread as long as the two together (XLA's reading of a program is single-threaded)."""
+    phi0 = _stored.call(_start, (model, start_data, loose_solver, max_steps,
+                                 refines(data, start_data), few), SOLVED.start)
+    return _stored.call(_solve_from, (model, phi0, data, solver, max_steps, callback), SOLVED)
+
+
+@eqx.filter_jit
+def _start(model, start_data: ModelData, solver, max_steps: int, refine: bool, few=None):
+    """The start `_solve` goes on from: the model's own where it has one, else the best
+    of its starts (`best_start`)."""
     normal_fn = NormalEquations(model)
-    bounds = model.bounds(data.num_lights)
     project = projection(model, start_data, normal_fn)
     starts = starts_of(model, start_data, few, project)
-    phi0 = starts[0] if starts.shape[0] == 1 else best_start(
-        starts, start_data, loose_solver, max_steps, normal_fn, bounds,
-        highlight=model.highlight, project=project, refine=refines(data, start_data))[0]
-    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
-                                                      callback=callback, normal_fn=normal_fn,
-                                                      bounds=bounds)
+    if starts.shape[0] == 1:
+        return starts[0]
+    return best_start(starts, start_data, solver, max_steps, normal_fn,
+                      model.bounds(start_data.num_lights), highlight=model.highlight,
+                      project=project, refine=refine)[0]
+
+
+@eqx.filter_jit
+def _solve_from(model, phi0, data: ModelData, solver, max_steps: int, callback=None) -> Solved:
+    """`phi0` solved on every pixel of `data`, with the normal equations there."""
+    phi, result, steps, (jtj, _, ssr) = solve_normals(
+        phi0, data, solver, max_steps=max_steps, callback=callback,
+        normal_fn=NormalEquations(model), bounds=model.bounds(data.num_lights))
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
@@ -301,8 +318,7 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
         new = robust_weights(residual, loss, scale) * base
         data = eqx.tree_at(lambda d: d.weight, data,
                            put_like(np.asarray(new, data.observed.dtype), data.observed))
-        solved = _stored.call(_solve, (model, data, start_data, optimiser, loose, max_steps,
-                                       callback, few), SOLVED)
+        solved = _solve(model, data, start_data, optimiser, loose, max_steps, callback, few)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:
             break
