@@ -370,11 +370,14 @@ def solve_size(fit):
         _fit._solve = solve
     spec, data, start_data, solver, loose, max_steps, callback, few = solves[0]
 
-    def both(d, s):  # `_solve`'s two programs as one, as `_solve` was one before
-        phi0 = _fit._start.__wrapped__(spec, s, loose, max_steps, _fit.refines(d, s), few)
+    def whole(d, s):  # `_solve`'s programs as one, as `_solve` was one before
+        starts, phi0 = _fit._starts.__wrapped__(spec, s, few)
+        if starts.shape[0] > 1:
+            phi0 = _fit._race.__wrapped__(spec, starts, s, loose, max_steps,
+                                          _fit.refines(d, s))
         return _fit._solve_from.__wrapped__(spec, phi0, d, solver, max_steps, callback)
 
-    lowered = jax.jit(both).lower(data, start_data)
+    lowered = jax.jit(whole).lower(data, start_data)
     begin = time.perf_counter()
     compiled = lowered.compile()
     compile_s = time.perf_counter() - begin

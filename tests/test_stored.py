@@ -47,7 +47,7 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     with _stored.stored_solves(tmp_path):
         first = _fit_it(problem)
     files = list(tmp_path.glob("*.jaxexport"))
-    assert len(files) == 2  # the start and the solve from it
+    assert len(files) == 2  # the start (the Phong family has one) and the solve from it
     _stored._loaded.clear()  # as a new process would start
 
     def no_export(*args):
@@ -61,12 +61,13 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     assert second.steps == plain.steps and second.converged
 
 
-@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, four exported
+@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, five exported
 def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     """A GGX dielectric: metallic heads for 0, so the fit solves again with metallic held
     there (`phongfit.fitting._bounds.polish`) and checks the bound there
-    (`phongfit.fitting._bounds.inward`). Both are stored beside the start and the solve, and
-    a later process reads all four back (nothing exported again) to the same fit."""
+    (`phongfit.fitting._bounds.inward`). Both are stored beside the starts, their race and
+    the solve, and a later process reads all five back (nothing exported again) to the same
+    fit."""
     sc = scene(size=10)
     truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, 0.0, [0.1, 0.1, 0.1], 0.3,
                          [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]])
@@ -79,18 +80,18 @@ def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     with _stored.stored_solves(tmp_path):
         first = fit()
     assert any(g.startswith("metallic = 0 (at the bound") for g in first.identifiability.gauges)
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 4
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 5
     _stored._loaded.clear()
     monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
     with _stored.stored_solves(tmp_path):
         second = fit()
     np.testing.assert_array_equal(_vector(first), _vector(second))
     assert second.identifiability.gauges == first.identifiability.gauges
-    # the start was recorded under the fit's arguments, the three after it beside it, and
-    # all four were read ahead
+    # the starts were recorded under the fit's arguments, the four after them beside them,
+    # and all five were read ahead
     (after,) = tmp_path.glob("*.after")
-    assert len(after.read_text().split()) == 3 and len(list(tmp_path.glob("*.first"))) == 1
-    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 4
+    assert len(after.read_text().split()) == 4 and len(list(tmp_path.glob("*.first"))) == 1
+    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 5
 
 
 @eqx.filter_jit
@@ -234,7 +235,8 @@ def test_new_static_options_are_a_new_key(problem, tmp_path):
         _fit_it(problem)
         _fit_it(problem, max_steps=512)
         _fit_it(problem, max_steps=512)
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 4  # the start and the solve, each way
+    # the starts (which take no max_steps) and the solve each way
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 3
 
 
 def test_a_damaged_file_is_built_again(problem, tmp_path):
@@ -252,13 +254,13 @@ def test_a_damaged_file_is_built_again(problem, tmp_path):
 
 
 def test_a_progress_callback_takes_the_ordinary_path(problem, tmp_path):
-    """The solve that calls back is not stored; the start before it, which does not, is."""
+    """The solve that calls back is not stored; the starts before it, which do not, are."""
     losses = []
     with _stored.stored_solves(tmp_path):
         _fit_it(problem, callback=losses.append)
     (path,) = tmp_path.glob("*.jaxexport")
-    assert losses and len(
-        jax.export.deserialize(bytearray(path.read_bytes())).out_avals) == 1  # the start alone
+    exported = jax.export.deserialize(bytearray(path.read_bytes()))
+    assert losses and len(exported.out_avals) == 2  # the starts and the first of them
 
 
 def _module_function(x):
@@ -352,7 +354,7 @@ def test_a_stored_solve_names_no_source_frames(problem, tmp_path):
     fit is the same (the first test). Other programs of the process keep their frames."""
     with _stored.stored_solves(tmp_path):
         _fit_it(problem)
-    for path in tmp_path.glob("*.jaxexport"):  # the start and the solve
+    for path in tmp_path.glob("*.jaxexport"):  # the starts and the solve
         text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
         assert "solve" in text  # the operations' names
         assert ".py" not in text, text[text.index(".py") - 200:][:400]

@@ -267,26 +267,33 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     equations there. `few`: the images and lights the starts are made from
     (`start_lights`; None: every one).
 
-    The start and the solve are two programs, each stored (`_stored.call`): a later
-    process reads them back on two threads at once, where one program of both took one
-    thread as long as the two together (XLA's reading of a program is single-threaded)."""
-    phi0 = _stored.call(_start, (model, start_data, loose_solver, max_steps,
-                                 refines(data, start_data), few), SOLVED.start)
+    The starts, the race among them (where there are several) and the solve are programs
+    of their own, each stored (`_stored.call`). XLA reads a program back from the
+    compilation cache on one thread; the read-ahead reads them on two at once. As one
+    program, GGX's took one thread 1.4-2.2 s of a warm `phongfit fit` on 256²."""
+    starts, phi0 = _stored.call(_starts, (model, start_data, few), (SOLVED.start,) * 2)
+    if starts.shape[0] > 1:
+        phi0 = _stored.call(_race, (model, starts, start_data, loose_solver, max_steps,
+                                    refines(data, start_data)), SOLVED.start)
     return _stored.call(_solve_from, (model, phi0, data, solver, max_steps, callback), SOLVED)
 
 
 @eqx.filter_jit
-def _start(model, start_data: ModelData, solver, max_steps: int, refine: bool, few=None):
-    """The start `_solve` goes on from: the model's own where it has one, else the best
-    of its starts (`best_start`)."""
+def _starts(model, start_data: ModelData, few=None):
+    """`(starts, starts[0])`: the model's starts on the start's subsample (`starts_of`),
+    and the first, which is the start where there is one."""
+    starts = starts_of(model, start_data, few,
+                       projection(model, start_data, NormalEquations(model)))
+    return starts, starts[0]
+
+
+@eqx.filter_jit
+def _race(model, starts, start_data: ModelData, solver, max_steps: int, refine: bool):
+    """The best of `starts` (`best_start`)."""
     normal_fn = NormalEquations(model)
-    project = projection(model, start_data, normal_fn)
-    starts = starts_of(model, start_data, few, project)
-    if starts.shape[0] == 1:
-        return starts[0]
     return best_start(starts, start_data, solver, max_steps, normal_fn,
                       model.bounds(start_data.num_lights), highlight=model.highlight,
-                      project=project, refine=refine)[0]
+                      project=projection(model, start_data, normal_fn), refine=refine)[0]
 
 
 @eqx.filter_jit
