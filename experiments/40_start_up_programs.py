@@ -109,7 +109,7 @@ def _leaves(value) -> list:
         return [x for key in sorted(value) for x in _leaves(value[key])]
     if isinstance(value, list):
         return [x for item in value for x in _leaves(item)]
-    return [float(value)]
+    return [] if isinstance(value, str) else [float(value)]  # the model's name: no number
 
 
 def _relative(a: float, b: float) -> float:
