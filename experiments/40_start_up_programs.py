@@ -1,10 +1,12 @@
-"""`phongfit fit` from process start to exit with the fit's solve as three stored programs,
-each compiled once for its export's own argument types (as `phongfit` does: the starts, the
-race among them, the solve on every pixel; `phongfit.fitting._fit._solve`,
-`phongfit.fitting._stored._compiled`), against commit 74cce31 (before): one program for the
-start and the solve, and a stored solve called through `jax.jit` of its export, which
-compiled again for arguments committed to the device and under keys a later process did not
-look up.
+"""`phongfit fit` from process start to exit with the fit's solve as three stored programs
+(as `phongfit` does: the starts, the race among them, the solve on every pixel;
+`phongfit.fitting._fit._solve`), each made ready ahead of its call from the types of the
+one before it (`_fit._ready`, `phongfit.fitting._stored.ahead`: in a first run, exported on
+the fit's thread and compiled on the read-ahead threads while the next is exported) and
+compiled once for its export's own argument types (`_stored._compiled`), against commit
+74cce31 (before): one program for the start and the solve, compiled when called, and a
+stored solve called through `jax.jit` of its export, which compiled again for arguments
+committed to the device and under keys a later process did not look up.
 
 Experiment 05's dataset (256², 3 lights, float64, progress on), Phong, GGX and Strauss, each
 way with a cache folder of its own: the first run (empty caches: every program traced,
@@ -13,8 +15,9 @@ and `ROUNDS` warm runs taken in turns with the import; and how far the two ways'
 parameters are apart. The earlier way runs 74cce31's `phongfit` and `data_synth` (taken with
 `git archive`) from a folder of their own.
 
-Writes experiments/results/40_start_up_programs.md.
-Run: `python experiments/40_start_up_programs.py` (about 15 minutes on 2 cores).
+Writes experiments/results/40_start_up_programs.md. (`40_start_up_programs_split_only.md`:
+a first run at ee09145, with the three programs but without `ahead`.)
+Run: `python experiments/40_start_up_programs.py` (about 10 minutes on 2 cores).
 """
 
 import json
@@ -32,7 +35,7 @@ from _results import commit as results_commit  # noqa: E402
 BEFORE = "74cce31"
 ROUNDS = 7
 MODELS = ("phong", "ggx", "strauss")
-WAYS = {"now": "three programs, compiled once (as phongfit does)",
+WAYS = {"now": "three programs, ready ahead, compiled once (as phongfit does)",
         "before": f"one program, jax.jit of the export ({BEFORE}, before)"}
 
 

@@ -13,7 +13,7 @@ import pytest
 from helpers import scene
 
 import phongfit as pf
-from phongfit.fitting import _stored
+from phongfit.fitting import _keys, _stored
 
 
 @pytest.fixture(autouse=True)
@@ -169,7 +169,7 @@ def test_a_fit_of_large_arrays_reads_its_first_solve_when_it_calls_it(tmp_path, 
     x, seen = jnp.arange(3.0, dtype=jnp.float64), _SEEN
     with _stored.stored_solves(tmp_path):
         _toy_fit(x, 1)
-    assert _stored._arguments_key(_toy_fit, (x, 1), {})[1] == 24
+    assert _keys.arguments_key(_toy_fit, (x, 1), {})[1] == 24
     monkeypatch.setattr(_stored, "READ_AHEAD_BYTES", 23)
     _stored._loaded.clear()
     with _stored.stored_solves(tmp_path):
@@ -178,6 +178,35 @@ def test_a_fit_of_large_arrays_reads_its_first_solve_when_it_calls_it(tmp_path, 
     (after,) = tmp_path.glob("*.after")
     (key,) = after.read_text().split()
     assert isinstance(_stored._loaded[tmp_path / f"{key}.jaxexport"], jax.stages.Compiled)
+
+
+def test_a_solve_made_ready_ahead_from_the_types_alone_is_what_its_call_runs(tmp_path,
+                                                                            monkeypatch):
+    """`ahead` exports a solve from its arguments' types (the arrays a program before it
+    will give), compiles it on a read-ahead thread, and gives its output's types, from
+    which the next can be made ready; the call with the arrays runs that program (nothing
+    exported again) to the ordinary result. Where it is stored already, it is read back."""
+    x = jnp.arange(3.0)
+    types = [jax.ShapeDtypeStruct(x.shape, x.dtype)]
+    with _stored.stored_solves(tmp_path):
+        (doubled,) = _stored.ahead(_doubled, (types[0],))
+        assert (doubled.shape, doubled.dtype) == (x.shape, x.dtype)
+        (shifted,) = _stored.ahead(_shifted, (doubled, 1))
+        assert set(_stored._reading) == set(tmp_path.glob("*.jaxexport"))
+        assert len(_stored._reading) == 2
+        monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
+        np.testing.assert_array_equal(
+            _stored.call(_shifted, (_stored.call(_doubled, (x,), x), 1), x), 2 * x + 1)
+        assert not _stored._reading
+        _stored._loaded.clear()  # as a new process would start
+        assert _stored.ahead(_doubled, (types[0],)) == [doubled]
+        (path,) = [p for p in tmp_path.glob("*.jaxexport") if _is_doubled(p)]
+        assert set(_stored._reading) == {path}
+        assert _stored.ahead(_doubled, (x, lambda: 0)) is None  # not keyed: nothing stored
+
+
+def _is_doubled(path) -> bool:
+    return "add" not in jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
 
 
 def test_a_stored_solve_compiles_once_for_arguments_committed_to_the_device_or_not(tmp_path):
@@ -274,12 +303,12 @@ def test_only_exactly_named_static_values_are_keyed():
     def closure(x):
         return x + offset
 
-    assert _stored._name(_module_function) == f"{__name__}._module_function"
-    assert _stored._name(np.sum) is not None and _stored._name(3.5) == "3.5"
-    assert _stored._name(np.dtype("float32")) == "dtype(<f4)"
-    assert _stored._name(functools.partial(_module_function, 2)) is not None
+    assert _keys.name(_module_function) == f"{__name__}._module_function"
+    assert _keys.name(np.sum) is not None and _keys.name(3.5) == "3.5"
+    assert _keys.name(np.dtype("float32")) == "dtype(<f4)"
+    assert _keys.name(functools.partial(_module_function, 2)) is not None
     for unnamed in (local, closure, functools.partial(local, 1), object()):
-        assert _stored._name(unnamed) is None
+        assert _keys.name(unnamed) is None
 
 
 _KEPT = """
@@ -289,7 +318,7 @@ import jax.numpy as jnp
 import numpy as np
 import data_synth as ds
 import phongfit as pf
-from phongfit.fitting import _stored
+from phongfit.fitting import _keys, _stored
 
 jax.config.update("jax_enable_x64", True)
 # a cache of the user's own that this process has compiled into before the call

@@ -268,14 +268,31 @@ def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
     (`start_lights`; None: every one).
 
     The starts, the race among them (where there are several) and the solve are programs
-    of their own, each stored (`_stored.call`). XLA reads a program back from the
-    compilation cache on one thread; the read-ahead reads them on two at once. As one
-    program, GGX's took one thread 1.4-2.2 s of a warm `phongfit fit` on 256²."""
+    of their own, each stored (`_stored.call`) and made ready ahead of its call (`_ready`),
+    so that a first run compiles them on two cores at once; warm runs read them back in
+    the time of one program (experiment 40)."""
+    refine = refines(data, start_data)
+    _ready(model, data, start_data, solver, loose_solver, max_steps, callback, few, refine)
     starts, phi0 = _stored.call(_starts, (model, start_data, few), (SOLVED.start,) * 2)
     if starts.shape[0] > 1:
         phi0 = _stored.call(_race, (model, starts, start_data, loose_solver, max_steps,
-                                    refines(data, start_data)), SOLVED.start)
+                                    refine), SOLVED.start)
     return _stored.call(_solve_from, (model, phi0, data, solver, max_steps, callback), SOLVED)
+
+
+def _ready(model, data, start_data, solver, loose_solver, max_steps, callback, few, refine):
+    """`_solve`'s programs made ready ahead of their calls (`_stored.ahead`), each from the
+    types of the one before it: a first run compiles them on the read-ahead threads while
+    this one exports the next (XLA compiles a program on one core)."""
+    if (types := _stored.ahead(_starts, (model, start_data, few))) is None:
+        return
+    starts, phi0 = types
+    if starts.shape[0] > 1:
+        if (types := _stored.ahead(_race, (model, starts, start_data, loose_solver,
+                                           max_steps, refine))) is None:
+            return
+        (phi0,) = types
+    _stored.ahead(_solve_from, (model, phi0, data, solver, max_steps, callback))
 
 
 @eqx.filter_jit

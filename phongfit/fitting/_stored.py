@@ -28,20 +28,17 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import enum
 import functools
-import hashlib
-import importlib.metadata
 import os
 import re
-import sys
 import tempfile
 import threading
 from pathlib import Path
 
 import equinox as eqx
 import jax
-import numpy as np
+
+from ._keys import arguments_key, solve_key
 
 _lock = threading.Lock()
 _state = {"folder": None}
@@ -109,48 +106,11 @@ def in_one_fit(fn):
     def wrapped(*args, **kwargs):
         arguments, size = None, 0
         if _state["folder"] is not None:
-            arguments, size = _arguments_key(fn, args, kwargs)
+            arguments, size = arguments_key(fn, args, kwargs)
         with one_fit(arguments, size):
             return fn(*args, **kwargs)
 
     return wrapped
-
-
-def _arguments_key(fn, args, kwargs) -> tuple[str | None, int]:
-    """`(key, bytes)`: a key of a fit's arguments (their structure, the shapes and types of
-    their arrays, and their other values, with the sources, versions, precision and device),
-    or None where they cannot be described (a fit too unusual to read ahead); and the bytes
-    their arrays hold."""
-    sizes: list[int] = []
-    try:
-        described = _describe((args, kwargs), sizes=sizes)
-    except RecursionError:
-        return None, 0
-    device = jax.devices()[0]
-    text = repr((_sources(), _versions(), fn.__module__, fn.__qualname__,
-                 bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
-                 described))
-    return hashlib.sha256(text.encode()).hexdigest()[:32], sum(sizes)
-
-
-def _describe(value, depth: int = 0, sizes: list | None = None):
-    """`value`'s structure and its arrays' shapes and types, not their contents (each
-    array's bytes appended to `sizes`)."""
-    if hasattr(value, "shape") and hasattr(value, "dtype"):
-        if sizes is not None:
-            sizes.append(int(getattr(value, "nbytes", 0)))
-        return ("array", tuple(value.shape), str(value.dtype))
-    if value is None or isinstance(value, (bool, int, float, complex, str, bytes, Path)):
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return (type(value).__name__, [_describe(v, depth + 1, sizes) for v in value])
-    if isinstance(value, dict):
-        return ("dict", sorted((repr(k), _describe(v, depth + 1, sizes))
-                               for k, v in value.items()))
-    inner = getattr(value, "__dict__", None)
-    if inner is not None and depth < 6 and not callable(value):
-        return (type(value).__qualname__, _describe(inner, depth + 1, sizes))
-    return type(value).__qualname__
 
 
 def call(fn, args: tuple, template):
@@ -161,7 +121,7 @@ def call(fn, args: tuple, template):
         return fn(*args)
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-    key = _key(fn, treedef, static, leaves)
+    key = solve_key(fn, treedef, static, leaves)
     if key is None:
         return fn(*args)
     _note(folder, key)
@@ -174,6 +134,35 @@ def call(fn, args: tuple, template):
     except (TypeError, ValueError):  # compiled for other devices (the key holds the types)
         return fn(*args)
     return jax.tree_util.tree_unflatten(out_tree, out)
+
+
+def ahead(fn, args: tuple) -> list | None:
+    """Make ready `fn`'s stored program for `args` ahead of its call (`call`), on a
+    read-ahead thread: read back where it is stored, else exported here and compiled there,
+    while this thread goes on to the next. `args` may hold `jax.ShapeDtypeStruct`s for the
+    arrays that a program before it will give. Returns its output's leaves' types, or None
+    where nothing is stored (no store, or arguments that cannot be keyed)."""
+    folder = _state["folder"]
+    if folder is None:
+        return None
+    dynamic, static = eqx.partition(
+        args, lambda x: eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct))
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    key = solve_key(fn, treedef, static, leaves)
+    if key is None:
+        return None
+    _note(folder, key)
+    path = folder / f"{key}.jaxexport"
+    with contextlib.suppress(Exception):  # a damaged file: exported again
+        exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        _read_ahead(folder, key, itself=True, after=False)
+        return _types(exported.out_avals)
+    if (exported := _export(path, fn, treedef, static, leaves)) is None:
+        return None
+    with _lock:
+        if path not in _loaded:
+            _reading[path] = _ahead.submit(_compiled_or_none, exported)
+    return _types(exported.out_avals)
 
 
 def _note(folder: Path, key: str) -> None:
@@ -205,13 +194,14 @@ def _record(fit) -> None:
         _write(path, text.encode())
 
 
-def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
+def _read_ahead(folder: Path, key: str, itself: bool = False, after: bool = True) -> None:
     """Read the stored solves recorded after the solve `key` (with `itself`, that solve
-    too) that are on disk and not read yet, on the read-ahead threads."""
+    too; without `after`, that solve alone) that are on disk and not read yet, on the
+    read-ahead threads."""
     if not _KEY.fullmatch(key):  # a damaged record
         return
     try:
-        keys = (folder / f"{key}.after").read_text().split()
+        keys = (folder / f"{key}.after").read_text().split() if after else []
     except (OSError, UnicodeDecodeError):
         keys = []
     for each in [key] * itself + keys:
@@ -226,78 +216,16 @@ def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
 
 def _read_compiled(path: Path):
     """The stored solve at `path` compiled (`_compiled`), or None where that fails."""
+    with contextlib.suppress(Exception):
+        return _compiled_or_none(jax.export.deserialize(bytearray(path.read_bytes())))
+    return None
+
+
+def _compiled_or_none(exported):
     try:
-        return _compiled(jax.export.deserialize(bytearray(path.read_bytes())))
+        return _compiled(exported)
     except Exception:  # the call then reads it itself
         return None
-
-
-def _key(fn, treedef, static, leaves) -> str | None:
-    """The store's key for these arguments, or None where they cannot be keyed exactly."""
-    if jax.process_count() > 1 or any(len(getattr(x, "sharding", None).device_set) > 1
-                                      for x in leaves if hasattr(x, "sharding")):
-        return None
-    static_leaves, static_tree = jax.tree_util.tree_flatten(static)
-    named = [_name(x) for x in static_leaves]
-    if any(n is None for n in named):
-        return None
-    device = jax.devices()[0]
-    text = repr((_sources(), _versions(), fn.__module__, getattr(fn, "__qualname__", ""),
-                 bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
-                 str(treedef), str(static_tree), named,
-                 [(tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
-                  for x in leaves]))
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
-
-
-def _name(value) -> str | None:
-    """An exact, process-independent name for a static leaf, or None."""
-    if value is None or isinstance(value, (bool, int, float, complex, str, bytes)):
-        return repr(value)
-    if isinstance(value, enum.Enum):
-        return f"{type(value).__qualname__}.{value.name}"
-    if isinstance(value, np.dtype):
-        return f"dtype({value.str})"
-    if isinstance(value, functools.partial):
-        inner = [_name(value.func), *map(_name, value.args),
-                 *(_name(v) for v in value.keywords.values())]
-        return None if None in inner else f"partial({inner}, {sorted(value.keywords)})"
-    return _module_level(value)
-
-
-def _module_level(value) -> str | None:
-    """`module.qualname` of a function or class that is that module's attribute (so the
-    same object in every process with the same sources); None for a lambda, a local
-    function or a closure made at run time."""
-    module, qualname = getattr(value, "__module__", None), getattr(value, "__qualname__", None)
-    if not (callable(value) and module in sys.modules and qualname):
-        return None
-    found = sys.modules[module]
-    for part in qualname.split("."):
-        found = getattr(found, part, None)
-    return f"{module}.{qualname}" if found is value else None
-
-
-@functools.cache
-def _sources() -> str:
-    """A hash of phongfit's own source files: a change to any of them is a new key."""
-    digest = hashlib.sha256()
-    root = Path(__file__).resolve().parent.parent
-    for path in sorted(root.rglob("*.py")):
-        digest.update(str(path.relative_to(root)).encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
-@functools.cache
-def _versions() -> tuple:
-    versions = []
-    for name in ("jax", "jaxlib", "equinox", "lineax", "optimistix"):
-        try:
-            versions.append((name, importlib.metadata.version(name)))
-        except importlib.metadata.PackageNotFoundError:
-            versions.append((name, None))
-    return (sys.version_info[:2], *versions)
 
 
 def _load(folder: Path, key: str):
@@ -335,14 +263,22 @@ def _compiled(exported) -> jax.stages.Compiled:
     read-ahead compiles (one key of the compilation cache), taking arguments committed to
     the device or not. A `jax.jit` of the call compiled anew for each, under keys a later
     process did not look up (GGX's second `phongfit fit` compiled three programs again)."""
-    types = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
-             for a in exported.in_avals]
-    return jax.jit(exported.call).lower(*types).compile()
+    return jax.jit(exported.call).lower(*_types(exported.in_avals)).compile()
+
+
+def _types(avals) -> list:
+    return [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
 
 
 def _store(folder: Path, key: str, fn, treedef, static, leaves):
     """Export `fn` at these arguments, write it to the store, and return its call (None if
     it cannot be exported)."""
+    exported = _export(folder / f"{key}.jaxexport", fn, treedef, static, leaves)
+    return None if exported is None else _remember(folder / f"{key}.jaxexport", exported)
+
+
+def _export(path: Path, fn, treedef, static, leaves):
+    """`fn` at these arguments exported and written to `path` (None where it cannot be)."""
     inner = getattr(fn, "__wrapped__", None)
     if inner is None:
         return None
@@ -366,10 +302,9 @@ def _store(folder: Path, key: str, fn, treedef, static, leaves):
             checks += [jax.export.DisabledSafetyCheck.custom_call(n) for n in names]
     else:
         return None
-    path = folder / f"{key}.jaxexport"
     with contextlib.suppress(Exception):  # no flatbuffers: this process uses it all the same
         _write(path, exported.serialize())
-    return _remember(path, exported)
+    return exported
 
 
 def _no_locations():
