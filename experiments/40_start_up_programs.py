@@ -1,12 +1,7 @@
-"""`phongfit fit` from process start to exit with the fit's solve as three stored programs
-(as `phongfit` does: the starts, the race among them, the solve on every pixel;
-`phongfit.fitting._fit._solve`), each made ready ahead of its call from the types of the
-one before it (`_fit._ready`, `phongfit.fitting._stored.ahead`: in a first run, exported on
-the fit's thread and compiled on the read-ahead threads while the next is exported) and
-compiled once for its export's own argument types (`_stored._compiled`), against commit
-74cce31 (before): one program for the start and the solve, compiled when called, and a
-stored solve called through `jax.jit` of its export, which compiled again for arguments
-committed to the device and under keys a later process did not look up.
+"""`phongfit fit` from process start to exit at this commit against commit 74cce31 (before),
+whose stored solves were called through `jax.jit` of their export: that compiled again for
+arguments committed to the device and under keys a later process did not look up. Here each
+is compiled once for its export's own argument types (`phongfit.fitting._stored._compiled`).
 
 Experiment 05's dataset (256², 3 lights, float64, progress on), Phong, GGX and Strauss, each
 way with a cache folder of its own: the first run (empty caches: every program traced,
@@ -15,8 +10,12 @@ and `ROUNDS` warm runs taken in turns with the import; and how far the two ways'
 parameters are apart. The earlier way runs 74cce31's `phongfit` and `data_synth` (taken with
 `git archive`) from a folder of their own.
 
-Writes experiments/results/40_start_up_programs.md. (`40_start_up_programs_split_only.md`:
-a first run at ee09145, with the three programs but without `ahead`.)
+Writes experiments/results/40_start_up_programs.md. Two runs of designs tried and reverted
+(each file names its commit): `40_start_up_programs_split_only.md` (ee09145: the fit's solve
+as three stored programs, the starts, their race and the solve on every pixel, which the
+read-ahead read on two threads at once) and `40_start_up_programs_ahead.md` (17a8f02: those
+three made ready ahead of their calls, a first run compiling them on the read-ahead threads
+while the fit's thread exported the next). Neither paid on this machine's two cores.
 Run: `python experiments/40_start_up_programs.py` (about 10 minutes on 2 cores).
 """
 
@@ -35,8 +34,8 @@ from _results import commit as results_commit  # noqa: E402
 BEFORE = "74cce31"
 ROUNDS = 7
 MODELS = ("phong", "ggx", "strauss")
-WAYS = {"now": "three programs, ready ahead, compiled once (as phongfit does)",
-        "before": f"one program, jax.jit of the export ({BEFORE}, before)"}
+WAYS = {"now": "compiled once for the export's types (as phongfit does)",
+        "before": f"jax.jit of the export ({BEFORE}, before)"}
 
 
 def _sources(tmp: Path) -> dict:

@@ -344,7 +344,7 @@ def worker_pairs(script: str, cases, problems, ways, key: str = "mode"):
 
 
 def solve_size(fit):
-    """`(result, sizes, data, start_data)`: `fit()`'s result, and `_solve` compiled for
+    """`(result, sizes, data, start_data)`: `fit()`'s result, and `jit(_solve)` compiled for
     the solve that fit made (its own arguments, taken from its call), in this process as it
     is set up: `sizes` = {"fusions": fused kernels in the optimised HLO, "instructions": its
     instructions, "bytes": the serialised executable, what a later process reads from the
@@ -355,29 +355,23 @@ def solve_size(fit):
     import jax
     from jax.experimental import serialize_executable
 
-    from phongfit.fitting import _fit
+    from phongfit.fitting import _fit, _stored
 
-    solves, solve = [], _fit._solve
+    solves, call = [], _stored.call
 
-    def grab(*args):
-        solves.append(args)
-        return solve(*args)
+    def grab(fn, args, template):
+        if fn is _fit._solve:
+            solves.append(args)
+        return call(fn, args, template)
 
-    _fit._solve = grab
+    _stored.call = grab
     try:
         result = fit()
     finally:
-        _fit._solve = solve
-    spec, data, start_data, solver, loose, max_steps, callback, few = solves[0]
-
-    def whole(d, s):  # `_solve`'s programs as one, as `_solve` was one before
-        starts, phi0 = _fit._starts.__wrapped__(spec, s, few)
-        if starts.shape[0] > 1:
-            phi0 = _fit._race.__wrapped__(spec, starts, s, loose, max_steps,
-                                          _fit.refines(d, s))
-        return _fit._solve_from.__wrapped__(spec, phi0, d, solver, max_steps, callback)
-
-    lowered = jax.jit(whole).lower(data, start_data)
+        _stored.call = call
+    spec, data, start_data, *rest = solves[0]
+    lowered = jax.jit(lambda d, s: _fit._solve.__wrapped__(spec, d, s, *rest)).lower(
+        data, start_data)
     begin = time.perf_counter()
     compiled = lowered.compile()
     compile_s = time.perf_counter() - begin

@@ -330,7 +330,8 @@ def test_the_race_winner_is_refined_on_the_start_subsample_only_where_it_is_a_sm
             # the race's subsample coarser than the start's, so that there is a refinement
             patch.setattr(_fit, "best_start", functools.partial(
                 _starts.best_start, coarse_values=_starts.values(data) // 4))
-            jax.eval_shape(lambda d, s: _fit._solve(GGX, d, s, solver, solver, 64), data, data)
+            jax.eval_shape(lambda d, s: _fit._solve.__wrapped__(GGX, d, s, solver, solver, 64),
+                           data, data)
         assert calls == ([data.observed.shape] if refined else []), over
 
 

@@ -47,7 +47,7 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     with _stored.stored_solves(tmp_path):
         first = _fit_it(problem)
     files = list(tmp_path.glob("*.jaxexport"))
-    assert len(files) == 2  # the start (the Phong family has one) and the solve from it
+    assert len(files) == 1
     _stored._loaded.clear()  # as a new process would start
 
     def no_export(*args):
@@ -61,13 +61,12 @@ def test_a_stored_solve_is_read_back_and_gives_the_same_fit(problem, tmp_path, m
     assert second.steps == plain.steps and second.converged
 
 
-@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, five exported
+@pytest.mark.slow  # about 45 s on 2 cores: GGX programs compiled, three exported
 def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     """A GGX dielectric: metallic heads for 0, so the fit solves again with metallic held
     there (`phongfit.fitting._bounds.polish`) and checks the bound there
-    (`phongfit.fitting._bounds.inward`). Both are stored beside the starts, their race and
-    the solve, and a later process reads all five back (nothing exported again) to the same
-    fit."""
+    (`phongfit.fitting._bounds.inward`). Both are stored beside the solve, and a later
+    process reads all three back (nothing exported again) to the same fit."""
     sc = scene(size=10)
     truth = pf.GGXParams([0.8, 0.5, 0.3], 0.4, 0.0, [0.1, 0.1, 0.1], 0.3,
                          [[1.0, 1.0, 1.0], [0.8, 0.8, 0.8], [0.6, 0.6, 0.6]])
@@ -80,18 +79,18 @@ def test_the_solves_that_settle_a_bound_are_stored_too(tmp_path, monkeypatch):
     with _stored.stored_solves(tmp_path):
         first = fit()
     assert any(g.startswith("metallic = 0 (at the bound") for g in first.identifiability.gauges)
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 5
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 3
     _stored._loaded.clear()
     monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
     with _stored.stored_solves(tmp_path):
         second = fit()
     np.testing.assert_array_equal(_vector(first), _vector(second))
     assert second.identifiability.gauges == first.identifiability.gauges
-    # the starts were recorded under the fit's arguments, the four after them beside them,
-    # and all five were read ahead
+    # the first solve was recorded under the fit's arguments, the two after it beside it,
+    # and all three were read ahead
     (after,) = tmp_path.glob("*.after")
-    assert len(after.read_text().split()) == 4 and len(list(tmp_path.glob("*.first"))) == 1
-    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 5
+    assert len(after.read_text().split()) == 2 and len(list(tmp_path.glob("*.first"))) == 1
+    assert sum(isinstance(v, jax.stages.Compiled) for v in _stored._loaded.values()) == 3
 
 
 @eqx.filter_jit
@@ -180,35 +179,6 @@ def test_a_fit_of_large_arrays_reads_its_first_solve_when_it_calls_it(tmp_path, 
     assert isinstance(_stored._loaded[tmp_path / f"{key}.jaxexport"], jax.stages.Compiled)
 
 
-def test_a_solve_made_ready_ahead_from_the_types_alone_is_what_its_call_runs(tmp_path,
-                                                                            monkeypatch):
-    """`ahead` exports a solve from its arguments' types (the arrays a program before it
-    will give), compiles it on a read-ahead thread, and gives its output's types, from
-    which the next can be made ready; the call with the arrays runs that program (nothing
-    exported again) to the ordinary result. Where it is stored already, it is read back."""
-    x = jnp.arange(3.0)
-    types = [jax.ShapeDtypeStruct(x.shape, x.dtype)]
-    with _stored.stored_solves(tmp_path):
-        (doubled,) = _stored.ahead(_doubled, (types[0],))
-        assert (doubled.shape, doubled.dtype) == (x.shape, x.dtype)
-        (shifted,) = _stored.ahead(_shifted, (doubled, 1))
-        assert set(_stored._reading) == set(tmp_path.glob("*.jaxexport"))
-        assert len(_stored._reading) == 2
-        monkeypatch.setattr(_stored, "_store", lambda *args: pytest.fail("exported again"))
-        np.testing.assert_array_equal(
-            _stored.call(_shifted, (_stored.call(_doubled, (x,), x), 1), x), 2 * x + 1)
-        assert not _stored._reading
-        _stored._loaded.clear()  # as a new process would start
-        assert _stored.ahead(_doubled, (types[0],)) == [doubled]
-        (path,) = [p for p in tmp_path.glob("*.jaxexport") if _is_doubled(p)]
-        assert set(_stored._reading) == {path}
-        assert _stored.ahead(_doubled, (x, lambda: 0)) is None  # not keyed: nothing stored
-
-
-def _is_doubled(path) -> bool:
-    return "add" not in jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
-
-
 def test_a_stored_solve_compiles_once_for_arguments_committed_to_the_device_or_not(tmp_path):
     """The store's call is compiled for the export's own argument types, once: a solve's
     output (committed to its device) and an array made on the host (not committed) take
@@ -264,32 +234,26 @@ def test_new_static_options_are_a_new_key(problem, tmp_path):
         _fit_it(problem)
         _fit_it(problem, max_steps=512)
         _fit_it(problem, max_steps=512)
-    # the starts (which take no max_steps) and the solve each way
-    assert len(list(tmp_path.glob("*.jaxexport"))) == 3
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 2
 
 
 def test_a_damaged_file_is_built_again(problem, tmp_path):
     with _stored.stored_solves(tmp_path):
         expected = _vector(_fit_it(problem))
-    paths = list(tmp_path.glob("*.jaxexport"))
-    for path in paths:
-        path.write_bytes(b"not an export")
+    (path,) = tmp_path.glob("*.jaxexport")
+    path.write_bytes(b"not an export")
     _stored._loaded.clear()
     with _stored.stored_solves(tmp_path):
         again = _vector(_fit_it(problem))
     np.testing.assert_array_equal(expected, again)
-    for path in paths:  # a good file took each one's place
-        jax.export.deserialize(bytearray(path.read_bytes()))
+    jax.export.deserialize(bytearray(path.read_bytes()))  # a good file took its place
 
 
 def test_a_progress_callback_takes_the_ordinary_path(problem, tmp_path):
-    """The solve that calls back is not stored; the starts before it, which do not, are."""
     losses = []
     with _stored.stored_solves(tmp_path):
         _fit_it(problem, callback=losses.append)
-    (path,) = tmp_path.glob("*.jaxexport")
-    exported = jax.export.deserialize(bytearray(path.read_bytes()))
-    assert losses and len(exported.out_avals) == 2  # the starts and the first of them
+    assert losses and not list(tmp_path.glob("*.jaxexport"))
 
 
 def _module_function(x):
@@ -383,8 +347,8 @@ def test_a_stored_solve_names_no_source_frames(problem, tmp_path):
     fit is the same (the first test). Other programs of the process keep their frames."""
     with _stored.stored_solves(tmp_path):
         _fit_it(problem)
-    for path in tmp_path.glob("*.jaxexport"):  # the starts and the solve
-        text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
-        assert "solve" in text  # the operations' names
-        assert ".py" not in text, text[text.index(".py") - 200:][:400]
+    (path,) = tmp_path.glob("*.jaxexport")
+    text = jax.export.deserialize(bytearray(path.read_bytes())).mlir_module()
+    assert "_solve" in text  # the operations' names
+    assert ".py" not in text, text[text.index(".py") - 200:][:400]
     assert ".py" in jax.jit(lambda x: x + 1).lower(1.0).as_text(debug_info=True)

@@ -172,7 +172,8 @@ def fit(scene, images=None, *, model: str = "phong", lights=None, known=None, ma
     optimiser = make_solver(solver, rtol, atol, polish=True)
     loose = make_solver(solver, max(rtol, 1e-6), max(atol, 1e-8))
     few = start_lights(spec, lights_on, free, ties, views)
-    solved = _solve(spec, data, start_data, optimiser, loose, max_steps, callback, few)
+    solved = _stored.call(_solve, (spec, data, start_data, optimiser, loose, max_steps,
+                                   callback, few), SOLVED)
     notes = []
     if loss != "linear":
         solved, data, notes = _reweight(spec, solved, data, start_data, optimiser, loose, loss,
@@ -260,65 +261,23 @@ def _unpack(scene, images, lights, known, saturation="auto", views=None, donate=
             None if views is None else list(views))
 
 
+@eqx.filter_jit
 def _solve(model, data: ModelData, start_data: ModelData, solver, loose_solver,
            max_steps: int, callback=None, few=None) -> Solved:
     """From the model's start (several: `best_start`, the winner refined on the start's
     subsample where it is a small part of the pixels), solved on every pixel; the normal
     equations there. `few`: the images and lights the starts are made from
-    (`start_lights`; None: every one).
-
-    The starts, the race among them (where there are several) and the solve are programs
-    of their own, each stored (`_stored.call`) and made ready ahead of its call (`_ready`),
-    so that a first run compiles them on two cores at once; warm runs read them back in
-    the time of one program (experiment 40)."""
-    refine = refines(data, start_data)
-    _ready(model, data, start_data, solver, loose_solver, max_steps, callback, few, refine)
-    starts, phi0 = _stored.call(_starts, (model, start_data, few), (SOLVED.start,) * 2)
-    if starts.shape[0] > 1:
-        phi0 = _stored.call(_race, (model, starts, start_data, loose_solver, max_steps,
-                                    refine), SOLVED.start)
-    return _stored.call(_solve_from, (model, phi0, data, solver, max_steps, callback), SOLVED)
-
-
-def _ready(model, data, start_data, solver, loose_solver, max_steps, callback, few, refine):
-    """`_solve`'s programs made ready ahead of their calls (`_stored.ahead`), each from the
-    types of the one before it: a first run compiles them on the read-ahead threads while
-    this one exports the next (XLA compiles a program on one core)."""
-    if (types := _stored.ahead(_starts, (model, start_data, few))) is None:
-        return
-    starts, phi0 = types
-    if starts.shape[0] > 1:
-        if (types := _stored.ahead(_race, (model, starts, start_data, loose_solver,
-                                           max_steps, refine))) is None:
-            return
-        (phi0,) = types
-    _stored.ahead(_solve_from, (model, phi0, data, solver, max_steps, callback))
-
-
-@eqx.filter_jit
-def _starts(model, start_data: ModelData, few=None):
-    """`(starts, starts[0])`: the model's starts on the start's subsample (`starts_of`),
-    and the first, which is the start where there is one."""
-    starts = starts_of(model, start_data, few,
-                       projection(model, start_data, NormalEquations(model)))
-    return starts, starts[0]
-
-
-@eqx.filter_jit
-def _race(model, starts, start_data: ModelData, solver, max_steps: int, refine: bool):
-    """The best of `starts` (`best_start`)."""
+    (`start_lights`; None: every one)."""
     normal_fn = NormalEquations(model)
-    return best_start(starts, start_data, solver, max_steps, normal_fn,
-                      model.bounds(start_data.num_lights), highlight=model.highlight,
-                      project=projection(model, start_data, normal_fn), refine=refine)[0]
-
-
-@eqx.filter_jit
-def _solve_from(model, phi0, data: ModelData, solver, max_steps: int, callback=None) -> Solved:
-    """`phi0` solved on every pixel of `data`, with the normal equations there."""
-    phi, result, steps, (jtj, _, ssr) = solve_normals(
-        phi0, data, solver, max_steps=max_steps, callback=callback,
-        normal_fn=NormalEquations(model), bounds=model.bounds(data.num_lights))
+    bounds = model.bounds(data.num_lights)
+    project = projection(model, start_data, normal_fn)
+    starts = starts_of(model, start_data, few, project)
+    phi0 = starts[0] if starts.shape[0] == 1 else best_start(
+        starts, start_data, loose_solver, max_steps, normal_fn, bounds,
+        highlight=model.highlight, project=project, refine=refines(data, start_data))[0]
+    phi, result, steps, (jtj, _, ssr) = solve_normals(phi0, data, solver, max_steps=max_steps,
+                                                      callback=callback, normal_fn=normal_fn,
+                                                      bounds=bounds)
     return Solved(phi0, phi, result, steps, jtj, ssr)
 
 
@@ -342,7 +301,8 @@ def _reweight(model, solved, data, start_data, optimiser, loose, loss, loss_scal
         new = robust_weights(residual, loss, scale) * base
         data = eqx.tree_at(lambda d: d.weight, data,
                            put_like(np.asarray(new, data.observed.dtype), data.observed))
-        solved = _solve(model, data, start_data, optimiser, loose, max_steps, callback, few)
+        solved = _stored.call(_solve, (model, data, start_data, optimiser, loose, max_steps,
+                                       callback, few), SOLVED)
         change, weights = np.max(np.abs(new - weights)), new
         if change < 1e-3:
             break

@@ -57,8 +57,8 @@ def _describe(value, depth: int = 0, sizes: list | None = None):
 def solve_key(fn, treedef, static, leaves) -> str | None:
     """The store's key for these arguments, or None where they cannot be keyed exactly."""
     if jax.process_count() > 1 or any(len(getattr(x, "sharding", None).device_set) > 1
-                                      for x in leaves if getattr(x, "sharding", None)):
-        return None  # (a `jax.ShapeDtypeStruct` of an array to come may have no sharding)
+                                      for x in leaves if hasattr(x, "sharding")):
+        return None
     static_leaves, static_tree = jax.tree_util.tree_flatten(static)
     named = [name(x) for x in static_leaves]
     if any(n is None for n in named):

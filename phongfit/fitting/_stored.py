@@ -136,35 +136,6 @@ def call(fn, args: tuple, template):
     return jax.tree_util.tree_unflatten(out_tree, out)
 
 
-def ahead(fn, args: tuple) -> list | None:
-    """Make ready `fn`'s stored program for `args` ahead of its call (`call`), on a
-    read-ahead thread: read back where it is stored, else exported here and compiled there,
-    while this thread goes on to the next. `args` may hold `jax.ShapeDtypeStruct`s for the
-    arrays that a program before it will give. Returns its output's leaves' types, or None
-    where nothing is stored (no store, or arguments that cannot be keyed)."""
-    folder = _state["folder"]
-    if folder is None:
-        return None
-    dynamic, static = eqx.partition(
-        args, lambda x: eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct))
-    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-    key = solve_key(fn, treedef, static, leaves)
-    if key is None:
-        return None
-    _note(folder, key)
-    path = folder / f"{key}.jaxexport"
-    with contextlib.suppress(Exception):  # a damaged file: exported again
-        exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        _read_ahead(folder, key, itself=True, after=False)
-        return _types(exported.out_avals)
-    if (exported := _export(path, fn, treedef, static, leaves)) is None:
-        return None
-    with _lock:
-        if path not in _loaded:
-            _reading[path] = _ahead.submit(_compiled_or_none, exported)
-    return _types(exported.out_avals)
-
-
 def _note(folder: Path, key: str) -> None:
     """In a fit (`one_fit`): the first key reads ahead what was recorded after it (where
     the fit's arguments did not already); the others are recorded."""
@@ -194,14 +165,13 @@ def _record(fit) -> None:
         _write(path, text.encode())
 
 
-def _read_ahead(folder: Path, key: str, itself: bool = False, after: bool = True) -> None:
+def _read_ahead(folder: Path, key: str, itself: bool = False) -> None:
     """Read the stored solves recorded after the solve `key` (with `itself`, that solve
-    too; without `after`, that solve alone) that are on disk and not read yet, on the
-    read-ahead threads."""
+    too) that are on disk and not read yet, on the read-ahead threads."""
     if not _KEY.fullmatch(key):  # a damaged record
         return
     try:
-        keys = (folder / f"{key}.after").read_text().split() if after else []
+        keys = (folder / f"{key}.after").read_text().split()
     except (OSError, UnicodeDecodeError):
         keys = []
     for each in [key] * itself + keys:
@@ -216,14 +186,8 @@ def _read_ahead(folder: Path, key: str, itself: bool = False, after: bool = True
 
 def _read_compiled(path: Path):
     """The stored solve at `path` compiled (`_compiled`), or None where that fails."""
-    with contextlib.suppress(Exception):
-        return _compiled_or_none(jax.export.deserialize(bytearray(path.read_bytes())))
-    return None
-
-
-def _compiled_or_none(exported):
     try:
-        return _compiled(exported)
+        return _compiled(jax.export.deserialize(bytearray(path.read_bytes())))
     except Exception:  # the call then reads it itself
         return None
 
@@ -263,22 +227,14 @@ def _compiled(exported) -> jax.stages.Compiled:
     read-ahead compiles (one key of the compilation cache), taking arguments committed to
     the device or not. A `jax.jit` of the call compiled anew for each, under keys a later
     process did not look up (GGX's second `phongfit fit` compiled three programs again)."""
-    return jax.jit(exported.call).lower(*_types(exported.in_avals)).compile()
-
-
-def _types(avals) -> list:
-    return [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
+    types = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
+             for a in exported.in_avals]
+    return jax.jit(exported.call).lower(*types).compile()
 
 
 def _store(folder: Path, key: str, fn, treedef, static, leaves):
     """Export `fn` at these arguments, write it to the store, and return its call (None if
     it cannot be exported)."""
-    exported = _export(folder / f"{key}.jaxexport", fn, treedef, static, leaves)
-    return None if exported is None else _remember(folder / f"{key}.jaxexport", exported)
-
-
-def _export(path: Path, fn, treedef, static, leaves):
-    """`fn` at these arguments exported and written to `path` (None where it cannot be)."""
     inner = getattr(fn, "__wrapped__", None)
     if inner is None:
         return None
@@ -302,9 +258,10 @@ def _export(path: Path, fn, treedef, static, leaves):
             checks += [jax.export.DisabledSafetyCheck.custom_call(n) for n in names]
     else:
         return None
+    path = folder / f"{key}.jaxexport"
     with contextlib.suppress(Exception):  # no flatbuffers: this process uses it all the same
         _write(path, exported.serialize())
-    return exported
+    return _remember(path, exported)
 
 
 def _no_locations():
