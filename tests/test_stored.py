@@ -198,6 +198,18 @@ def test_a_stored_solve_compiles_once_for_arguments_committed_to_the_device_or_n
         np.testing.assert_array_equal(out, 2 * np.arange(7.0))
 
 
+def test_a_stored_solve_that_does_not_compile_takes_the_ordinary_path(tmp_path, monkeypatch):
+    x = jnp.arange(3.0)
+
+    def fails(exported):
+        raise RuntimeError("XLA could not compile it")
+
+    monkeypatch.setattr(_stored, "_compiled", fails)
+    with _stored.stored_solves(tmp_path):
+        np.testing.assert_array_equal(_stored.call(_doubled, (x,), x), 2 * x)
+    assert not _stored._loaded.get(next(tmp_path.glob("*.jaxexport")))
+
+
 def test_a_read_ahead_that_does_not_fit_the_call_takes_the_ordinary_path(tmp_path,
                                                                            monkeypatch):
     """A read-ahead compiled for other argument types (or devices) than the call's: the

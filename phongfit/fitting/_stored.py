@@ -216,7 +216,10 @@ def _load(folder: Path, key: str):
 # Keeping the compiled executable too (jax.experimental.serialize_executable, JAX 0.10.2) gave
 # the same fit in the process that wrote it, and died with SIGSEGV in a new one: not kept.
 def _remember(path: Path, exported):
-    stored = _compiled(exported)
+    try:
+        stored = _compiled(exported)
+    except Exception:  # the call takes the ordinary path, as where nothing is stored
+        return None
     with _lock:
         _loaded[path] = stored
     return stored
