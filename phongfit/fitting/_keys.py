@@ -27,11 +27,7 @@ def arguments_key(fn, args, kwargs) -> tuple[str | None, int]:
         described = _describe((args, kwargs), sizes=sizes)
     except RecursionError:
         return None, 0
-    device = jax.devices()[0]
-    text = repr((_sources(), _versions(), fn.__module__, fn.__qualname__,
-                 bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
-                 described))
-    return hashlib.sha256(text.encode()).hexdigest()[:32], sum(sizes)
+    return _hashed((*_built_from(fn), described)), sum(sizes)
 
 
 def _describe(value, depth: int = 0, sizes: list | None = None):
@@ -63,13 +59,21 @@ def solve_key(fn, treedef, static, leaves) -> str | None:
     named = [name(x) for x in static_leaves]
     if any(n is None for n in named):
         return None
+    return _hashed((*_built_from(fn), str(treedef), str(static_tree), named,
+                    [(tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+                     for x in leaves]))
+
+
+def _built_from(fn) -> tuple:
+    """What every key holds: phongfit's sources, the libraries' versions, the function, the
+    precision and the device."""
     device = jax.devices()[0]
-    text = repr((_sources(), _versions(), fn.__module__, getattr(fn, "__qualname__", ""),
-                 bool(jax.config.jax_enable_x64), device.platform, device.device_kind,
-                 str(treedef), str(static_tree), named,
-                 [(tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
-                  for x in leaves]))
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    return (_sources(), _versions(), fn.__module__, getattr(fn, "__qualname__", ""),
+            bool(jax.config.jax_enable_x64), device.platform, device.device_kind)
+
+
+def _hashed(described) -> str:
+    return hashlib.sha256(repr(described).encode()).hexdigest()[:32]
 
 
 def name(value) -> str | None:
